@@ -1,0 +1,36 @@
+"""optosphere: attitude of a sphere's shell from optical displacement sensors.
+
+Raw counts from N optical (mouse-type) sensors on a sphere -> the shell's attitude, its
+uncertainty, and the sensors' installation errors.  Conventions: ``SPEC.md``; method:
+Liu, Cai, Bai, "Misalignment Angle Identification Method of Photoelectric Sensor for
+Floated Inertial Platform".
+
+>>> import optosphere as osp
+>>> layout = osp.Layout.octant(radius_mm=100.0)
+>>> sim = osp.simulate(layout, duration_s=1.0, seed=1)
+>>> track = osp.estimate(sim.log, layout)
+>>> track.quat.shape
+(50, 4)
+"""
+
+from .errors import InputError
+from .estimate import IncrementSolver, Track, estimate
+from .files import Log, read_attitude, read_log
+from .layout import Layout
+from .simulate import Simulation, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "InputError",
+    "IncrementSolver",
+    "Layout",
+    "Log",
+    "Simulation",
+    "Track",
+    "estimate",
+    "read_attitude",
+    "read_log",
+    "simulate",
+    "__version__",
+]

@@ -1,0 +1,254 @@
+"""The ``optosphere`` command (SPEC §4).
+
+Exit status 0 on success, 2 for bad input or usage (one line on stderr naming the file and
+the row or field at fault), 1 for an internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import warnings
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse prints usage + exits 2; we want one line, same status
+        raise _UsageError(f"{self.prog}: {message} (see --help)")
+
+
+class Progress:
+    """Stage messages on stderr for long runs: what is being done, how far, how long it took."""
+
+    def __init__(self, quiet: bool = False, stream=None):
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def say(self, msg: str) -> None:
+        if not self.quiet:
+            print(msg, file=self.stream, flush=True)
+
+    @contextmanager
+    def stage(self, what: str):
+        t0 = time.perf_counter()
+        if not self.quiet and self.tty:
+            print(f"{what} ...", end="\r", file=self.stream, flush=True)
+        yield
+        self.say(f"{what}: {time.perf_counter() - t0:.2f} s")
+
+    def rows(self, what: str):
+        """A callback(done, total) that shows percentages on a terminal."""
+        def cb(done, total):
+            if not self.quiet and self.tty and total:
+                print(f"{what} ... {100 * done / total:5.1f} %", end="\r", file=self.stream, flush=True)
+        return cb
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise InputError(f"{what} must be comma-separated numbers, got {text!r}") from None
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (v > 0 and np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="optosphere", description=(
+        "Attitude of a sphere's shell from optical displacement sensors, and the sensors' calibration. "
+        "Conventions and file formats: SPEC.md."))
+    p.add_argument("--version", action="version", version=f"optosphere {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="simulate an instrument: layout, log and true attitude",
+                       description="Write DIR/layout.toml (designed), DIR/log.csv, DIR/truth.csv (true attitude) "
+                                   "and DIR/truth-layout.toml (with the true installation errors). "
+                                   "Defaults: the paper's Section 4.1 set-up.")
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--duration", type=_positive, default=100.0, metavar="S", help="length of the run, s (default 100)")
+    s.add_argument("--dt", type=_positive, default=0.02, metavar="S", help="sample interval, s (default 0.02)")
+    s.add_argument("--radius", type=_positive, default=100.0, metavar="MM",
+                   help="radius of the octant layout, mm (default 100; ignored with --layout)")
+    s.add_argument("--noise-mm", type=float, default=None, metavar="SIGMA",
+                   help="1-sigma noise per axis per sample, mm (default 0.0009, or the layout's); 0 for none")
+    s.add_argument("--misalignment-deg", default=None, metavar="A1,..,AN",
+                   help="true misalignment of each sensor about its optical axis, degrees")
+    s.add_argument("--scale", default=None, metavar="KX1,KY1,..",
+                   help="true per-axis scale factors of each sensor (2 per sensor)")
+    s.add_argument("--layout", default=None, metavar="L.toml", help="design your own instrument (default: octant)")
+    s.add_argument("--motion", default="paper", choices=["paper", "smooth", "spin"],
+                   help="paper: random steps of up to --max-step-deg; smooth: band-limited rates; spin: constant rate")
+    s.add_argument("--max-step-deg", type=_positive, default=0.573, help="paper motion: largest step, deg (default 0.573)")
+    s.add_argument("--rate-dps", type=_positive, default=10.0, help="smooth/spin motion: rate, deg/s (default 10)")
+    s.add_argument("--rounding", action="store_true",
+                   help="report whole counts (the sensor keeps its sub-count remainder)")
+    s.add_argument("--gzip", action="store_true", help="write log.csv.gz instead of log.csv")
+    s.add_argument("--quiet", action="store_true", help="no progress messages")
+    s.set_defaults(func=cmd_simulate)
+
+    e = sub.add_parser("estimate", help="attitude of the shell for every log row",
+                       description="Read LOG (CSV or CSV.gz, SPEC §3) with the layout, write the attitude CSV: "
+                                   "t, quaternion, Euler Z-Y-X, their 1-sigma, sensors used and flags.")
+    e.add_argument("log", metavar="LOG")
+    e.add_argument("--layout", required=True, metavar="L.toml")
+    e.add_argument("--out", required=True, metavar="ATT.csv", help="attitude CSV (.gz compresses)")
+    e.add_argument("--no-uncertainty", action="store_true", help="skip the 1-sigma columns (faster)")
+    e.add_argument("--quiet", action="store_true", help="no progress messages")
+    e.set_defaults(func=cmd_estimate)
+
+    r = sub.add_parser("reproduce", help="re-run the paper's Section 4 and compare",
+                       description="Re-run the paper's Section 4 with no input files: print its numbers beside "
+                                   "ours, write figures and report.md to DIR.")
+    r.add_argument("--out", default="reproduce-out", metavar="DIR", help="output folder (default ./reproduce-out)")
+    r.add_argument("--seed", type=int, default=0, help="seed of the run shown in the figures (default 0)")
+    r.set_defaults(func=cmd_reproduce)
+    return p
+
+
+# ---------------------------------------------------------------------- commands
+
+
+def _load_layout(path):
+    from .layout import Layout
+
+    return Layout.from_toml(path)
+
+
+def cmd_simulate(a) -> int:
+    from .files import write_attitude
+    from .layout import Layout
+    from .simulate import simulate
+
+    prog = Progress(a.quiet)
+    design = _load_layout(a.layout) if a.layout else Layout.octant(radius_mm=a.radius)
+    n = design.n_sensors
+    if a.noise_mm is not None:
+        if a.noise_mm < 0 or not np.isfinite(a.noise_mm):
+            raise InputError(f"--noise-mm must be >= 0, got {a.noise_mm}")
+        if a.noise_mm > 0:
+            design = design.with_errors(noise_mm=np.full(n, a.noise_mm))
+    mis = scale = None
+    if a.misalignment_deg is not None:
+        mis = _floats(a.misalignment_deg, "--misalignment-deg")
+        if len(mis) != n:
+            raise InputError(f"--misalignment-deg has {len(mis)} values; the layout has {n} sensors")
+    if a.scale is not None:
+        sc = _floats(a.scale, "--scale")
+        if len(sc) != 2 * n:
+            raise InputError(f"--scale has {len(sc)} values; give 2 per sensor ({2 * n})")
+        scale = np.reshape(sc, (n, 2))
+    truth = design.with_errors(misalignment_deg=mis, scale=scale)
+    with prog.stage("simulating"):
+        sim = simulate(design, truth_layout=truth, duration_s=a.duration, dt_s=a.dt, seed=a.seed,
+                       motion_kind=a.motion, max_step_deg=a.max_step_deg, rate_dps=a.rate_dps,
+                       noise=a.noise_mm != 0, rounding=a.rounding)
+    out = Path(a.out)
+    with prog.stage(f"writing {out}"):
+        design.to_toml(out / "layout.toml")
+        truth.to_toml(out / "truth-layout.toml")
+        sim.log.write_csv(out / ("log.csv.gz" if a.gzip else "log.csv"))
+        write_attitude(out / "truth.csv", sim.t, sim.quat, sim.euler_deg)
+    prog.say(f"{len(sim.t)} samples of {n} sensors -> {out}/")
+    return EXIT_OK
+
+
+def cmd_estimate(a) -> int:
+    from .estimate import estimate
+    from .files import read_log
+
+    prog = Progress(a.quiet)
+    layout = _load_layout(a.layout)
+    with prog.stage(f"reading {a.log}"):
+        log = read_log(a.log, layout)
+    with prog.stage(f"estimating {len(log)} rows"):
+        track = estimate(log, layout, uncertainty=not a.no_uncertainty)
+    with prog.stage(f"writing {a.out}"):
+        track.write_csv(a.out, progress=prog.rows(f"writing {a.out}"))
+    unsolved = int(track.gaps[-1])
+    msg = f"{len(track)} rows -> {a.out}"
+    if track.sigma_deg is not None:
+        msg += f"; final 1-sigma {track.sigma_deg[-1]:.4g} deg"
+    if unsolved:
+        msg += f"; {unsolved} row(s) could not be solved (too few sensors with a reading; flags = 1)"
+    prog.say(msg)
+    return EXIT_OK
+
+
+def cmd_reproduce(a) -> int:
+    from .reproduce import reproduce
+
+    reproduce(a.out, seed=a.seed)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- entry point
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            try:
+                a = parser.parse_args(argv)
+            except _UsageError as exc:
+                print(str(exc), file=sys.stderr)
+                return EXIT_INPUT
+            if a.command is None:
+                parser.print_help(sys.stderr)
+                return EXIT_INPUT
+            status = a.func(a)
+        except InputError as exc:
+            status = EXIT_INPUT
+            print(f"optosphere {a.command}: error: {exc}", file=sys.stderr)
+        except OSError as exc:  # cannot create or write an output: the user's to fix
+            status = EXIT_INPUT
+            where = f"{exc.filename}: " if exc.filename else ""
+            print(f"optosphere {a.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        except KeyboardInterrupt:
+            print("optosphere: interrupted; nothing was half-written", file=sys.stderr)
+            status = 130
+        except SystemExit:
+            raise
+        except Exception as exc:  # noqa: BLE001 -- the contract says exit 1, with a hint
+            if os.environ.get("OPTOSPHERE_DEBUG"):
+                raise
+            print(f"optosphere: internal error: {type(exc).__name__}: {exc} "
+                  "(please report it; set OPTOSPHERE_DEBUG=1 for the traceback)", file=sys.stderr)
+            status = EXIT_INTERNAL
+        finally:
+            for w in caught:
+                print(f"optosphere: warning: {w.message}", file=sys.stderr)
+    return status
+
+
+def entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

@@ -1,0 +1,254 @@
+"""Counts -> increments -> attitude, with uncertainty (paper Section 2, SPEC §1-2).
+
+This is the NumPy reference implementation: every step is vectorised over samples.
+
+1. Per sample, the weighted least-squares increment ``phi_c`` (paper eq. 7) from the
+   sensors that gave a reading; the gain matrix depends only on which sensors did, so
+   it is computed once per pattern of valid sensors.
+2. The quaternion chain ``q_n = q(phi_n) ⊗ q_(n-1)`` (eq. 8-15 as in SPEC §1).
+3. Euler angles Z-Y-X and their 1-sigma, from the increments' covariances.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .files import Log, write_attitude
+from .layout import Layout
+from .rotation import (
+    euler_zyx_jacobian,
+    quat_as_euler_zyx_deg,
+    quat_as_matrix,
+    quat_chain,
+    quat_from_rotvec,
+)
+
+__all__ = ["Track", "IncrementSolver", "estimate", "attitude_covariance"]
+
+#: Flag bit: this row's increment could not be solved (too few sensors to see all axes);
+#: its attitude is NaN and the chain carries on as if the shell had not turned.
+FLAG_UNSOLVED = 1
+
+_SINGULAR = 1e-10  # smallest/largest eigenvalue below which a row's increment is unobservable
+
+
+class IncrementSolver:
+    """Weighted least-squares increments of a layout (paper eq. 5-7).
+
+    ``phi_c = (B^T W B)^-1 B^T W m``, with ``B_i = E_i H_i`` the reading matrix that
+    includes the calibration (misalignment and scale, SPEC §2), ``m_i = c_i /
+    counts_per_mm_i`` and ``W_i = 1/noise_mm_i^2``.  Gains are cached per pattern of
+    sensors with a reading, so rows where some sensors are missing cost no more.
+
+    Parameters
+    ----------
+    layout : Layout
+    """
+
+    def __init__(self, layout: Layout):
+        self.layout = layout
+        n = layout.n_sensors
+        if n > 62:
+            raise ValueError("at most 62 sensors")  # the pattern key is an int64 bit mask
+        B = layout.reading_matrix_mm()  # (N, 2, 3) mm/rad
+        self._B_counts = B * layout.counts_per_mm[:, None, None]  # counts/rad
+        self._w_counts = 1.0 / (layout.noise_mm * layout.counts_per_mm) ** 2  # 1/count^2
+        self._scale = np.linalg.eigvalsh(layout.information())[-1]
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
+
+    def gain(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Gain and covariance for the sensors in ``mask`` (N,) bool.
+
+        Returns
+        -------
+        (L, P) or None
+            ``L`` (3, 2N), rad per count, zero columns for missing sensors, so that
+            ``phi_c = L @ counts.ravel()``; ``P`` (3, 3), the increment covariance in
+            rad^2.  None if those sensors cannot observe all three axes.
+        """
+        mask = np.asarray(mask, bool)
+        key = int(np.dot(mask.astype(np.int64), 1 << np.arange(len(mask), dtype=np.int64)))
+        if key not in self._cache:
+            w = np.where(mask, self._w_counts, 0.0)
+            Bw = self._B_counts * w[:, None, None]
+            info = np.einsum("iak,ial->kl", Bw, self._B_counts)
+            ev = np.linalg.eigvalsh(info)
+            if ev[0] <= _SINGULAR * self._scale:
+                self._cache[key] = None
+            else:
+                P = np.linalg.inv(info)
+                L = P @ Bw.reshape(-1, 3).T
+                self._cache[key] = (L, 0.5 * (P + P.T))
+        return self._cache[key]
+
+    def solve(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Increments of all rows.
+
+        Parameters
+        ----------
+        counts : ndarray, shape (n, N, 2), NaN where a sensor gave no reading
+
+        Returns
+        -------
+        phi_c : (n, 3) rad, NaN in unsolved rows
+        pattern : (n,) int, index into ``covariances`` (-1 for unsolved rows)
+        covariances : (k, 3, 3) rad^2, one per distinct pattern of valid sensors
+        n_used : (n,) int, sensors used in each row
+        """
+        counts = np.asarray(counts, float)
+        n, N, _ = counts.shape
+        valid = ~np.isnan(counts[:, :, 0])
+        n_used = valid.sum(axis=1)
+        flat = np.where(np.isnan(counts), 0.0, counts).reshape(n, 2 * N)
+        phi = np.full((n, 3), np.nan)
+        pattern = np.full(n, -1, dtype=np.int64)
+        keys = valid.astype(np.int64) @ (1 << np.arange(N, dtype=np.int64))
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        covs = []
+        for k, key in enumerate(uniq):
+            mask = ((int(key) >> np.arange(N)) & 1).astype(bool)
+            g = self.gain(mask)
+            if g is None:
+                continue
+            rows = inverse == k if len(uniq) > 1 else slice(None)
+            L, P = g
+            phi[rows] = flat[rows] @ L.T
+            pattern[rows] = len(covs)
+            covs.append(P)
+        covariances = np.array(covs) if covs else np.zeros((0, 3, 3))
+        return phi, pattern, covariances, n_used
+
+
+def attitude_covariance(quat: np.ndarray, pattern: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """Covariance of the attitude error in C, rad^2, shape (n, 3, 3).
+
+    With the estimate written ``R̂_n = R_n Exp(eps_n)``, ``eps_n = eps_(n-1) + R_n^T dphi_n``
+    (first order), so the shell-frame covariance is a cumulative sum that needs no loop:
+    ``P_S,n = sum_k R_k^T Q_k R_k`` and ``P_C,n = R_n P_S,n R_n^T``.  Unsolved rows add
+    nothing (their unknown rotation is flagged instead).  ``quat`` must be finite (the
+    chain before unsolved rows are blanked).
+    """
+    R = quat_as_matrix(quat)
+    Q = np.zeros((len(quat), 3, 3))
+    ok = pattern >= 0
+    Q[ok] = covariances[pattern[ok]]
+    QS = np.einsum("nji,njk,nkl->nil", R, Q, R, optimize=True)
+    PS = np.cumsum(QS, axis=0)
+    return np.einsum("nij,njk,nlk->nil", R, PS, R, optimize=True)
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """The shell's attitude for every log row.
+
+    Attributes
+    ----------
+    t : (n,) s
+    quat : (n, 4)
+        Attitude ``q`` (C axes -> S axes, SPEC §1), w first, ``w >= 0``; NaN in unsolved rows.
+    euler_deg : (n, 3)
+        ``[psi_z, psi_y, psi_x]``, Z-Y-X, degrees.
+    phi_c : (n, 3)
+        Increment of each interval, rotation vector in C, rad (NaN where unsolved).
+    cov_c : (n, 3, 3) or None
+        Attitude error covariance, rotation vector in C, rad^2.
+    sigma_euler_deg : (n, 3) or None
+        1-sigma of ``euler_deg`` (inf at gimbal lock).
+    n_used : (n,) int
+        Sensors that contributed to the row.
+    flags : (n,) int
+        Bit 0 (``FLAG_UNSOLVED``): the increment could not be solved.
+    """
+
+    t: np.ndarray
+    quat: np.ndarray
+    euler_deg: np.ndarray
+    phi_c: np.ndarray
+    cov_c: np.ndarray | None
+    sigma_euler_deg: np.ndarray | None
+    n_used: np.ndarray
+    flags: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def sigma_deg(self) -> np.ndarray | None:
+        """1-sigma of the total attitude error angle, ``sqrt(trace P_C)``, degrees (n,)."""
+        if self.cov_c is None:
+            return None
+        return np.degrees(np.sqrt(np.trace(self.cov_c, axis1=1, axis2=2)))
+
+    @property
+    def gaps(self) -> np.ndarray:
+        """(n,) int: unsolved rows up to and including this one."""
+        return np.cumsum((self.flags & FLAG_UNSOLVED) != 0)
+
+    def extra_columns(self) -> tuple[list[str], np.ndarray, list[str]]:
+        """Columns after the SPEC's eight: 1-sigma (if computed), sensors used, flags."""
+        cols, parts, fmts = [], [], []
+        if self.sigma_euler_deg is not None:
+            cols += ["psi_z_sigma_deg", "psi_y_sigma_deg", "psi_x_sigma_deg", "sigma_deg"]
+            parts += [self.sigma_euler_deg, self.sigma_deg[:, None]]
+            fmts += ["%.6e"] * 4
+        cols += ["n_sensors", "flags"]
+        parts += [self.n_used[:, None], self.flags[:, None]]
+        fmts += ["%d", "%d"]
+        return cols, np.hstack(parts).astype(float), fmts
+
+    def write_csv(self, path: str | os.PathLike, progress=None) -> None:
+        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
+        cols, data, fmts = self.extra_columns()
+        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, fmts, progress=progress)
+
+
+def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
+    """Attitude of the shell for every row of ``log``.
+
+    Parameters
+    ----------
+    log : Log
+        Counts with shape (n, N, 2) in ``layout``'s sensor order.
+    layout : Layout
+        Geometry, resolution, noise (weights) and calibration of the sensors.
+    uncertainty : bool
+        Propagate the per-sample covariance to 1-sigma attitude and Euler angles.
+
+    Returns
+    -------
+    Track
+    """
+    if log.n_sensors != layout.n_sensors:
+        raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
+    if log.names is not None and tuple(log.names) != tuple(layout.names):
+        raise ValueError("log and layout name the sensors differently; read the log with this layout")
+    solver = IncrementSolver(layout)
+    phi, pattern, covs, n_used = solver.solve(log.counts)
+    unsolved = pattern < 0
+    q_inc = quat_from_rotvec(np.where(unsolved[:, None], 0.0, phi))
+    quat = quat_chain(q_inc)
+    euler = quat_as_euler_zyx_deg(quat)
+    cov = sig = None
+    if uncertainty:
+        cov = attitude_covariance(quat, pattern, covs)
+        sig = euler_sigma_deg(euler, cov)
+    flags = np.where(unsolved, FLAG_UNSOLVED, 0).astype(np.int64)
+    if unsolved.any():
+        quat = quat.copy()
+        quat[unsolved] = np.nan
+        euler[unsolved] = np.nan
+    return Track(log.t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags)
+
+
+def euler_sigma_deg(euler_deg: np.ndarray, cov_c: np.ndarray) -> np.ndarray:
+    """1-sigma of Z-Y-X Euler angles from the C-frame attitude covariance, degrees (n, 3)."""
+    J = euler_zyx_jacobian(euler_deg)
+    ok = np.abs(np.cos(np.radians(euler_deg[:, 1]))) > 1e-9
+    out = np.full(euler_deg.shape, np.inf)
+    Jinv = np.linalg.inv(J[ok])
+    C = np.einsum("nij,njk,nlk->nil", Jinv, cov_c[ok], Jinv, optimize=True)
+    out[ok] = np.degrees(np.sqrt(np.clip(np.diagonal(C, axis1=1, axis2=2), 0.0, None)))
+    return out

@@ -1,0 +1,449 @@
+"""Sensor layouts: where the sensors sit, how they are turned, how fine they count (SPEC §2-3).
+
+A :class:`Layout` is the instrument's geometry in the sphere frame C plus each sensor's
+resolution, noise and installation errors.  It is read from and written to the TOML of
+SPEC §3 and validated on construction, so an estimator never sees a layout that cannot
+measure all three rotation axes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["Layout", "skew", "misalignment_matrix", "OCTANT_SIGNS"]
+
+#: Octant signs (sx, sy, sz) of sensors s1..s8, in the order fixed by SPEC §2.
+OCTANT_SIGNS = np.array(
+    [
+        (+1, +1, +1), (-1, +1, +1), (-1, -1, +1), (+1, -1, +1),
+        (+1, +1, -1), (-1, +1, -1), (-1, -1, -1), (+1, -1, -1),
+    ],
+    dtype=float,
+)
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+#: Worst tolerated ratio of the best to the worst observable rotation axis (in sigma).
+#: Beyond it one axis is measured more than 100 times worse than another: "barely seen".
+MAX_SIGMA_RATIO = 100.0
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v ×]`` (paper eq. 6), shape (..., 3) -> (..., 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], axis=-2
+    )
+
+
+def misalignment_matrix(theta_rad: np.ndarray) -> np.ndarray:
+    """``M'(theta) = [[cos, sin], [-sin, cos]]`` (paper eq. 17, 2-D part), (...,) -> (..., 2, 2)."""
+    c, s = np.cos(theta_rad), np.sin(theta_rad)
+    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def default_axes(position_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Measuring axes for sensors looking at the centre (SPEC §2).
+
+    ``z = -r/|r|``, ``y = normalize(e_z × r)`` (``e_x`` instead of ``e_z`` within 5° of
+    the z axis), ``x = y × z``.  Returns ``(x_axis, y_axis)``, each shape (N, 3).
+    """
+    r = np.atleast_2d(np.asarray(position_mm, dtype=float))
+    u = _unit(r)
+    ref = np.where(
+        (np.abs(u[:, 2]) > math.cos(math.radians(5.0)))[:, None],
+        np.array([1.0, 0.0, 0.0]),
+        np.array([0.0, 0.0, 1.0]),
+    )
+    y = _unit(np.cross(ref, r))
+    x = np.cross(y, -u)
+    return x, y
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """N optical displacement sensors fixed to the sphere (frame C).
+
+    Parameters
+    ----------
+    names : sequence of str, length N
+        Unique sensor names, ``[A-Za-z0-9_-]+``; they name the log's columns.
+    position_mm : array_like, shape (N, 3)
+        ``r_i``, centre of the sphere to the point the sensor looks at, in C, mm.
+    x_axis, y_axis : array_like, shape (N, 3)
+        Designed measuring axes in C; normalised here, must be orthogonal.
+    counts_per_mm : array_like, shape (N,)
+        Resolution, ``CPI / 25.4``.
+    noise_mm : array_like, shape (N,), optional
+        1-sigma noise per axis per sample of the reported reading, mm.  Sets the
+        weights (paper eq. 7) and the reported uncertainty.  Default: the rounding
+        noise of one count, ``1 / (counts_per_mm * sqrt(12))``.
+    misalignment_deg : array_like, shape (N,), optional
+        ``theta_i``, the sensor's turn about its optical axis (paper eq. 16-18).
+    scale : array_like, shape (N, 2), optional
+        ``(kx_i, ky_i)``, per-axis scale factors of the reading.
+    name : str, optional
+    radius_mm : float, optional
+        Informational.
+
+    Notes
+    -----
+    Construction validates everything and raises :class:`~optosphere.InputError`
+    naming the sensor and field at fault; a layout whose sensors cannot observe
+    all three rotation axes (or one only barely) is refused with the weak axis.
+    """
+
+    names: tuple[str, ...]
+    position_mm: np.ndarray
+    x_axis: np.ndarray
+    y_axis: np.ndarray
+    counts_per_mm: np.ndarray
+    noise_mm: np.ndarray
+    misalignment_deg: np.ndarray
+    scale: np.ndarray
+    name: str | None = None
+    radius_mm: float | None = None
+    source: str | None = field(default=None, repr=False)
+
+    def __init__(
+        self,
+        names: Sequence[str],
+        position_mm,
+        x_axis,
+        y_axis,
+        counts_per_mm,
+        noise_mm=None,
+        misalignment_deg=None,
+        scale=None,
+        name: str | None = None,
+        radius_mm: float | None = None,
+        source: str | None = None,
+    ):
+        path = source
+        names = tuple(str(s) for s in names)
+        n = len(names)
+        if n == 0:
+            raise InputError("a layout needs at least one [[sensor]]", path=path)
+        seen = set()
+        for s in names:
+            if not _NAME_RE.match(s):
+                raise InputError(f"sensor name {s!r} may only contain letters, digits, '_' and '-'", path=path, field="name")
+            if s in seen:
+                raise InputError(f"sensor name {s!r} appears twice; names must be unique", path=path, field="name")
+            seen.add(s)
+
+        def arr(value, shape, what):
+            try:
+                a = np.array(np.broadcast_to(np.asarray(value, dtype=float), shape))
+            except ValueError:
+                a = np.asarray(value, dtype=float)
+            if a.shape != shape:
+                raise InputError(f"{what} must have shape {shape}, got {a.shape}", path=path, field=what)
+            bad = ~np.isfinite(a)
+            if bad.any():
+                i = int(np.argwhere(bad)[0][0])
+                raise InputError(f"sensor {names[i]}: {what} is not a finite number", path=path, field=what)
+            a.setflags(write=False)
+            return a
+
+        r = arr(position_mm, (n, 3), "position_mm")
+        x = arr(x_axis, (n, 3), "x_axis")
+        y = arr(y_axis, (n, 3), "y_axis")
+        cpm = arr(counts_per_mm, (n,), "counts_per_mm")
+        noise = arr(1.0 / (cpm * math.sqrt(12.0)) if noise_mm is None else noise_mm, (n,), "noise_mm")
+        mis = arr(0.0 if misalignment_deg is None else misalignment_deg, (n,), "misalignment_deg")
+        sc = arr(1.0 if scale is None else scale, (n, 2), "scale")
+
+        for i, s in enumerate(names):
+            if np.linalg.norm(r[i]) == 0.0:
+                raise InputError(f"sensor {s}: position_mm is the centre; a sensor must look at the shell", path=path, field="position_mm")
+            for v, what in ((x[i], "x_axis"), (y[i], "y_axis")):
+                if np.linalg.norm(v) < 1e-12:
+                    raise InputError(f"sensor {s}: {what} is the zero vector", path=path, field=what)
+            if cpm[i] <= 0:
+                raise InputError(f"sensor {s}: counts_per_mm must be positive, got {cpm[i]:g}", path=path, field="counts_per_mm")
+            if noise[i] <= 0:
+                raise InputError(f"sensor {s}: noise_mm must be positive, got {noise[i]:g}", path=path, field="noise_mm")
+            if np.any(sc[i] <= 0):
+                raise InputError(f"sensor {s}: scale factors must be positive, got {list(sc[i])}", path=path, field="scale")
+        xu, yu = _unit(x), _unit(y)
+        dots = np.abs(np.einsum("ij,ij->i", xu, yu))
+        for i in np.flatnonzero(dots > 1e-6):
+            raise InputError(
+                f"sensor {names[i]}: x_axis and y_axis are not orthogonal (cos = {dots[i]:.3g} > 1e-6)",
+                path=path, field="y_axis",
+            )
+        xu.setflags(write=False)
+        yu.setflags(write=False)
+        set_ = object.__setattr__
+        set_(self, "names", names)
+        set_(self, "position_mm", r)
+        set_(self, "x_axis", xu)
+        set_(self, "y_axis", yu)
+        set_(self, "counts_per_mm", cpm)
+        set_(self, "noise_mm", noise)
+        set_(self, "misalignment_deg", mis)
+        set_(self, "scale", sc)
+        set_(self, "name", name)
+        set_(self, "radius_mm", None if radius_mm is None else float(radius_mm))
+        set_(self, "source", source)
+        self._check_observable()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_positions(
+        cls,
+        position_mm,
+        *,
+        names: Sequence[str] | None = None,
+        cpi: float = 10000.0,
+        noise_mm: float | Sequence[float] | None = 0.0009,
+        **kwargs,
+    ) -> "Layout":
+        """Sensors at ``position_mm`` (N, 3) looking at the centre, axes per SPEC §2."""
+        r = np.atleast_2d(np.asarray(position_mm, dtype=float))
+        x, y = default_axes(r)
+        if names is None:
+            names = [f"s{i + 1}" for i in range(len(r))]
+        return cls(names, r, x, y, np.full(len(r), cpi / 25.4), noise_mm=noise_mm, **kwargs)
+
+    @classmethod
+    def octant(cls, radius_mm: float = 100.0, *, cpi: float = 10000.0, noise_mm: float | None = 0.0009) -> "Layout":
+        """The paper's layout: 8 sensors at the octant centres, ``s1..s8`` (SPEC §2).
+
+        Parameters
+        ----------
+        radius_mm : float
+            Distance from the centre to the observed points (default 100 mm).
+        cpi : float
+            Resolution in counts per inch (default 10000, as in the paper).
+        noise_mm : float, optional
+            1-sigma noise per axis per sample (default 0.0009 mm, the paper's).
+        """
+        r = OCTANT_SIGNS * (radius_mm / math.sqrt(3.0))
+        return cls.from_positions(r, cpi=cpi, noise_mm=noise_mm, name=f"octant-{radius_mm:g}mm", radius_mm=radius_mm)
+
+    def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None) -> "Layout":
+        """A copy with installation errors (and/or noise) replaced; ``None`` keeps them."""
+        return Layout(
+            self.names, self.position_mm, self.x_axis, self.y_axis, self.counts_per_mm,
+            noise_mm=self.noise_mm if noise_mm is None else noise_mm,
+            misalignment_deg=self.misalignment_deg if misalignment_deg is None else misalignment_deg,
+            scale=self.scale if scale is None else scale,
+            name=self.name if name is None else name,
+            radius_mm=self.radius_mm,
+        )
+
+    def subset(self, names: Sequence[str]) -> "Layout":
+        """The layout of some of the sensors, in the order given."""
+        idx = [self.index(s) for s in names]
+        return Layout(
+            [self.names[i] for i in idx], self.position_mm[idx], self.x_axis[idx], self.y_axis[idx],
+            self.counts_per_mm[idx], self.noise_mm[idx], self.misalignment_deg[idx], self.scale[idx],
+            name=self.name, radius_mm=self.radius_mm,
+        )
+
+    # ------------------------------------------------------------------ model
+    @property
+    def n_sensors(self) -> int:
+        return len(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no sensor named {name!r} in the layout") from None
+
+    @property
+    def z_axis(self) -> np.ndarray:
+        """Optical axes ``z_i = x_i × y_i``, shape (N, 3)."""
+        return np.cross(self.x_axis, self.y_axis)
+
+    def sensitivity_mm(self) -> np.ndarray:
+        """Ideal reading per unit rotation: ``H_i = [x_i y_i]^T [r_i ×]`` (paper eq. 5).
+
+        Returns
+        -------
+        ndarray, shape (N, 2, 3)
+            ``m_i = H_i phi_c`` in mm for a rotation vector ``phi_c`` in radians.
+        """
+        axes = np.stack([self.x_axis, self.y_axis], axis=1)  # (N, 2, 3)
+        return axes @ skew(self.position_mm)
+
+    def installation_matrix(self) -> np.ndarray:
+        """``E_i = diag(kx_i, ky_i) M'(theta_i)``: ideal reading -> reported reading, (N, 2, 2)."""
+        m = misalignment_matrix(np.radians(self.misalignment_deg))
+        return self.scale[:, :, None] * m
+
+    def reading_matrix_mm(self) -> np.ndarray:
+        """``E_i H_i``: reported reading (mm) per unit rotation (rad), shape (N, 2, 3)."""
+        return self.installation_matrix() @ self.sensitivity_mm()
+
+    def information(self, mask=None) -> np.ndarray:
+        """Fisher information of one increment, ``sum_i H_i^T W_i H_i`` (rad^-2), shape (3, 3).
+
+        ``mask`` (N,) of bool selects the sensors that have a reading.
+        """
+        B = self.reading_matrix_mm()
+        w = 1.0 / self.noise_mm**2
+        if mask is not None:
+            w = np.where(np.asarray(mask, bool), w, 0.0)
+        return np.einsum("i,iak,ial->kl", w, B, B)
+
+    def increment_sigma_rad(self) -> np.ndarray:
+        """1-sigma of one sample's rotation vector along C's x, y, z, radians (3,)."""
+        return np.sqrt(np.diag(np.linalg.inv(self.information())))
+
+    def _check_observable(self) -> None:
+        info = self.information()
+        evals, evecs = np.linalg.eigh(info)
+        if evals[-1] <= 0:
+            raise InputError("the sensors see no rotation at all", path=self.source)
+        ratio = math.sqrt(evals[-1] / max(evals[0], 1e-300))
+        if evals[0] <= 1e-12 * evals[-1] or ratio > MAX_SIGMA_RATIO:
+            axis = evecs[:, 0] * np.sign(evecs[np.argmax(np.abs(evecs[:, 0])), 0])
+            how = "cannot see" if evals[0] <= 1e-12 * evals[-1] else f"barely sees ({ratio:.0f}x worse than the best axis)"
+            raise InputError(
+                f"layout {how} rotations about the axis [{axis[0]:.3f}, {axis[1]:.3f}, {axis[2]:.3f}] (sphere frame); "
+                "add or move sensors so that their measuring axes cover that rotation",
+                path=self.source,
+            )
+
+    # ------------------------------------------------------------------ files
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike) -> "Layout":
+        """Read a layout file (SPEC §3)."""
+        path = Path(path)
+        try:
+            text = path.read_bytes().decode("utf-8-sig")
+        except FileNotFoundError:
+            raise InputError("no such layout file", path=path) from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(f"cannot read the layout: {exc}", path=path) from None
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"not valid TOML: {exc}", path=path) from None
+        return cls.from_dict(doc, source=str(path))
+
+    @classmethod
+    def from_dict(cls, doc: dict, *, source: str | None = None) -> "Layout":
+        """Build a layout from the parsed TOML document (a dict)."""
+        known_top = {"name", "radius_mm", "sensor"}
+        for k in doc:
+            if k not in known_top:
+                raise InputError(f"unknown key {k!r} (expected one of {sorted(known_top)})", path=source, field=k)
+        sensors = doc.get("sensor")
+        if not isinstance(sensors, list) or not sensors:
+            raise InputError("no [[sensor]] tables", path=source, field="sensor")
+        required = ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm")
+        optional = {"noise_mm", "misalignment_deg", "scale"}
+        cols: dict[str, list] = {k: [] for k in (*required, *optional)}
+        for j, s in enumerate(sensors, start=1):
+            label = f"sensor[{j}]" + (f" ({s.get('name')})" if isinstance(s, dict) and "name" in s else "")
+            if not isinstance(s, dict):
+                raise InputError(f"{label} is not a table", path=source, field="sensor")
+            for k in s:
+                if k not in cols:
+                    raise InputError(f"{label}: unknown key {k!r}", path=source, field=k)
+            for k in required:
+                if k not in s:
+                    raise InputError(f"{label}: missing {k!r}", path=source, field=k)
+            shapes = {"position_mm": 3, "x_axis": 3, "y_axis": 3, "scale": 2}
+            for k, v in s.items():
+                if k == "name":
+                    if not isinstance(v, str):
+                        raise InputError(f"{label}: name must be a string", path=source, field="name")
+                    continue
+                want = shapes.get(k)
+                ok = (
+                    isinstance(v, list) and len(v) == want and all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v)
+                    if want else isinstance(v, (int, float)) and not isinstance(v, bool)
+                )
+                if not ok:
+                    what = f"a list of {want} numbers" if want else "a number"
+                    raise InputError(f"{label}: {k} must be {what}, got {v!r}", path=source, field=k)
+            for k in cols:
+                cols[k].append(s.get(k))
+        def opt(k, default):
+            vals = cols[k]
+            return [default if v is None else v for v in vals]
+        radius = doc.get("radius_mm")
+        if radius is not None and (not isinstance(radius, (int, float)) or isinstance(radius, bool)):
+            raise InputError("radius_mm must be a number", path=source, field="radius_mm")
+        cpm = cols["counts_per_mm"]
+        noise = [1.0 / (c * math.sqrt(12.0)) if v is None else v for v, c in zip(cols["noise_mm"], cpm)]
+        return cls(
+            cols["name"], cols["position_mm"], cols["x_axis"], cols["y_axis"], cpm,
+            noise_mm=noise, misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
+            name=doc.get("name"), radius_mm=radius, source=source,
+        )
+
+    def to_toml(self, path: str | os.PathLike | None = None) -> str:
+        """The layout as TOML (SPEC §3); written atomically to ``path`` if given."""
+        def num(v: float) -> str:
+            return repr(float(v))
+
+        def vec(v) -> str:
+            return "[" + ", ".join(num(e) for e in v) + "]"
+
+        lines = []
+        if self.name is not None:
+            lines.append(f"name = {_toml_str(self.name)}")
+        if self.radius_mm is not None:
+            lines.append(f"radius_mm = {num(self.radius_mm)}")
+        for i, s in enumerate(self.names):
+            lines += [
+                "",
+                "[[sensor]]",
+                f"name = {_toml_str(s)}",
+                f"position_mm = {vec(self.position_mm[i])}",
+                f"x_axis = {vec(self.x_axis[i])}",
+                f"y_axis = {vec(self.y_axis[i])}",
+                f"counts_per_mm = {num(self.counts_per_mm[i])}",
+                f"noise_mm = {num(self.noise_mm[i])}",
+                f"misalignment_deg = {num(self.misalignment_deg[i])}",
+                f"scale = {vec(self.scale[i])}",
+            ]
+        text = "\n".join(lines) + "\n"
+        if path is not None:
+            from .files import atomic_write_text
+
+            atomic_write_text(path, text)
+        return text
+
+    def __repr__(self) -> str:
+        return f"Layout(name={self.name!r}, sensors={list(self.names)})"
+
+    def equals(self, other: "Layout", *, atol: float = 1e-12) -> bool:
+        """True if both layouts describe the same instrument to ``atol``."""
+        if self.names != other.names:
+            return False
+        pairs = [
+            (self.position_mm, other.position_mm), (self.x_axis, other.x_axis), (self.y_axis, other.y_axis),
+            (self.counts_per_mm, other.counts_per_mm), (self.noise_mm, other.noise_mm),
+            (self.misalignment_deg, other.misalignment_deg), (self.scale, other.scale),
+        ]
+        return all(np.allclose(a, b, rtol=0, atol=atol) for a, b in pairs)
+
+
+def _toml_str(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'

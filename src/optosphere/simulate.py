@@ -1,0 +1,167 @@
+"""Simulated instruments: motion of the shell, sensor readings, truth (paper Section 4, SPEC §2).
+
+The default is the paper's Section 4.1 set-up: 20 ms steps for 100 s, each step a turn
+about a random axis by an angle uniform in ±0.573°, Gaussian white noise of 0.0009 mm per
+axis per sample on the octant layout.  Every other instrument is a :class:`Layout` away.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .files import Log
+from .layout import Layout
+from .rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rotvec
+
+__all__ = ["Simulation", "simulate", "motion", "readings_counts", "MOTIONS"]
+
+MOTIONS = ("paper", "smooth", "spin")
+
+
+def _random_axes(rng: np.random.Generator, n: int) -> np.ndarray:
+    v = rng.standard_normal((n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def motion(kind: str, n: int, dt_s: float, rng: np.random.Generator, *, max_step_deg: float = 0.573,
+           rate_dps: float = 10.0) -> np.ndarray:
+    """Increments ``phi_c`` (n, 3), radians, of a motion profile.
+
+    Parameters
+    ----------
+    kind : {"paper", "smooth", "spin"}
+        ``paper``: every step a random axis (uniform on the sphere) and an angle uniform
+        in ``±max_step_deg`` (Section 4.1).  ``smooth``: band-limited angular velocity,
+        three incommensurate sinusoids per axis, peak about ``rate_dps`` per axis.
+        ``spin``: constant rate ``rate_dps`` about one random axis (spherical motors).
+    n : number of intervals
+    dt_s : interval, s
+    rng : numpy Generator
+    """
+    if kind == "paper":
+        angle = np.radians(rng.uniform(-max_step_deg, max_step_deg, n))
+        return _random_axes(rng, n) * angle[:, None]
+    if kind == "smooth":
+        t0 = np.arange(n) * dt_s
+        t1 = t0 + dt_s
+        freq_hz = rng.uniform(0.02, 0.5, (3, 3))
+        amp = np.radians(rate_dps) / 3.0 * rng.uniform(0.5, 1.0, (3, 3))
+        phase = rng.uniform(0, 2 * np.pi, (3, 3))
+        w = 2 * np.pi * freq_hz
+        # Exact integral of the angular velocity over each interval.
+        phi = np.zeros((n, 3))
+        for ax in range(3):
+            for k in range(3):
+                phi[:, ax] += amp[ax, k] / w[ax, k] * (
+                    np.sin(w[ax, k] * t1 + phase[ax, k]) - np.sin(w[ax, k] * t0 + phase[ax, k])
+                )
+        return phi
+    if kind == "spin":
+        return np.tile(_random_axes(rng, 1)[0] * np.radians(rate_dps) * dt_s, (n, 1))
+    raise ValueError(f"unknown motion {kind!r}; choose one of {', '.join(MOTIONS)}")
+
+
+def readings_counts(layout: Layout, phi_c: np.ndarray) -> np.ndarray:
+    """Noise-free counts ``c_i = counts_per_mm_i · E_i · H_i · phi`` (SPEC §2), shape (n, N, 2).
+
+    ``H_i phi = -[x_i, y_i]·(phi × r_i)`` is the ideal reading (paper eq. 2-5); ``E_i``
+    applies the sensor's misalignment and scale (eq. 16-18).
+    """
+    B = layout.reading_matrix_mm() * layout.counts_per_mm[:, None, None]  # (N, 2, 3)
+    return np.einsum("iak,nk->nia", B, np.asarray(phi_c, float))
+
+
+@dataclass(frozen=True, eq=False)
+class Simulation:
+    """A simulated run: the log the sensors wrote and the truth behind it.
+
+    Attributes
+    ----------
+    log : Log
+    layout : Layout
+        The designed layout (what an estimator is told).
+    truth_layout : Layout
+        The layout as built, with its true installation errors.
+    phi_c : (n, 3)
+        True increments, rad, sphere frame.
+    quat : (n, 4)
+        True attitude after each interval.
+    """
+
+    log: Log
+    layout: Layout
+    truth_layout: Layout
+    phi_c: np.ndarray
+    quat: np.ndarray
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.log.t
+
+    @property
+    def euler_deg(self) -> np.ndarray:
+        """True Euler angles ``[psi_z, psi_y, psi_x]``, degrees, (n, 3)."""
+        return quat_as_euler_zyx_deg(self.quat)
+
+
+def simulate(
+    layout: Layout | None = None,
+    *,
+    truth_layout: Layout | None = None,
+    duration_s: float = 100.0,
+    dt_s: float = 0.02,
+    seed: int | None = 0,
+    motion_kind: str = "paper",
+    max_step_deg: float = 0.573,
+    rate_dps: float = 10.0,
+    noise: bool = True,
+    rounding: bool = False,
+) -> Simulation:
+    """Simulate a run of an instrument.
+
+    Parameters
+    ----------
+    layout : Layout, optional
+        The designed layout; the paper's octant layout by default.
+    truth_layout : Layout, optional
+        The instrument as built (installation errors, true noise); ``layout`` by default.
+    duration_s, dt_s : float
+        Length of the run and of each interval, s (paper: 100 s, 20 ms).
+    seed : int or None
+        Seed of the random generator; the same seed gives the same run.
+    motion_kind : {"paper", "smooth", "spin"}
+        See :func:`motion`.
+    max_step_deg, rate_dps : float
+        Parameters of the motion profile.
+    noise : bool
+        Add Gaussian noise of ``truth_layout.noise_mm`` per axis per sample.
+    rounding : bool
+        Report whole counts; the sensor keeps the sub-count remainder for the next
+        interval, as real sensors do, so rounding errors do not accumulate.
+
+    Returns
+    -------
+    Simulation
+    """
+    layout = Layout.octant() if layout is None else layout
+    truth = layout if truth_layout is None else truth_layout
+    if truth.names != layout.names:
+        raise ValueError("truth_layout must have the same sensors as layout")
+    n = int(round(duration_s / dt_s))
+    if n < 1:
+        raise ValueError("duration_s must cover at least one interval dt_s")
+    rng = np.random.default_rng(seed)
+    t = dt_s * np.arange(1, n + 1)
+    phi = motion(motion_kind, n, dt_s, rng, max_step_deg=max_step_deg, rate_dps=rate_dps)
+    counts = readings_counts(truth, phi)
+    if noise:
+        sigma_counts = truth.noise_mm * truth.counts_per_mm
+        counts = counts + rng.standard_normal(counts.shape) * sigma_counts[None, :, None]
+    if rounding:
+        total = np.round(np.cumsum(counts, axis=0))
+        counts = np.diff(total, axis=0, prepend=0.0)
+    quat = quat_chain(quat_from_rotvec(phi))
+    log = Log(t, counts, None, layout.names)
+    return Simulation(log, layout, truth, phi, quat)
