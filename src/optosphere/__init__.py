@@ -14,10 +14,10 @@ Floated Inertial Platform".
 """
 
 from .errors import InputError
-from .estimate import IncrementSolver, Track, estimate
+from .estimation import IncrementSolver, Track, estimate
 from .files import Log, read_attitude, read_log
 from .layout import Layout
-from .simulate import Simulation, simulate
+from .simulation import Simulation, simulate
 
 __version__ = "0.1.0"
 

@@ -141,7 +141,7 @@ def _load_layout(path):
 def cmd_simulate(a) -> int:
     from .files import write_attitude
     from .layout import Layout
-    from .simulate import simulate
+    from .simulation import simulate
 
     prog = Progress(a.quiet)
     design = _load_layout(a.layout) if a.layout else Layout.octant(radius_mm=a.radius)
@@ -177,7 +177,7 @@ def cmd_simulate(a) -> int:
 
 
 def cmd_estimate(a) -> int:
-    from .estimate import estimate
+    from .estimation import estimate
     from .files import read_log
 
     prog = Progress(a.quiet)

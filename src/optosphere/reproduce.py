@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .estimate import estimate
+from .estimation import estimate
 from .figures import plot_attitude, plot_attitude_error, save_png
 from .files import atomic_write_text
 from .layout import Layout
-from .simulate import simulate
+from .simulation import simulate
 
 __all__ = ["Section", "section_41", "reproduce", "euler_error_deg", "PAPER_ATTITUDE_BOUND_DEG"]
 
