@@ -19,7 +19,7 @@ import numpy as np
 from .files import Log, write_attitude
 from .layout import Layout
 from .rotation import (
-    euler_zyx_jacobian,
+    euler_zyx_jacobian_inv,
     quat_as_euler_zyx_deg,
     quat_as_matrix,
     quat_chain,
@@ -135,9 +135,9 @@ def attitude_covariance(quat: np.ndarray, pattern: np.ndarray, covariances: np.n
     Q = np.zeros((len(quat), 3, 3))
     ok = pattern >= 0
     Q[ok] = covariances[pattern[ok]]
-    QS = np.einsum("nji,njk,nkl->nil", R, Q, R, optimize=True)
-    PS = np.cumsum(QS, axis=0)
-    return np.einsum("nij,njk,nlk->nil", R, PS, R, optimize=True)
+    Rt = np.swapaxes(R, 1, 2)
+    PS = np.cumsum(Rt @ Q @ R, axis=0)
+    return R @ PS @ Rt
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,11 +244,13 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
 
 
 def euler_sigma_deg(euler_deg: np.ndarray, cov_c: np.ndarray) -> np.ndarray:
-    """1-sigma of Z-Y-X Euler angles from the C-frame attitude covariance, degrees (n, 3)."""
-    J = euler_zyx_jacobian(euler_deg)
-    ok = np.abs(np.cos(np.radians(euler_deg[:, 1]))) > 1e-9
-    out = np.full(euler_deg.shape, np.inf)
-    Jinv = np.linalg.inv(J[ok])
-    C = np.einsum("nij,njk,nlk->nil", Jinv, cov_c[ok], Jinv, optimize=True)
-    out[ok] = np.degrees(np.sqrt(np.clip(np.diagonal(C, axis1=1, axis2=2), 0.0, None)))
-    return out
+    """1-sigma of Z-Y-X Euler angles from the C-frame attitude covariance, degrees (n, 3).
+
+    ``var(psi_k) = j_k^T P_C j_k`` with ``j_k`` the rows of :func:`euler_zyx_jacobian_inv`;
+    infinite at gimbal lock.
+    """
+    Jinv = euler_zyx_jacobian_inv(euler_deg)
+    with np.errstate(invalid="ignore"):
+        var = np.sum((Jinv @ cov_c) * Jinv, axis=-1)
+    var = np.where(np.isnan(var), np.inf, var)
+    return np.degrees(np.sqrt(np.clip(var, 0.0, None)))

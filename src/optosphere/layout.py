@@ -317,10 +317,11 @@ class Layout:
         evals, evecs = np.linalg.eigh(info)
         if evals[-1] <= 0:
             raise InputError("the sensors see no rotation at all", path=self.source)
-        ratio = math.sqrt(evals[-1] / max(evals[0], 1e-300))
-        if evals[0] <= 1e-12 * evals[-1] or ratio > MAX_SIGMA_RATIO:
+        singular = evals[0] <= 1e-12 * evals[-1]
+        ratio = math.inf if singular else math.sqrt(evals[-1] / evals[0])
+        if ratio > MAX_SIGMA_RATIO:
             axis = evecs[:, 0] * np.sign(evecs[np.argmax(np.abs(evecs[:, 0])), 0])
-            how = "cannot see" if evals[0] <= 1e-12 * evals[-1] else f"barely sees ({ratio:.0f}x worse than the best axis)"
+            how = "cannot see" if singular else f"barely sees ({ratio:.0f}x worse than the best axis)"
             raise InputError(
                 f"layout {how} rotations about the axis [{axis[0]:.3f}, {axis[1]:.3f}, {axis[2]:.3f}] (sphere frame); "
                 "add or move sensors so that their measuring axes cover that rotation",

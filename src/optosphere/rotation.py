@@ -20,7 +20,7 @@ __all__ = [
     "quat_from_euler_zyx_deg",
     "quat_canonical",
     "quat_chain",
-    "euler_zyx_jacobian",
+    "euler_zyx_jacobian_inv",
 ]
 
 
@@ -176,21 +176,31 @@ def quat_from_euler_zyx_deg(euler_deg: np.ndarray) -> np.ndarray:
     return quat_canonical(quat_multiply(quat_multiply(qz, qy), qx))
 
 
-def euler_zyx_jacobian(euler_deg: np.ndarray) -> np.ndarray:
-    """Map from Euler-angle rates to the C-frame rotation vector, shape (..., 3, 3).
+def euler_zyx_jacobian_inv(euler_deg: np.ndarray) -> np.ndarray:
+    """Map from a small C-frame rotation to Z-Y-X Euler-angle changes, shape (..., 3, 3).
 
-    A small left perturbation ``Exp(e) R`` of ``R = Rz Ry Rx`` changes the angles by
-    ``d[psi_z, psi_y, psi_x] = J^-1 e`` with ``J = [e_z, Rz e_y, Rz Ry e_x]``. Used to
-    turn the attitude covariance into 1-sigma Euler angles; singular at ``|psi_y| = 90``.
+    A small left perturbation ``Exp(e) R`` of ``R = Rz Ry Rx`` changes
+    ``[psi_z, psi_y, psi_x]`` by ``J^-1 e`` (radians), where ``J = [e_z, Rz e_y, Rz Ry e_x]``
+    and, written out, ``J^-1 = [[sy cz/cy, sy sz/cy, 1], [-sz, cz, 0], [cz/cy, sz/cy, 0]]``.
+    Used to turn the attitude covariance into 1-sigma Euler angles; infinite at
+    ``|psi_y| = 90`` (gimbal lock), where the angles are not defined by the attitude.
     """
     e = np.radians(np.asarray(euler_deg, dtype=float))
     z, y = e[..., 0], e[..., 1]
-    cz, sz, cy, sy = np.cos(z), np.sin(z), np.cos(y), np.sin(y)
+    cz, sz, sy = np.cos(z), np.sin(z), np.sin(y)
+    cy = np.cos(y)
     zero, one = np.zeros_like(z), np.ones_like(z)
-    col_z = np.stack([zero, zero, one], -1)
-    col_y = np.stack([-sz, cz, zero], -1)
-    col_x = np.stack([cz * cy, sz * cy, -sy], -1)
-    return np.stack([col_z, col_y, col_x], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_cy = np.where(np.abs(cy) > 1e-12, 1.0 / cy, np.inf)
+        J = np.stack(
+            [
+                np.stack([sy * cz * inv_cy, sy * sz * inv_cy, one], -1),
+                np.stack([-sz, cz, zero], -1),
+                np.stack([cz * inv_cy, sz * inv_cy, zero], -1),
+            ],
+            axis=-2,
+        )
+    return np.where(np.isnan(J), np.inf, J)  # inf * 0 at the lock: still undefined
 
 
 def _scan_left(p: np.ndarray) -> np.ndarray:

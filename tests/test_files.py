@@ -1,0 +1,140 @@
+"""Sensor logs and attitude files: what real loggers write, and every way it can be wrong."""
+
+import gzip
+
+import numpy as np
+import pytest
+
+import optosphere as osp
+
+L2 = osp.Layout.from_positions([[50.0, 0, 0], [0, 50.0, 0]], names=["a", "b"])
+HEADER = "t,a_dx,a_dy,b_dx,b_dy"
+
+
+def write(tmp_path, text, name="log.csv", raw=False):
+    p = tmp_path / name
+    data = text if raw else text.encode()
+    if name.endswith(".gz"):
+        data = gzip.compress(data)
+    p.write_bytes(data)
+    return p
+
+
+def test_round_trip_csv_and_gz(tmp_path):
+    sim = osp.simulate(osp.Layout.octant(), duration_s=2.0, seed=3, rounding=True)
+    for name in ("log.csv", "log.csv.gz"):
+        sim.log.write_csv(tmp_path / name)
+        back = osp.read_log(tmp_path / name, sim.layout)
+        np.testing.assert_array_equal(back.counts, sim.log.counts)
+        np.testing.assert_allclose(back.t, sim.log.t, rtol=0, atol=1e-9)
+    # Non-integral (simulated, unrounded) counts survive exactly.
+    sim = osp.simulate(osp.Layout.octant(), duration_s=1.0, seed=3)
+    sim.log.write_csv(tmp_path / "f.csv")
+    np.testing.assert_array_equal(osp.read_log(tmp_path / "f.csv", sim.layout).counts, sim.log.counts)
+
+
+def test_what_microcontrollers_write(tmp_path):
+    text = (
+        "\ufeff# logger v1.2, 1 kHz\r\n"
+        " t , b_dy,a_dx ,a_dy,b_dx,a_squal,temp_C\r\n"
+        "0.001,1,2,3,4,50,21.5\r\n"
+        "# a comment in the middle\r\n"
+        "0.002,,5,6,7,,21.5\r\n"       # b gave no reading (empty cell), squal missing
+        "0.003,nan,8,9,NaN,20,21.6\r\n"
+        "0.004,-1,-2,,4,0,21.6\r\n"    # a_dy missing: the whole reading of a is missing
+        "\r\n"
+    )
+    log = osp.read_log(write(tmp_path, text, raw=False), L2)
+    np.testing.assert_allclose(log.t, [0.001, 0.002, 0.003, 0.004])
+    np.testing.assert_array_equal(log.counts[0], [[2, 3], [4, 1]])  # column order is free
+    assert np.isnan(log.counts[1, 1]).all() and np.isnan(log.counts[2, 1]).all()
+    assert np.isnan(log.counts[3, 0]).all() and not np.isnan(log.counts[3, 1]).any()
+    np.testing.assert_array_equal(log.valid, [[1, 1], [1, 0], [1, 0], [0, 1]])
+    np.testing.assert_array_equal(log.squal[:, 0], [50, np.nan, 20, 0])
+    assert np.isnan(log.squal[:, 1]).all()
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("t,a_dx,a_dy,b_dx\n0.1,1,2,3\n", ["missing column", "b_dy"]),
+        ("t,a_dx,a_dy,b_dx,b_dy,a_dx\n0.1,1,2,3,4,5\n", ["a_dx", "twice"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.2,1,x7,3,4\n", ["line 3", "a_dy", "'x7' is not a number"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.1,1,2,3,4\n", ["line 3", "t repeats"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4\n0.15,1,2,3,4\n", ["line 4", "t goes back"]),
+        (HEADER + "\n0.1,1,2,3,4\n,1,2,3,4\n", ["line 3", "column t", "not finite"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4\n0.3,1,2", ["line 4", "3 fields", "cut short"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4,5\n0.3,1,2,3,4\n", ["line 3", "6 fields"]),
+        (HEADER + "\n0.1,1,2,3,4\n" + HEADER + "\n0.2,1,2,3,4\n", ["line 3", "header appears again"]),
+        (HEADER + "\n0.1,1,2,inf,4\n", ["line 2", "b_dx", "infinite"]),
+        (HEADER + "\n", ["no data rows"]),
+        ("", ["empty"]),
+        ("# only a comment\n", ["empty"]),
+        ("t,,a_dx,a_dy,b_dx,b_dy\n0.1,1,2,3,4,5\n", ["column 2 has no name"]),
+        (HEADER + "\n0.1,1,0x1F,3,4\n", ["a_dy", "not a number"]),
+    ],
+)
+def test_bad_logs_name_line_and_column(tmp_path, text, words):
+    p = write(tmp_path, text)
+    with pytest.raises(osp.InputError) as exc:
+        osp.read_log(p, L2)
+    msg = str(exc.value)
+    assert msg.startswith(str(p)) and "\n" not in msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_binary_and_damaged_files(tmp_path):
+    p = write(tmp_path, b"\x00\x01\x02garbage" * 10, raw=True)
+    with pytest.raises(osp.InputError, match="NUL"):
+        osp.read_log(p, L2)
+    good = gzip.compress((HEADER + "\n0.1,1,2,3,4\n" * 100).encode())
+    p = tmp_path / "cut.csv.gz"
+    p.write_bytes(good[: len(good) // 2])
+    with pytest.raises(osp.InputError, match="cut short"):
+        osp.read_log(p, L2)
+    p = tmp_path / "plain.csv.gz"
+    p.write_bytes(b"t\n1\n")
+    with pytest.raises(osp.InputError, match="not gzip"):
+        osp.read_log(p, L2)
+    with pytest.raises(osp.InputError, match="no such file"):
+        osp.read_log(tmp_path / "absent.csv", L2)
+    with pytest.raises(osp.InputError, match="directory"):
+        osp.read_log(tmp_path, L2)
+
+
+def test_stray_sensor_columns_warn(tmp_path):
+    p = write(tmp_path, "t,a_dx,a_dy,b_dx,b_dy,c_dx,c_dy\n0.1,1,2,3,4,5,6\n")
+    with pytest.warns(UserWarning, match="sensor.*c.*not in the layout"):
+        log = osp.read_log(p, L2)
+    assert log.counts.shape == (1, 2, 2)
+
+
+def test_log_from_arrays_validates():
+    with pytest.raises(osp.InputError, match="increase strictly"):
+        osp.Log([0.0, 0.0], np.zeros((2, 2, 2)))
+    with pytest.raises(osp.InputError, match="shape"):
+        osp.Log([0.0, 1.0], np.zeros((2, 2, 3)))
+    log = osp.Log([0.0, 1.0], [[[1, np.nan], [2, 3]], [[4, 5], [6, 7]]])
+    assert np.isnan(log.counts[0, 0]).all()  # half a reading is no reading
+
+
+def test_attitude_files(tmp_path):
+    p = write(tmp_path, "t,qw,qx,qy,qz\n0.1,-1,0,0,0\n0.2,0.7071067811865476,0.7071067811865476,0,0\n")
+    t, q = osp.read_attitude(p)
+    np.testing.assert_allclose(q, [[1, 0, 0, 0], [2**-0.5, 2**-0.5, 0, 0]])
+    p = write(tmp_path, "t,qw,qx,qy,qz\n0.1,1,0,0,0\n0.2,0.9,0,0,0\n", name="bad.csv")
+    with pytest.raises(osp.InputError, match=r"line 3.*unit length"):
+        osp.read_attitude(p)
+
+
+def test_written_files_are_whole_or_absent(tmp_path, monkeypatch):
+    from optosphere import files
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(files, "_format_rows", boom)
+    with pytest.raises(RuntimeError):
+        files.write_csv(tmp_path / "out.csv", ["a"], np.zeros((3, 1)))
+    assert list(tmp_path.iterdir()) == []
