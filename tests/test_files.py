@@ -7,6 +7,19 @@ import pytest
 
 import optosphere as osp
 
+from optosphere import files
+
+
+@pytest.fixture(autouse=True, params=["c", "numpy"])
+def file_path(request, monkeypatch):
+    """Every file test runs on the C file path and on the NumPy reference path."""
+    if request.param == "numpy":
+        monkeypatch.setattr(files, "_fastio", None)
+    elif files._fastio is None:
+        pytest.fail("the C extension optosphere._fastio is not built")
+    return request.param
+
+
 L2 = osp.Layout.from_positions([[50.0, 0, 0], [0, 50.0, 0]], names=["a", "b"])
 HEADER = "t,a_dx,a_dy,b_dx,b_dy"
 
@@ -128,9 +141,23 @@ def test_attitude_files(tmp_path):
         osp.read_attitude(p)
 
 
-def test_written_files_are_whole_or_absent(tmp_path, monkeypatch):
-    from optosphere import files
+def test_formatting_round_trips(tmp_path):
+    rng = np.random.default_rng(0)
+    data = np.column_stack([np.cumsum(rng.uniform(0.001, 1, 1000)), rng.standard_normal((1000, 3)),
+                            rng.integers(-40000, 40000, 1000)])
+    data[5, 1] = np.nan
+    data[7, 2] = -0.0
+    files.write_csv(tmp_path / "x.csv", ["t", "a", "b", "c", "n"], data, [9, 15, files.EXACT, 12, 0])
+    text = (tmp_path / "x.csv").read_text().splitlines()
+    assert text[6].split(",")[1] == ""  # NaN -> empty cell
+    back = files._read_table(tmp_path / "x.csv", None, []).data
+    np.testing.assert_array_equal(back[:, 2], data[:, 2])  # 17 significant digits: exact
+    np.testing.assert_allclose(back[:, 1], data[:, 1], atol=5e-16, equal_nan=True)
+    np.testing.assert_allclose(back[:, 0], data[:, 0], atol=5e-10)
+    np.testing.assert_array_equal(back[:, 4], data[:, 4])
 
+
+def test_written_files_are_whole_or_absent(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 

@@ -187,22 +187,24 @@ class Track:
         """(n,) int: unsolved rows up to and including this one."""
         return np.cumsum((self.flags & FLAG_UNSOLVED) != 0)
 
-    def extra_columns(self) -> tuple[list[str], np.ndarray, list[str]]:
-        """Columns after the SPEC's eight: 1-sigma (if computed), sensors used, flags."""
-        cols, parts, fmts = [], [], []
+    def extra_columns(self) -> tuple[list[str], np.ndarray, list[int]]:
+        """Columns after the SPEC's eight: names, data (n, k) and decimals of each.
+
+        1-sigma in degrees (if computed), sensors used, flags."""
+        cols, parts, decimals = [], [], []
         if self.sigma_euler_deg is not None:
             cols += ["psi_z_sigma_deg", "psi_y_sigma_deg", "psi_x_sigma_deg", "sigma_deg"]
             parts += [self.sigma_euler_deg, self.sigma_deg[:, None]]
-            fmts += ["%.6e"] * 4
+            decimals += [12] * 4
         cols += ["n_sensors", "flags"]
         parts += [self.n_used[:, None], self.flags[:, None]]
-        fmts += ["%d", "%d"]
-        return cols, np.hstack(parts).astype(float), fmts
+        decimals += [0, 0]
+        return cols, np.hstack(parts).astype(float), decimals
 
     def write_csv(self, path: str | os.PathLike, progress=None) -> None:
         """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
-        cols, data, fmts = self.extra_columns()
-        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, fmts, progress=progress)
+        cols, data, decimals = self.extra_columns()
+        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress)
 
 
 def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:

@@ -26,8 +26,15 @@ from .errors import InputError
 __all__ = ["Log", "read_log", "read_attitude", "write_attitude", "write_csv", "atomic_write_text", "ATTITUDE_COLUMNS"]
 
 ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
-# Quaternions to 1e-15 and angles to 1e-12 deg: the file is as exact as the arithmetic.
-ATTITUDE_FORMATS = ("%.9f",) + ("%.15f",) * 4 + ("%.12f",) * 3
+# Decimals per column: quaternions to 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
+ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
+#: ``decimals`` value of :func:`write_csv` for 17 significant digits (exact round trip).
+EXACT = -1
+
+try:  # the C file path (built by pip install); the NumPy path below is the reference
+    from . import _fastio
+except ImportError:  # pragma: no cover - a source checkout without a build
+    _fastio = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,7 +64,8 @@ class Log:
 
     def __post_init__(self):
         t = np.ascontiguousarray(self.t, dtype=float).reshape(-1)
-        c = np.array(self.counts, dtype=float)
+        # A view: flags set below must not change the caller's array.
+        c = np.asarray(self.counts, dtype=float).view()
         if c.ndim != 3 or c.shape[2] != 2 or c.shape[0] != len(t):
             raise InputError(f"counts must have shape (n, N, 2) with n = len(t) = {len(t)}, got {c.shape}", path=self.source)
         if not np.all(np.isfinite(t)):
@@ -72,8 +80,11 @@ class Log:
             k = int(np.argwhere(np.isinf(c))[0][0])
             raise InputError(f"counts are infinite at row {k}", path=self.source)
         # A reading is a pair: one axis missing means the sensor gave no valid reading.
-        missing = np.isnan(c).any(axis=2)
-        c[missing] = np.nan
+        nan = np.isnan(c)
+        half = nan[:, :, 0] != nan[:, :, 1]
+        if half.any():
+            c = c.copy()
+            c[half] = np.nan
         c.setflags(write=False)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "counts", c)
@@ -118,18 +129,18 @@ class Log:
         names = self.names or tuple(f"s{i + 1}" for i in range(self.n_sensors))
         cols = ["t"]
         data = [self.t[:, None]]
-        fmts = ["%.9f"]
+        decimals = [9]
         for i, s in enumerate(names):
             cols += [f"{s}_dx", f"{s}_dy"]
             data.append(self.counts[:, i, :])
             integral = np.all(np.isnan(self.counts[:, i]) | (self.counts[:, i] == np.round(self.counts[:, i])))
-            fmts += ["%.0f" if integral else "%.17g"] * 2  # exact round trip of simulated counts
+            decimals += [0 if integral else EXACT] * 2  # exact round trip of simulated counts
         if self.squal is not None:
             for i, s in enumerate(names):
                 cols.append(f"{s}_squal")
                 data.append(self.squal[:, i : i + 1])
-                fmts.append("%.0f")
-        write_csv(path, cols, np.hstack(data), fmts)
+                decimals.append(0)
+        write_csv(path, cols, np.hstack(data), decimals)
 
 
 # ---------------------------------------------------------------------- writing
@@ -163,13 +174,18 @@ def _atomic_write(path, fill) -> None:
         raise
 
 
-def _format_rows(data: np.ndarray, fmts: Sequence[str]) -> bytes:
-    row_fmt = ",".join(fmts)
+def _format_rows(data: np.ndarray, decimals: Sequence[int]) -> bytes:
+    """CSV rows of ``data`` (n, k); NaN as an empty cell.  C when built, else printf."""
+    if _fastio is not None:
+        block = np.ascontiguousarray(data, dtype=np.float64)
+        return _fastio.format_table(block, block.shape[0], block.shape[1], tuple(int(d) for d in decimals))
+    row_fmt = ",".join("%.17g" if d == EXACT else f"%.{d}f" for d in decimals)
     text = "\n".join([row_fmt % tuple(r) for r in data.tolist()])
-    return (text + "\n").encode("ascii") if len(data) else b""
+    block = (text + "\n").encode("ascii") if len(data) else b""
+    return re.sub(rb"(?<![0-9a-z])nan(?![a-z])", b"", block) if b"nan" in block else block
 
 
-def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray, fmts: Sequence[str] | str = "%.12g",
+def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray, decimals: Sequence[int] | int = EXACT,
               *, chunk_rows: int = 200_000, progress=None) -> None:
     """Write a numeric table atomically; NaN is written as an empty cell.
 
@@ -178,33 +194,35 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray,
     path : path, ``.gz`` compresses
     columns : sequence of str, length k
     data : ndarray, shape (n, k)
-    fmts : printf format per column (or one for all)
+    decimals : int per column (or one for all)
+        Fixed decimals (0: integer); ``EXACT`` (-1): 17 significant digits.
     progress : callable(done_rows, total_rows), optional
     """
     data = np.asarray(data, dtype=float)
-    if isinstance(fmts, str):
-        fmts = [fmts] * len(columns)
+    if isinstance(decimals, int):
+        decimals = [decimals] * len(columns)
+    if len(decimals) != len(columns) or data.ndim != 2 or data.shape[1] != len(columns):
+        raise ValueError("columns, decimals and data do not match")
     header = (",".join(columns) + "\n").encode("ascii")
 
     def fill(f):
         f.write(header)
         n = len(data)
         for start in range(0, n, chunk_rows):
-            block = _format_rows(data[start : start + chunk_rows], fmts)
-            f.write(re.sub(rb"(?<![0-9a-z])nan(?![a-z])", b"", block) if b"nan" in block else block)
+            f.write(_format_rows(data[start : start + chunk_rows], decimals))
             if progress is not None:
                 progress(min(start + chunk_rows, n), n)
 
     _atomic_write(path, fill)
 
 
-def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_formats=(), progress=None) -> None:
+def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_decimals=(), progress=None) -> None:
     """Write an attitude file (SPEC §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` + extras."""
     parts = [np.asarray(t, float)[:, None], quat, euler_deg]
     if extra_data is not None:
         parts.append(np.asarray(extra_data, float).reshape(len(parts[0]), -1))
     write_csv(path, list(ATTITUDE_COLUMNS) + list(extra_columns), np.hstack(parts),
-              list(ATTITUDE_FORMATS) + list(extra_formats), progress=progress)
+              list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress)
 
 
 # ---------------------------------------------------------------------- reading
@@ -286,6 +304,16 @@ def _read_table(path: Path, wanted: Sequence[str] | None, required: Sequence[str
                     return ln
         return header_line + 1 + k
 
+    if _fastio is not None:
+        max_rows = body.count(b"\n") + 1
+        out = np.empty((max_rows, len(usecols)))
+        try:
+            rows = _fastio.parse_table(body, len(columns), tuple(usecols), out, max_rows)
+        except ValueError:
+            _locate_bad_cell(path, body, header_line, columns, usecols)
+        if rows == 0:
+            raise InputError("has a header but no data rows", path=path)
+        return _Table(names, out[:rows], line_of_row)
     fast = body
     # Empty cells -> nan, so that the fast C parser of numpy takes the file.
     for pat, rep in ((b",,", b",nan,"), (b",\r", b",nan\r"), (b",\n", b",nan\n"), (b"\n,", b"\nnan,")):
