@@ -184,6 +184,10 @@ def cmd_estimate(a) -> int:
     layout = _load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
         log = read_log(a.log, layout)
+    silent = [s for s, v in zip(layout.names, log.valid.any(axis=0)) if not v]
+    if silent:
+        warnings.warn(f"{a.log}: sensor(s) {', '.join(silent)} gave no reading in any row; "
+                      "the attitude comes from the others")
     with prog.stage(f"estimating {len(log)} rows"):
         track = estimate(log, layout, uncertainty=not a.no_uncertainty)
     with prog.stage(f"writing {a.out}"):
