@@ -13,6 +13,7 @@ Floated Inertial Platform".
 (50, 4)
 """
 
+from .calibrate import CalibrationResult, calibrate, calibrate_report
 from .errors import InputError
 from .estimate import IncrementSolver, Track, estimate
 from .files import Log, read_attitude, read_log
@@ -22,12 +23,15 @@ from .simulate import Simulation, simulate
 __version__ = "0.1.0"
 
 __all__ = [
+    "CalibrationResult",
     "InputError",
     "IncrementSolver",
     "Layout",
     "Log",
     "Simulation",
     "Track",
+    "calibrate",
+    "calibrate_report",
     "estimate",
     "read_attitude",
     "read_log",

@@ -1,0 +1,155 @@
+"""Weighted recursive least squares with forgetting, and the batch solution it must equal.
+
+The recursion is fixed to the letter, because the C core implements the same and the two
+must agree to 1e-12.  For parameters ``x`` (p), a two-row regressor ``A`` (2, p), a
+measurement ``y`` (2), a scalar weight ``w > 0`` (the inverse noise variance of each of
+the two rows) and a forgetting factor ``0 < lam <= 1``, one update is::
+
+    S = A P A^T + (lam / w) I2          (2, 2)
+    K = P A^T S^-1                      (p, 2)
+    x = x + K (y - A x)
+    P = (P - K A P) / lam
+    P = (P + P^T) / 2
+
+``S^-1`` is the closed-form inverse of the 2x2 matrix (adjugate over determinant).  A
+sample without a valid measurement (no reading, no reference, weight 0) is skipped
+entirely: neither ``x`` nor ``P`` change, and it does not count for the forgetting.
+
+After all updates, ``x`` minimises
+``sum_k lam^(m_k) w_k |y_k - A_k x|^2 + lam^M (x - x0)^T P0^-1 (x - x0)``, where ``m_k``
+is the number of valid updates after ``k`` and ``M`` their total: :func:`batch_wls`.
+With ``w = 1/sigma^2`` and ``lam = 1``, ``P`` is the covariance of ``x`` (the inverse
+Fisher information plus the prior's).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["rls_step", "rls_run", "batch_wls", "RLSHistory"]
+
+
+def rls_step(x, P, A, y, w, lam: float = 1.0):
+    """One weighted RLS update (module docstring), vectorised over a leading batch axis.
+
+    Parameters
+    ----------
+    x : ndarray, shape (B, p)
+    P : ndarray, shape (B, p, p)
+    A : ndarray, shape (B, 2, p)
+    y : ndarray, shape (B, 2)
+    w : ndarray, shape (B,), > 0
+    lam : float, forgetting factor in (0, 1]
+
+    Returns
+    -------
+    x, P : the updated parameters and covariance (new arrays)
+    """
+    At = np.swapaxes(A, -1, -2)
+    PAt = P @ At  # (B, p, 2)
+    S = A @ PAt
+    d = lam / w
+    s00, s01, s10, s11 = S[:, 0, 0] + d, S[:, 0, 1], S[:, 1, 0], S[:, 1, 1] + d
+    det = s00 * s11 - s01 * s10
+    Sinv = np.stack([np.stack([s11, -s01], -1), np.stack([-s10, s00], -1)], -2) / det[:, None, None]
+    K = PAt @ Sinv  # (B, p, 2)
+    e = y - np.einsum("bap,bp->ba", A, x)
+    x = x + np.einsum("bpa,ba->bp", K, e)
+    P = (P - K @ (A @ P)) / lam
+    P = 0.5 * (P + np.swapaxes(P, -1, -2))
+    return x, P
+
+
+class RLSHistory:
+    """Estimates and covariances after selected updates.
+
+    Attributes
+    ----------
+    index : ndarray, shape (h,)
+        Sample index each row of the history belongs to (state after that sample).
+    x : ndarray, shape (h, B, p)
+    P : ndarray, shape (h, B, p, p)
+    """
+
+    def __init__(self, index, x, P):
+        self.index, self.x, self.P = index, x, P
+
+
+def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1):
+    """Run :func:`rls_step` over all samples, for B independent problems at once.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, B, 2, p)
+    y : ndarray, shape (n, B, 2)
+    w : ndarray, shape (n, B); 0 (or NaN in ``A``/``y``) marks a sample to skip
+    x0 : ndarray, shape (B, p)
+    P0 : ndarray, shape (B, p, p)
+    lam : float, forgetting factor in (0, 1]
+    history_stride : int or None
+        Keep the state after every ``history_stride``-th sample (and after the last);
+        None keeps none.
+
+    Returns
+    -------
+    x : ndarray, shape (B, p)
+    P : ndarray, shape (B, p, p)
+    history : RLSHistory or None
+    """
+    if not 0.0 < lam <= 1.0:
+        raise ValueError(f"forgetting factor must be in (0, 1], got {lam}")
+    A = np.asarray(A, float)
+    y = np.asarray(y, float)
+    w = np.asarray(w, float)
+    n = A.shape[0]
+    valid = (w > 0) & np.isfinite(A).all(axis=(2, 3)) & np.isfinite(y).all(axis=2)
+    x = np.array(x0, float)
+    P = np.array(P0, float)
+    keep = None
+    if history_stride is not None:
+        keep = np.unique(np.r_[np.arange(history_stride - 1, n, history_stride), n - 1]) if n else np.zeros(0, int)
+        hx = np.empty((len(keep),) + x.shape)
+        hP = np.empty((len(keep),) + P.shape)
+        is_kept = np.zeros(n, bool)
+        is_kept[keep] = True
+        slot = 0
+    ws = np.where(valid, w, 1.0)
+    for k in range(n):
+        v = valid[k]
+        if v.all():
+            x, P = rls_step(x, P, A[k], y[k], ws[k], lam)
+        elif v.any():
+            xn, Pn = rls_step(x[v], P[v], A[k, v], y[k, v], ws[k, v], lam)
+            x = x.copy()
+            P = P.copy()
+            x[v], P[v] = xn, Pn
+        if keep is not None and is_kept[k]:
+            hx[slot], hP[slot] = x, P
+            slot += 1
+    history = RLSHistory(keep, hx, hP) if keep is not None else None
+    return x, P, history
+
+
+def batch_wls(A, y, w, x0, P0, lam: float = 1.0):
+    """The weighted least-squares solution that :func:`rls_run` reaches recursively.
+
+    Same arguments as :func:`rls_run`.  Returns ``x`` (B, p) and ``P`` (B, p, p), with
+    ``P^-1 = lam^M P0^-1 + sum_k lam^(m_k) w_k A_k^T A_k`` (module docstring).
+    """
+    A = np.asarray(A, float)
+    y = np.asarray(y, float)
+    w = np.asarray(w, float)
+    valid = (w > 0) & np.isfinite(A).all(axis=(2, 3)) & np.isfinite(y).all(axis=2)
+    # m_k: valid updates after k, per problem.
+    after = np.cumsum(valid[::-1], axis=0)[::-1] - valid
+    total = valid.sum(axis=0)
+    wk = np.where(valid, np.where(valid, w, 0.0) * float(lam) ** after, 0.0)
+    A0 = np.where(valid[:, :, None, None], A, 0.0)
+    y0 = np.where(valid[:, :, None], y, 0.0)
+    P0inv = np.linalg.inv(P0)
+    prior = float(lam) ** total
+    info = prior[:, None, None] * P0inv + np.einsum("nb,nbap,nbaq->bpq", wk, A0, A0)
+    rhs = prior[:, None] * np.einsum("bpq,bq->bp", P0inv, x0) + np.einsum("nb,nbap,nba->bp", wk, A0, y0)
+    P = np.linalg.inv(info)
+    x = np.linalg.solve(info, rhs[..., None])[..., 0]
+    return x, 0.5 * (P + np.swapaxes(P, -1, -2))

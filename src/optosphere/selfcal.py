@@ -1,0 +1,277 @@
+"""Installation errors without a reference: the sensors' own redundancy (joint ML, Gauss-Newton).
+
+Every sample gives ``2N`` readings ``y_ni = E_i H_i phi_n + noise`` for 3 unknowns
+``phi_n``; the installation parameters ``p`` (``theta_i``, or ``theta_i, kx_i, ky_i``)
+are shared by all samples.  The maximum-likelihood estimate minimises
+``sum_n sum_i w_ni |y_ni - E_i(p) H_i phi_n|^2`` over ``p`` and all ``phi_n``.
+
+Variable projection: for given ``p`` the best ``phi_n`` is the weighted LS increment
+(paper eq. 7), so the gradient with respect to ``phi`` vanishes and the Gauss-Newton step
+for ``p`` is ``S dp = g`` with the Schur complement (the ``phi`` eliminated)::
+
+    S = sum_n [ J_pn^T W J_pn - (J_pn^T W B) (B^T W B)^-1 (B^T W J_pn) ],   g = sum_n J_pn^T W r_n
+
+``S`` is also the Fisher information of ``p`` with the increments unknown, so its inverse
+is the Cramér-Rao covariance.  Its null space is what the data cannot tell: for the full
+model always a common scale of all sensors (``phi -> s phi``, ``E_i -> E_i / s`` leaves
+every reading unchanged); on special layouts or poor motion more.  Such directions are
+held by an explicit gauge instead of being filled with noise.
+
+Cost per iteration is linear in the log's length (vectorised, in chunks of rows); a few
+iterations suffice because the problem is nearly linear around the designed values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .sensor_model import installation_jacobian, installation_matrix
+
+__all__ = ["SelfCalibration", "self_calibrate", "MODELS", "PARAM_KINDS"]
+
+MODELS = ("misalignment", "full")
+#: Parameters per sensor of each model, in this order.
+PARAM_KINDS = {"misalignment": ("theta",), "full": ("theta", "kx", "ky")}
+
+_CHUNK = 20_000  # rows per vectorised block (bounds memory on long logs)
+_NULL_REL = 1e-9  # eigenvalue / largest eigenvalue below which a direction is structurally null
+
+
+@dataclass
+class SelfCalibration:
+    """Result of :func:`self_calibrate`.
+
+    Attributes
+    ----------
+    theta_rad : (N,)
+    scale : (N, 2)
+    cov : (P, P)
+        Gauge-fixed Cramér-Rao covariance of the parameters (order: ``param_names``).
+    fisher : (P, P)
+        Fisher information ``S`` at the solution (before the gauge).
+    param_names : list of str, length P, e.g. ``"s1.theta"``
+    phi : (n, 3)
+        Increments with the identified installation, rad; NaN where unsolvable.
+    iterations : int
+    converged : bool
+    history_theta_rad : (iterations + 1, N)
+        ``theta`` at the start and after every Gauss-Newton step.
+    history_scale : (iterations + 1, N, 2)
+    unobservable : list of str
+        One line per direction that was fixed by a gauge, saying which and how.
+    eigenvalues : (P,)
+        Of the Fisher information, ascending.
+    chi2_dof : float
+        Weighted residual sum of squares per degree of freedom (1 if the noise model fits).
+    """
+
+    theta_rad: np.ndarray
+    scale: np.ndarray
+    cov: np.ndarray
+    fisher: np.ndarray
+    param_names: list
+    phi: np.ndarray
+    iterations: int
+    converged: bool
+    history_theta_rad: np.ndarray
+    history_scale: np.ndarray
+    unobservable: list = field(default_factory=list)
+    eigenvalues: np.ndarray | None = None
+    chi2_dof: float = float("nan")
+
+
+def _increments(B: np.ndarray, w: np.ndarray, y: np.ndarray, info_floor: float):
+    """Weighted LS increments (paper eq. 7) of a block of rows; unsolvable rows -> NaN."""
+    V = np.einsum("ni,iak,ial->nkl", w, B, B, optimize=True)
+    b = np.einsum("ni,iak,nia->nk", w, B, y, optimize=True)
+    ok = np.linalg.eigvalsh(V)[:, 0] > info_floor
+    phi = np.full(b.shape, np.nan)
+    Vinv = np.zeros_like(V)
+    if ok.any():
+        Vinv[ok] = np.linalg.inv(V[ok])
+        phi[ok] = np.einsum("nkl,nl->nk", Vinv[ok], b[ok])
+    return phi, Vinv, ok
+
+
+def _normal_equations(theta, scale, H, y, w, q, info_floor):
+    """Schur complement ``S``, gradient ``g``, chi^2, increments, for the current parameters."""
+    n, N = w.shape
+    P = N * q
+    E = installation_matrix(theta, scale)  # (N, 2, 2)
+    B = E @ H  # (N, 2, 3) reading per rotation
+    dE = installation_jacobian(theta, scale)[:, :q]  # (N, q, 2, 2)
+    U = np.zeros((N, q, q))
+    g = np.zeros((N, q))
+    S_red = np.zeros((P, P))
+    chi2 = 0.0
+    rows = 0
+    phi_all = np.full((n, 3), np.nan)
+    for s in range(0, n, _CHUNK):
+        sl = slice(s, min(s + _CHUNK, n))
+        yb, wb = y[sl], w[sl]
+        phi, Vinv, ok = _increments(B, wb, yb, info_floor)
+        phi_all[sl] = phi
+        wb = np.where(ok[:, None], wb, 0.0)  # rows that cannot be solved carry no information
+        ph = np.where(ok[:, None], phi, 0.0)
+        m = np.einsum("iak,nk->nia", H, ph)  # ideal readings
+        r = yb - np.einsum("iab,nib->nia", E, m)
+        J = np.einsum("iqab,nib->niqa", dE, m)  # d reading / d p
+        U += np.einsum("ni,niqa,nira->iqr", wb, J, J, optimize=True)
+        g += np.einsum("ni,niqa,nia->iq", wb, J, r, optimize=True)
+        Wn = np.einsum("ni,niqa,iak->niqk", wb, J, B, optimize=True).reshape(len(wb), P, 3)
+        T = Wn @ Vinv
+        S_red += np.tensordot(T, Wn, axes=([0, 2], [0, 2]))
+        chi2 += float(np.einsum("ni,nia,nia->", wb, r, r))
+        rows += int(ok.sum())
+    S = -S_red
+    for i in range(N):
+        S[i * q:(i + 1) * q, i * q:(i + 1) * q] += U[i]
+    S = 0.5 * (S + S.T)
+    return S, g.reshape(P), chi2, rows, phi_all
+
+
+def _gauge(S, theta, scale, q, names, max_sigma, prior_note):
+    """Observable subspace of ``S``, the projector of the gauge, and what was fixed.
+
+    Returns ``(Sinv_obs, Pi, messages, eigenvalues)``: the pseudo-inverse on the observable
+    eigen-directions, the projector ``Pi = I - N (C N)^-1 C`` that makes a step satisfy the
+    gauge constraints ``C dp = 0``, and one line per fixed direction.
+    """
+    P = S.shape[0]
+    lam, V = np.linalg.eigh(S)
+    lam_max = max(lam[-1], 1e-300)
+    null = (lam <= _NULL_REL * lam_max) | (lam <= 1.0 / max_sigma**2)
+    obs = ~null
+    Sinv = (V[:, obs] / lam[obs]) @ V[:, obs].T
+    Nn = V[:, null]
+    msgs: list[str] = []
+    if Nn.shape[1] == 0:
+        return Sinv, np.eye(P), msgs, lam
+    N = len(theta)
+    idx_theta = np.arange(N) * q
+    u_scale = np.zeros(P)
+    if q == 3:
+        u_scale[np.arange(N) * q + 1] = scale[:, 0]
+        u_scale[np.arange(N) * q + 2] = scale[:, 1]
+        u_scale /= np.linalg.norm(u_scale)
+    u_rot = np.zeros(P)
+    u_rot[idx_theta] = 1.0 / np.sqrt(N)
+    basis, constraints = [], []
+    rest = Nn
+    for u, kind in ((u_scale, "scale"), (u_rot, "rotation")):
+        if not u.any() or rest.shape[1] == 0:
+            continue
+        if np.linalg.norm(rest.T @ u) > 0.999:  # u lies in the (remaining) null space
+            basis.append(u)
+            if kind == "scale":
+                c = np.zeros(P)
+                c[np.arange(N) * q + 1] = c[np.arange(N) * q + 2] = 1.0 / (2 * N)
+                constraints.append(c)
+                msgs.append(
+                    f"a common scale of all sensors cannot be identified without a reference (it trades against "
+                    f"the size of the rotations): fixed the mean of all scale factors at {np.mean(scale):.6g} "
+                    f"({prior_note}); rotation angles measured with this calibration inherit that assumption")
+            else:
+                constraints.append(u_rot)
+                msgs.append(
+                    "a common turn of all sensors about their optical axes cannot be identified on this layout "
+                    f"with this motion: fixed the mean misalignment at {np.degrees(np.mean(theta)):.6g} deg ({prior_note})")
+            # Remove u from the remaining null space.
+            rest = rest - np.outer(u, u @ rest)
+            U_, sv, _ = np.linalg.svd(rest, full_matrices=False)
+            rest = U_[:, sv > 0.5]
+    for k in range(rest.shape[1]):
+        v = rest[:, k]
+        sig = 1.0 / np.sqrt(max(float(v @ S @ v), 1e-300))
+        top = np.argsort(-np.abs(v))[:4]
+        combo = " ".join(f"{v[j]:+.2f}*{names[j]}" for j in top if abs(v[j]) > 0.05)
+        how = "not at all" if sig > 1e6 else f"only to 1σ = {sig:.3g}"
+        msgs.append(f"the combination {combo} (+ smaller terms) is determined {how}: held at the {prior_note}")
+        basis.append(v)
+        constraints.append(v)
+    Nb = np.array(basis).T
+    C = np.array(constraints)
+    Pi = np.eye(P) - Nb @ np.linalg.solve(C @ Nb, C)
+    return Sinv, Pi, msgs, lam
+
+
+def self_calibrate(y, w, H, theta0_rad, scale0, *, model: str = "misalignment", max_iter: int = 25,
+                   tol: float = 1e-6, max_sigma: float = 0.01, names=None,
+                   prior_note: str = "the layout's values") -> SelfCalibration:
+    """Joint ML of the increments and the installation errors from redundant sensors.
+
+    Parameters
+    ----------
+    y : ndarray, shape (n, N, 2)
+        Reported readings, mm (counts / counts_per_mm); anything where ``w == 0``.
+    w : ndarray, shape (n, N)
+        Weights ``1/sigma^2``, mm^-2; 0 for no reading.
+    H : ndarray, shape (N, 2, 3)
+        Sensitivities ``H_i`` (paper eq. 5), mm/rad.
+    theta0_rad : ndarray, shape (N,)
+        Starting misalignment (the designed one); also the gauge's reference.
+    scale0 : ndarray, shape (N, 2)
+        Starting scale factors; with ``model="misalignment"`` they are taken as known.
+    model : {"misalignment", "full"}
+    max_iter : int
+    tol : float
+        Converged when no parameter moves by more than ``tol`` times its 1-sigma.
+    max_sigma : float
+        A direction of the parameters whose 1-sigma would exceed this (rad for angles,
+        relative for scales, taken as the same size) is declared unobservable and fixed.
+    names : sequence of str, optional
+        Sensor names, for messages.
+
+    Returns
+    -------
+    SelfCalibration
+    """
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    q = len(PARAM_KINDS[model])
+    y = np.asarray(y, float)
+    w = np.asarray(w, float)
+    n, N = w.shape
+    y = np.where((w > 0)[:, :, None], y, 0.0)
+    names = list(names) if names is not None else [f"s{i + 1}" for i in range(N)]
+    pnames = [f"{s}.{k}" for s in names for k in PARAM_KINDS[model]]
+    theta = np.array(theta0_rad, float)
+    scale = np.array(scale0, float)
+    # Rows whose increment is unobservable: the same floor as the estimator, relative to the
+    # information of a row with every sensor present.
+    B0 = installation_matrix(theta, scale) @ H
+    w_typ = np.array([np.median(w[:, i][w[:, i] > 0]) if (w[:, i] > 0).any() else 0.0 for i in range(N)])
+    full_info = np.einsum("i,iak,ial->kl", w_typ, B0, B0)
+    info_floor = 1e-10 * np.linalg.eigvalsh(full_info)[-1]
+    hist_t, hist_k = [theta.copy()], [scale.copy()]
+    converged = False
+    it = 0
+    while True:
+        S, g, chi2, rows, phi = _normal_equations(theta, scale, H, y, w, q, info_floor)
+        Sinv, Pi, msgs, lam = _gauge(S, theta, scale, q, pnames, max_sigma, prior_note)
+        cov = Pi @ Sinv @ Pi.T
+        step = Pi @ (Sinv @ g)
+        sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        moving = np.abs(step) > tol * np.where(sig > 0, sig, np.inf)
+        if not moving.any():
+            converged = True
+            break
+        if it >= max_iter:
+            break
+        it += 1
+        st = step.reshape(N, q)
+        theta = theta + st[:, 0]
+        if q == 3:
+            scale = scale + st[:, 1:]
+        hist_t.append(theta.copy())
+        hist_k.append(scale.copy())
+    solved = np.isfinite(phi[:, 0])
+    n_obs = 2 * int((w[solved] > 0).sum())
+    dof = n_obs - 3 * rows - int(np.sum(np.diag(Pi @ Sinv @ S) > 0.5))
+    return SelfCalibration(
+        theta_rad=theta, scale=scale, cov=0.5 * (cov + cov.T), fisher=S, param_names=pnames, phi=phi,
+        iterations=it, converged=converged, history_theta_rad=np.array(hist_t), history_scale=np.array(hist_k),
+        unobservable=msgs, eigenvalues=lam, chi2_dof=chi2 / dof if dof > 0 else float("nan"),
+    )
