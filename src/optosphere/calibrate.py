@@ -48,7 +48,7 @@ from .files import Log, read_attitude, write_csv
 from .layout import Layout
 from .reference import reference_increments
 from .rls import rls_run
-from .selfcal import MODELS, PARAM_KINDS, self_calibrate
+from .selfcal import MODELS, PARAM_KINDS, prefix_history, self_calibrate
 from .sensor_model import (
     SQUAL_FULL,
     SQUAL_MIN,
@@ -358,10 +358,23 @@ def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_ba
                 settle=settle, band=band, chi2_dof=chi2 / dof if dof > 0 else float("nan"), **out)
 
 
+def _self_history(y, w, layout, model, max_sigma, points, final, log) -> CalibrationHistory:
+    """History of the self-calibration over time: the estimate from the first k rows."""
+    n = len(log)
+    N = layout.n_sensors
+    q = len(PARAM_KINDS[model])
+    ends = np.unique(np.clip(np.round(np.linspace(0, n, points + 1)[1:]).astype(int), 1, n))
+    th, sg, sc = prefix_history(y, w, layout.sensitivity_mm(), final, ends, model=model, max_sigma=max_sigma)
+    sg = sg.reshape(len(ends), N, q)
+    full = q == 3
+    return CalibrationHistory(log.t[ends - 1], ends - 1, np.degrees(th), np.degrees(sg[:, :, 0]),
+                              sc if full else None, sg[:, :, 1:3] if full else None)
+
+
 def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "misalignment",
                      forgetting: float = 1.0, squal_full: float = SQUAL_FULL, squal_min: float = SQUAL_MIN,
                      max_sigma: float = 0.01, settle_band_deg: float | None = None,
-                     max_iter: int = 25) -> CalibrationResult:
+                     max_iter: int = 25, self_history: int = 0) -> CalibrationResult:
     """Identify the sensors' installation errors; everything that was found.
 
     Parameters
@@ -388,6 +401,12 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         Band of the settling time; default ``3 sigma`` of each sensor's final estimate.
     max_iter : int
         Gauss-Newton iterations without a reference.
+    self_history : int
+        Without a reference: also give the estimate from the first ``k / self_history`` of
+        the log for ``k = 1..self_history`` (one Gauss-Newton step from the final solution
+        with those rows, :func:`~optosphere.selfcal.prefix_history`; about one more
+        iteration's cost), hence a history over time and settling times like the
+        recursive method's.  0 (the default) records the Gauss-Newton iterations only.
 
     Returns
     -------
@@ -448,10 +467,15 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         iterations, converged = sc.iterations, sc.converged
         if not converged:
             warnings.append(f"Gauss-Newton did not converge in {max_iter} iterations; the result is the last iterate")
-        it = np.arange(len(sc.history_theta_rad))
-        history = CalibrationHistory(None, it, np.degrees(sc.history_theta_rad), None,
-                                     sc.history_scale if q == 3 else None, None)
         settle = band = None
+        if self_history > 0:
+            history = _self_history(y, w, layout, model, max_sigma, self_history, sc, log)
+            band = 3.0 * np.degrees(s_th) if settle_band_deg is None else np.full(N, float(settle_band_deg))
+            settle = settle_time(history.t, history.misalignment_deg, np.degrees(th), band, log.t[0] - log.dt[0])
+        else:
+            it = np.arange(len(sc.history_theta_rad))
+            history = CalibrationHistory(None, it, np.degrees(sc.history_theta_rad), None,
+                                         sc.history_scale if q == 3 else None, None)
         method = "self"
     if np.isfinite(chi2) and not 0.67 < chi2 < 1.5:
         warnings.append(f"the residuals are {np.sqrt(chi2):.3g} times what noise_mm predicts; the 1σ values "

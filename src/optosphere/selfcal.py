@@ -29,7 +29,7 @@ import numpy as np
 
 from .sensor_model import installation_jacobian, installation_matrix
 
-__all__ = ["SelfCalibration", "self_calibrate", "MODELS", "PARAM_KINDS"]
+__all__ = ["SelfCalibration", "self_calibrate", "prefix_history", "MODELS", "PARAM_KINDS"]
 
 MODELS = ("misalignment", "full")
 #: Parameters per sensor of each model, in this order.
@@ -95,10 +95,21 @@ def _increments(B: np.ndarray, w: np.ndarray, y: np.ndarray, info_floor: float):
     return phi, Vinv, ok
 
 
-def _normal_equations(theta, scale, H, y, w, q, info_floor):
-    """Schur complement ``S``, gradient ``g``, chi^2, increments, for the current parameters."""
+def _normal_equations(theta, scale, H, y, w, q, info_floor, snapshots=None):
+    """Schur complement ``S``, gradient ``g``, chi^2, increments, for the current parameters.
+
+    ``snapshots`` (sorted row counts): also return ``S`` and ``g`` of the first ``k`` rows
+    for each ``k`` (the sums are over rows, so prefixes cost nothing extra).
+    """
     n, N = w.shape
     P = N * q
+    cuts = np.arange(0, n, _CHUNK)
+    if snapshots is not None:
+        cuts = np.union1d(cuts, np.asarray(snapshots, int))
+    cuts = np.union1d(cuts[(cuts >= 0) & (cuts < n)], [0])
+    bounds = list(zip(cuts, list(cuts[1:]) + [n]))
+    snap_set = set(int(k) for k in snapshots) if snapshots is not None else set()
+    snaps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     E = installation_matrix(theta, scale)  # (N, 2, 2)
     B = E @ H  # (N, 2, 3) reading per rotation
     dE = installation_jacobian(theta, scale)[:, :q]  # (N, q, 2, 2)
@@ -108,8 +119,8 @@ def _normal_equations(theta, scale, H, y, w, q, info_floor):
     chi2 = 0.0
     rows = 0
     phi_all = np.full((n, 3), np.nan)
-    for s in range(0, n, _CHUNK):
-        sl = slice(s, min(s + _CHUNK, n))
+    for s, e in bounds:
+        sl = slice(s, e)
         yb, wb = y[sl], w[sl]
         phi, Vinv, ok = _increments(B, wb, yb, info_floor)
         phi_all[sl] = phi
@@ -125,11 +136,20 @@ def _normal_equations(theta, scale, H, y, w, q, info_floor):
         S_red += np.tensordot(T, Wn, axes=([0, 2], [0, 2]))
         chi2 += float(np.einsum("ni,nia,nia->", wb, r, r))
         rows += int(ok.sum())
-    S = -S_red
-    for i in range(N):
-        S[i * q:(i + 1) * q, i * q:(i + 1) * q] += U[i]
-    S = 0.5 * (S + S.T)
+        if e in snap_set:
+            snaps[e] = (_assemble(S_red, U, q), g.reshape(P).copy())
+    S = _assemble(S_red, U, q)
+    if snapshots is not None:
+        return S, g.reshape(P), chi2, rows, phi_all, snaps
     return S, g.reshape(P), chi2, rows, phi_all
+
+
+def _assemble(S_red, U, q):
+    """``S = blockdiag(U_i) - sum_n W_n V_n^-1 W_n^T``, symmetrised."""
+    S = -S_red
+    for i in range(len(U)):
+        S[i * q:(i + 1) * q, i * q:(i + 1) * q] += U[i]
+    return 0.5 * (S + S.T)
 
 
 def _gauge(S, theta, scale, q, names, max_sigma, prior_note):
@@ -275,3 +295,36 @@ def self_calibrate(y, w, H, theta0_rad, scale0, *, model: str = "misalignment", 
         iterations=it, converged=converged, history_theta_rad=np.array(hist_t), history_scale=np.array(hist_k),
         unobservable=msgs, eigenvalues=lam, chi2_dof=chi2 / dof if dof > 0 else float("nan"),
     )
+
+
+def prefix_history(y, w, H, result: SelfCalibration, ends, *, model: str, max_sigma: float = 0.01,
+                   prior_note: str = "the layout's values"):
+    """Estimates from the first ``k`` rows, for each ``k`` in ``ends``, to first order.
+
+    One Gauss-Newton step from the full-log solution using only the first ``k`` rows:
+    ``p_k = p + Pi_k S_k^+ g_k``, with ``S_k, g_k`` the Fisher information and gradient of
+    those rows at the full solution.  Exact to first order in ``p_k - p`` (the problem is
+    nearly linear at these error sizes), and one pass over the log for all ``k``.
+
+    Returns
+    -------
+    theta_rad : (h, N)
+    sigma_rad : (h, P) 1-sigma of every parameter, gauge-fixed
+    scale : (h, N, 2)
+    """
+    q = len(PARAM_KINDS[model])
+    y = np.where((np.asarray(w) > 0)[:, :, None], np.asarray(y, float), 0.0)
+    N = w.shape[1]
+    B0 = installation_matrix(result.theta_rad, result.scale) @ H
+    w_typ = np.array([np.median(w[:, i][w[:, i] > 0]) if (w[:, i] > 0).any() else 0.0 for i in range(N)])
+    info_floor = 1e-10 * np.linalg.eigvalsh(np.einsum("i,iak,ial->kl", w_typ, B0, B0))[-1]
+    *_, snaps = _normal_equations(result.theta_rad, result.scale, H, y, w, q, info_floor, snapshots=ends)
+    th, sg, sc = [], [], []
+    for k in ends:
+        S, g = snaps[int(k)]
+        Sinv, Pi, _, _ = _gauge(S, result.theta_rad, result.scale, q, result.param_names, max_sigma, prior_note)
+        step = (Pi @ (Sinv @ g)).reshape(N, q)
+        th.append(result.theta_rad + step[:, 0])
+        sc.append(result.scale + step[:, 1:] if q == 3 else result.scale.copy())
+        sg.append(np.sqrt(np.clip(np.diag(Pi @ Sinv @ Pi.T), 0.0, None)))
+    return np.array(th), np.array(sg), np.array(sc)
