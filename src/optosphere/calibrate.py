@@ -464,6 +464,11 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         s_scale = s[:, 1:3] if q == 3 else np.zeros((N, 2))
         cov, chi2, phi = sc.cov, sc.chi2_dof, sc.phi
         unobservable = list(sc.unobservable)
+        for i in np.flatnonzero((s > max_sigma).any(axis=1)):
+            what = ", ".join(f"{k} (1σ {np.degrees(v):.3g} deg)" if k == "theta" else f"{k} (1σ {v:.3g})"
+                             for k, v in zip(PARAM_KINDS[model], s[i]) if v > max_sigma)
+            unobservable.append(f"sensor {layout.names[i]}: {what} not determined by this log and layout: "
+                                "kept near the layout's value")
         iterations, converged = sc.iterations, sc.converged
         if not converged:
             warnings.append(f"Gauss-Newton did not converge in {max_iter} iterations; the result is the last iterate")

@@ -48,7 +48,8 @@ class SelfCalibration:
     theta_rad : (N,)
     scale : (N, 2)
     cov : (P, P)
-        Gauge-fixed Cramér-Rao covariance of the parameters (order: ``param_names``).
+        Gauge-fixed Cramér-Rao covariance of the parameters (order: ``param_names``),
+        including the variance along weakly determined directions that were held fixed.
     fisher : (P, P)
         Fisher information ``S`` at the solution (before the gauge).
     param_names : list of str, length P, e.g. ``"s1.theta"``
@@ -155,20 +156,30 @@ def _assemble(S_red, U, q):
 def _gauge(S, theta, scale, q, names, max_sigma, prior_note):
     """Observable subspace of ``S``, the projector of the gauge, and what was fixed.
 
-    Returns ``(Sinv_obs, Pi, messages, eigenvalues)``: the pseudo-inverse on the observable
-    eigen-directions, the projector ``Pi = I - N (C N)^-1 C`` that makes a step satisfy the
-    gauge constraints ``C dp = 0``, and one line per fixed direction.
+    Two kinds of direction are fixed.  *Null* ones (eigenvalue ~0: the readings are exactly
+    invariant along them, e.g. the common scale) are a gauge: a convention, excluded from
+    the covariance.  *Weak* ones (the data determine them worse than ``max_sigma``) are
+    held at the starting values rather than filled with noise, but their uncertainty is
+    real: ``weak_cov`` (the data's variance along them) belongs in the parameters' 1-sigma.
+
+    Returns ``(Sinv_obs, Pi, messages, eigenvalues, weak_cov)``: the pseudo-inverse on the
+    observable eigen-directions, the projector ``Pi = I - N (C N)^-1 C`` that makes a step
+    satisfy the gauge constraints ``C dp = 0``, one line per fixed direction, the
+    eigenvalues of ``S`` and the covariance (P, P) along the weak directions.
     """
     P = S.shape[0]
     lam, V = np.linalg.eigh(S)
     lam_max = max(lam[-1], 1e-300)
-    null = (lam <= _NULL_REL * lam_max) | (lam <= 1.0 / max_sigma**2)
+    exact = lam <= _NULL_REL * lam_max
+    weak = ~exact & (lam <= 1.0 / max_sigma**2)
+    null = exact | weak
     obs = ~null
     Sinv = (V[:, obs] / lam[obs]) @ V[:, obs].T
+    weak_cov = (V[:, weak] / lam[weak]) @ V[:, weak].T
     Nn = V[:, null]
     msgs: list[str] = []
     if Nn.shape[1] == 0:
-        return Sinv, np.eye(P), msgs, lam
+        return Sinv, np.eye(P), msgs, lam, weak_cov
     N = len(theta)
     idx_theta = np.arange(N) * q
     u_scale = np.zeros(P)
@@ -202,19 +213,26 @@ def _gauge(S, theta, scale, q, names, max_sigma, prior_note):
             rest = rest - np.outer(u, u @ rest)
             U_, sv, _ = np.linalg.svd(rest, full_matrices=False)
             rest = U_[:, sv > 0.5]
+    sigs = [1.0 / np.sqrt(max(float(v @ S @ v), 1e-300)) for v in rest.T]
+    if rest.shape[1] > 3:  # a poor motion: say it once
+        msgs.append(f"{rest.shape[1]} combinations of the parameters are determined only to 1σ = "
+                    f"{min(sigs):.3g} .. {max(sigs):.3g} (worse than {max_sigma:g}): the motion does not excite them "
+                    f"(e.g. turns about one axis only); held at {prior_note}, the 1σ of the parameters involved "
+                    "includes this")
     for k in range(rest.shape[1]):
         v = rest[:, k]
-        sig = 1.0 / np.sqrt(max(float(v @ S @ v), 1e-300))
-        top = np.argsort(-np.abs(v))[:4]
-        combo = " ".join(f"{v[j]:+.2f}*{names[j]}" for j in top if abs(v[j]) > 0.05)
-        how = "not at all" if sig > 1e6 else f"only to 1σ = {sig:.3g}"
-        msgs.append(f"the combination {combo} (+ smaller terms) is determined {how}: held at the {prior_note}")
+        if rest.shape[1] <= 3:
+            top = np.argsort(-np.abs(v))[:4]
+            combo = " ".join(f"{v[j]:+.2f}*{names[j]}" for j in top if abs(v[j]) > 0.05)
+            how = "not at all" if sigs[k] > 1e6 else f"only to 1σ = {sigs[k]:.3g}"
+            msgs.append(f"the combination {combo} (+ smaller terms) is determined {how}: held at {prior_note} "
+                        "(the 1σ of the parameters involved includes this)")
         basis.append(v)
         constraints.append(v)
     Nb = np.array(basis).T
     C = np.array(constraints)
     Pi = np.eye(P) - Nb @ np.linalg.solve(C @ Nb, C)
-    return Sinv, Pi, msgs, lam
+    return Sinv, Pi, msgs, lam, weak_cov
 
 
 def self_calibrate(y, w, H, theta0_rad, scale0, *, model: str = "misalignment", max_iter: int = 25,
@@ -270,10 +288,11 @@ def self_calibrate(y, w, H, theta0_rad, scale0, *, model: str = "misalignment", 
     it = 0
     while True:
         S, g, chi2, rows, phi = _normal_equations(theta, scale, H, y, w, q, info_floor)
-        Sinv, Pi, msgs, lam = _gauge(S, theta, scale, q, pnames, max_sigma, prior_note)
+        Sinv, Pi, msgs, lam, weak_cov = _gauge(S, theta, scale, q, pnames, max_sigma, prior_note)
         cov = Pi @ Sinv @ Pi.T
         step = Pi @ (Sinv @ g)
         sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        cov = cov + weak_cov
         moving = np.abs(step) > tol * np.where(sig > 0, sig, np.inf)
         if not moving.any():
             converged = True
@@ -322,9 +341,10 @@ def prefix_history(y, w, H, result: SelfCalibration, ends, *, model: str, max_si
     th, sg, sc = [], [], []
     for k in ends:
         S, g = snaps[int(k)]
-        Sinv, Pi, _, _ = _gauge(S, result.theta_rad, result.scale, q, result.param_names, max_sigma, prior_note)
+        Sinv, Pi, _, _, weak_cov = _gauge(S, result.theta_rad, result.scale, q, result.param_names, max_sigma,
+                                          prior_note)
         step = (Pi @ (Sinv @ g)).reshape(N, q)
         th.append(result.theta_rad + step[:, 0])
         sc.append(result.scale + step[:, 1:] if q == 3 else result.scale.copy())
-        sg.append(np.sqrt(np.clip(np.diag(Pi @ Sinv @ Pi.T), 0.0, None)))
+        sg.append(np.sqrt(np.clip(np.diag(Pi @ Sinv @ Pi.T + weak_cov), 0.0, None)))
     return np.array(th), np.array(sg), np.array(sc)
