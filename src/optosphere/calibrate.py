@@ -60,7 +60,7 @@ from .sensor_model import (
 )
 
 __all__ = ["calibrate", "calibrate_report", "CalibrationResult", "CalibrationHistory", "settle_time",
-           "MODELS"]
+           "reference_regression", "MODELS"]
 
 #: Most history rows kept (longer logs are decimated; the final state is always kept).
 MAX_HISTORY = 20_000
@@ -279,9 +279,25 @@ def _check_inputs(log: Log, layout: Layout):
         raise InputError("the log needs at least two rows to calibrate", path=log.source)
 
 
-def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_band_deg):
-    t_ref, q_ref, src = ref
-    phi, phi_ok = reference_increments(log, t_ref, q_ref, source=src)
+def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: str = "misalignment",
+                         source: str | None = None):
+    """The per-sensor linear regression the recursive method solves (module docstring).
+
+    Parameters
+    ----------
+    log : Log
+    layout : Layout
+    t_ref, q_ref : (m,), (m, 4) reference attitude
+    w : (n, N) weights of the readings, mm^-2 (:func:`~optosphere.sensor_model.reading_weights`)
+    model : {"misalignment", "full"}
+
+    Returns
+    -------
+    A : (n, N, 2, p) regressors; y : (n, N, 2) reported readings, mm; w : (n, N) weights
+    (0 where there is no reading or no reference increment); x0 : (N, p); P0 : (N, p, p).
+    ``p = 2`` (``a, b``) or 4 (row-major ``E``).
+    """
+    phi, phi_ok = reference_increments(log, t_ref, q_ref, source=source)
     N = layout.n_sensors
     H = layout.sensitivity_mm()
     m = np.einsum("iak,nk->nia", H, np.where(phi_ok[:, None], phi, 0.0))  # ideal readings, mm
@@ -297,6 +313,14 @@ def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_ba
         x0 = installation_matrix(theta0, layout.scale).reshape(N, 4)
     p = x0.shape[1]
     P0 = np.broadcast_to(P0_SIGMA**2 * np.eye(p), (N, p, p)).copy()
+    return A, y, w, x0, P0
+
+
+def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_band_deg):
+    t_ref, q_ref, src = ref
+    A, y, w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, w, model=model, source=src)
+    N = layout.n_sensors
+    p = x0.shape[1]
     stride = max(1, -(-len(log) // MAX_HISTORY))
     x, P, hist = rls_run(A, y, w, x0, P0, forgetting, history_stride=stride)
 
@@ -334,12 +358,13 @@ def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_ba
         cov_p = C[:, :3, :3]
         out.update(nonorthogonality_deg=np.degrees(vals[:, 3]), sigma_nonorthogonality_deg=np.degrees(s_all[:, 3]))
 
-    # Residuals with the final estimate: a check of the noise model.
+    # Residuals with the final estimate: a check of the noise model (not with forgetting,
+    # where the final estimate is meant to describe only the latest data).
     valid = (w > 0)
     pred = np.einsum("niap,ip->nia", np.where(valid[:, :, None, None], A, 0.0), x)
     r = np.where(valid[:, :, None], y - pred, 0.0)
     chi2 = float(np.einsum("ni,nia,nia->", w, r, r))
-    dof = 2 * int(valid.sum()) - N * p
+    dof = 2 * int(valid.sum()) - N * p if forgetting == 1.0 else 0
     q = cov_p.shape[1]
     cov_full = np.zeros((N * q, N * q))
     for i in range(N):
