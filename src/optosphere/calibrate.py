@@ -508,8 +508,9 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
                                          sc.history_scale if q == 3 else None, None)
         method = "self"
     if np.isfinite(chi2) and not 0.67 < chi2 < 1.5:
-        warnings.append(f"the residuals are {np.sqrt(chi2):.3g} times what noise_mm predicts; the 1σ values "
-                        "assume noise_mm is right (scale them by that factor, or fix noise_mm in the layout)")
+        hint = " or scale errors the misalignment model ignores (try the full model)" if model == "misalignment" else ""
+        warnings.append(f"the residuals are {np.sqrt(chi2):.3g} times what noise_mm predicts: a wrong noise_mm in the "
+                        f"layout{hint}; the 1σ values assume the noise and sensor models are right")
     names = layout.names
     kinds = ("theta",) if model == "misalignment" else ("theta", "kx", "ky")
     cal = layout.with_errors(misalignment_deg=np.degrees(th), scale=scale,

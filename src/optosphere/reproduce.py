@@ -215,8 +215,12 @@ def section_42(out: Path, *, seed: int = 0, seeds: int = 10) -> Section:
         "",
         f"Worst sensor: paper {paper_err.max():.3f}° ({100 * (paper_err / PAPER_DESIGNED_DEG).max():.2f} %), ours "
         f"{err.max():.4f}° ({rel.max():.3f} %). Errors are absolute values, as in the paper; `table2.csv` has the same "
-        "numbers. The paper's errors are 5-12 times the Cramér-Rao 1σ of this set-up, so its RLS was not efficient "
-        "(or its set-up differed in a way it does not state).",
+        "numbers. "
+        f"The paper's errors reach {paper_err.max() / res.sigma_misalignment_deg.mean():.0f} times the Cramér-Rao 1σ "
+        f"of this set-up ({res.sigma_misalignment_deg.mean():.4f}°, i.e. "
+        f"{100 * (res.sigma_misalignment_deg / PAPER_DESIGNED_DEG).mean():.3f} % of the angle), so its estimator was "
+        "not efficient or its set-up differed in a way it does not state. No unbiased estimator can do better than "
+        "that 1σ with these data: a worst angle over many runs lies near 3σ.",
         "",
         "**Settling time**: the time from the start after which the estimate stays within ±3σ of its final value "
         "(σ = the final 1σ from the Fisher information) for the rest of the run.",
