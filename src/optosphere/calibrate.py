@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -316,7 +315,7 @@ def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: st
     return A, y, w, x0, P0
 
 
-def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_band_deg):
+def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg):
     t_ref, q_ref, src = ref
     A, y, w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, w, model=model, source=src)
     N = layout.n_sensors
@@ -339,9 +338,9 @@ def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_ba
         th, s_th, gain, s_gain = theta_sigma(x, P)
         h_th, h_s, _, _ = theta_sigma(hx, hP)
         scale, s_scale = layout.scale.copy(), np.zeros((N, 2))
-        cov = P.copy()  # per sensor in (a, b); mapped below
-        J = np.stack([np.stack([x[:, 1], -x[:, 0]], -1) / (x[:, 0] ** 2 + x[:, 1] ** 2)[:, None]], 1)  # (N, 1, 2)
-        cov_p = J @ cov @ np.swapaxes(J, 1, 2)
+        # covariance of theta alone: d atan2(a, b) / d(a, b), (N, 1, 2)
+        J = np.stack([np.stack([x[:, 1], -x[:, 0]], -1) / (x[:, 0] ** 2 + x[:, 1] ** 2)[:, None]], 1)
+        cov_p = J @ P @ np.swapaxes(J, 1, 2)
         out.update(gain=gain, sigma_gain=s_gain)
         h_scale = h_sscale = None
     else:
@@ -372,11 +371,7 @@ def _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_ba
 
     t_hist = log.t[hist.index]
     t_start = log.t[0] - log.dt[0]
-    band = np.full(N, np.nan)
-    if settle_band_deg is None:
-        band = 3.0 * np.degrees(s_th)
-    else:
-        band = np.full(N, float(settle_band_deg))
+    band = 3.0 * np.degrees(s_th) if settle_band_deg is None else np.full(N, float(settle_band_deg))
     settle = settle_time(t_hist, np.degrees(h_th), np.degrees(th), band, t_start)
     history = CalibrationHistory(t_hist, hist.index, np.degrees(h_th), np.degrees(h_s), h_scale, h_sscale)
     return dict(theta=th, sigma_theta=s_th, scale=scale, sigma_scale=s_scale, cov=cov_full, history=history,
@@ -449,7 +444,7 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     unobservable: list[str] = []
     extra = {}
     if ref is not None:
-        r = _with_reference(log, layout, ref, model, forgetting, w, max_sigma, settle_band_deg)
+        r = _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg)
         th, s_th, scale, s_scale = r["theta"], r["sigma_theta"], r["scale"], r["sigma_scale"]
         # Parameters the log cannot tell (a sensor whose surface hardly moved): keep the layout's.
         bad_t = ~(s_th <= max_sigma)
