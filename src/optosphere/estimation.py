@@ -18,6 +18,7 @@ import numpy as np
 
 from .files import Log, write_attitude
 from .layout import Layout
+from .monitor import MonitorConfig, run_monitor
 from .rotation import (
     euler_zyx_jacobian_inv,
     quat_as_euler_zyx_deg,
@@ -160,7 +161,18 @@ class Track:
     n_used : (n,) int
         Sensors that contributed to the row.
     flags : (n,) int
-        Bit 0 (``FLAG_UNSOLVED``): the increment could not be solved.
+        Bit 0 (``FLAG_UNSOLVED``): the increment could not be solved; the monitor's bits
+        (:mod:`optosphere.monitor`): 2 ``FLAG_ALARM`` (residual test failed, a fault was
+        detected), 4 ``FLAG_UNRESOLVED`` (still failing after exclusion: attitude suspect),
+        8 ``FLAG_UNMONITORED`` (too few sensors for a test).
+    chi2 : (n,) or None
+        Weighted residual statistic of the sensors used (chi-square with ``chi2_dof``
+        degrees of freedom without faults); None without monitoring.
+    chi2_dof : (n,) int or None
+        Its degrees of freedom, ``2 n_used - 3``.
+    excluded : (n,) int or None
+        Bit mask of the sensors the monitor excluded (bit i = the layout's sensor i, so
+        ``s1`` = 1, ``s2`` = 2, ``s3`` = 4, ...); see :meth:`excluded_names`.
     """
 
     t: np.ndarray
@@ -171,6 +183,16 @@ class Track:
     sigma_euler_deg: np.ndarray | None
     n_used: np.ndarray
     flags: np.ndarray
+    chi2: np.ndarray | None = None
+    chi2_dof: np.ndarray | None = None
+    excluded: np.ndarray | None = None
+
+    def excluded_names(self, names) -> list[tuple[str, ...]]:
+        """Per row, the names (from the layout's ``names``) of the excluded sensors."""
+        if self.excluded is None:
+            return [()] * len(self.t)
+        bits = [(i, 1 << i) for i in range(len(names))]
+        return [tuple(names[i] for i, b in bits if m & b) for m in self.excluded.tolist()]
 
     def __len__(self) -> int:
         return len(self.t)
@@ -188,7 +210,8 @@ class Track:
         return np.cumsum((self.flags & FLAG_UNSOLVED) != 0)
 
     def extra_columns(self) -> tuple[list[str], np.ndarray, list[str]]:
-        """Columns after the SPEC's eight: 1-sigma (if computed), sensors used, flags."""
+        """Columns after the SPEC's eight: 1-sigma (if computed), sensors used, flags, and with
+        monitoring ``chi2``, ``chi2_dof`` and the ``excluded`` bit mask."""
         cols, parts, fmts = [], [], []
         if self.sigma_euler_deg is not None:
             cols += ["psi_z_sigma_deg", "psi_y_sigma_deg", "psi_x_sigma_deg", "sigma_deg"]
@@ -197,6 +220,10 @@ class Track:
         cols += ["n_sensors", "flags"]
         parts += [self.n_used[:, None], self.flags[:, None]]
         fmts += ["%d", "%d"]
+        if self.chi2 is not None:
+            cols += ["chi2", "chi2_dof", "excluded"]
+            parts += [self.chi2[:, None], self.chi2_dof[:, None], self.excluded[:, None]]
+            fmts += ["%.6g", "%d", "%d"]
         return cols, np.hstack(parts).astype(float), fmts
 
     def write_csv(self, path: str | os.PathLike, progress=None) -> None:
@@ -205,7 +232,8 @@ class Track:
         write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, fmts, progress=progress)
 
 
-def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
+def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
+             monitor: bool | MonitorConfig = True) -> Track:
     """Attitude of the shell for every row of ``log``.
 
     Parameters
@@ -216,6 +244,12 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
         Geometry, resolution, noise (weights) and calibration of the sensors.
     uncertainty : bool
         Propagate the per-sample covariance to 1-sigma attitude and Euler angles.
+    monitor : bool or MonitorConfig
+        Integrity monitoring (:mod:`optosphere.monitor`): a chi-square test of every row's
+        residuals, exclusion of faulty sensors and their re-admission.  True: the default
+        :class:`MonitorConfig`; False: every sensor with a reading is used, as in the paper.
+        Warns (:class:`~optosphere.monitor.RedundancyWarning`) when the layout has too
+        little redundancy to detect or isolate faults.
 
     Returns
     -------
@@ -226,7 +260,13 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
     if log.names is not None and tuple(log.names) != tuple(layout.names):
         raise ValueError("log and layout name the sensors differently; read the log with this layout")
     solver = IncrementSolver(layout)
-    phi, pattern, covs, n_used = solver.solve(log.counts)
+    counts, mon = log.counts, None
+    if monitor is not False:
+        config = monitor if isinstance(monitor, MonitorConfig) else None
+        mon = run_monitor(log.counts, layout, config, squal=log.squal)
+        if not np.array_equal(mon.used, ~np.isnan(log.counts[:, :, 0])):
+            counts = np.where(mon.used[..., None], log.counts, np.nan)
+    phi, pattern, covs, n_used = solver.solve(counts)
     unsolved = pattern < 0
     q_inc = quat_from_rotvec(np.where(unsolved[:, None], 0.0, phi))
     quat = quat_chain(q_inc)
@@ -240,7 +280,10 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
         quat = quat.copy()
         quat[unsolved] = np.nan
         euler[unsolved] = np.nan
-    return Track(log.t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags)
+    if mon is None:
+        return Track(log.t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags)
+    return Track(log.t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags | mon.flags,
+                 mon.chi2, mon.dof, mon.excluded)
 
 
 def euler_sigma_deg(euler_deg: np.ndarray, cov_c: np.ndarray) -> np.ndarray:

@@ -8,9 +8,11 @@ axis per sample on the octant layout.  Every other instrument is a :class:`Layou
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
+from .faults import Fault, apply_faults
 from .files import Log
 from .layout import Layout
 from .rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rotvec
@@ -88,6 +90,10 @@ class Simulation:
         True increments, rad, sphere frame.
     quat : (n, 4)
         True attitude after each interval.
+    faults : tuple of Fault
+        Faults injected into ``log`` (empty for a fault-free run).
+    fault_hit : (n, N) bool or None
+        Where a fault changed what a sensor reported (None without faults).
     """
 
     log: Log
@@ -95,6 +101,8 @@ class Simulation:
     truth_layout: Layout
     phi_c: np.ndarray
     quat: np.ndarray
+    faults: tuple = ()
+    fault_hit: np.ndarray | None = None
 
     @property
     def t(self) -> np.ndarray:
@@ -118,6 +126,7 @@ def simulate(
     rate_dps: float = 10.0,
     noise: bool = True,
     rounding: bool = False,
+    faults: Sequence[Fault] = (),
 ) -> Simulation:
     """Simulate a run of an instrument.
 
@@ -140,6 +149,12 @@ def simulate(
     rounding : bool
         Report whole counts; the sensor keeps the sub-count remainder for the next
         interval, as real sensors do, so rounding errors do not accumulate.
+    faults : sequence of Fault
+        Sensor faults injected after noise and rounding (:mod:`optosphere.faults`).  With
+        faults the log also has a surface-quality column (``squal``): nominal where the
+        sensor tracks, low where it lost tracking, empty where it gave no reading.  The
+        random motion and noise do not depend on the faults: the same seed with and
+        without faults gives the same truth.
 
     Returns
     -------
@@ -163,5 +178,9 @@ def simulate(
         total = np.round(np.cumsum(counts, axis=0))
         counts = np.diff(total, axis=0, prepend=0.0)
     quat = quat_chain(quat_from_rotvec(phi))
-    log = Log(t, counts, None, layout.names)
-    return Simulation(log, layout, truth, phi, quat)
+    faults = tuple(faults)
+    squal = hit = None
+    if faults:
+        counts, squal, hit = apply_faults(t, counts, faults, truth.counts_per_mm, layout.names)
+    log = Log(t, counts, squal, layout.names)
+    return Simulation(log, layout, truth, phi, quat, faults, hit)

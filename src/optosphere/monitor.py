@@ -1,0 +1,546 @@
+"""Integrity monitoring: detect, isolate and exclude faulty sensors (RAIM for optical sensors).
+
+With N sensors reading 2 axes each and 3 unknowns per sample, every sample has ``2N - 3``
+redundant readings.  Without a fault the weighted residuals of the least-squares
+increment are white noise of known size, so per sample
+
+    chi2 = sum_i |c_i - B_i phi|^2 / sigma_i^2   ~   chi-square with 2k - 3 dof
+
+for the ``k`` sensors used (``c_i`` counts, ``B_i`` counts/rad, ``sigma_i = noise_mm_i ·
+counts_per_mm_i`` counts).  The distribution does not depend on the motion, so the
+threshold ``T(dof) = chi2.isf(p_false_alarm, dof)`` is fixed and the false-alarm rate is
+``p_false_alarm`` per sample by construction.
+
+**Per-sensor statistic.**  For sensor ``j`` the 2-dof statistic
+
+    t_j = r_j^T C_j^-1 r_j,   C_j = sigma_j^2 I - B_j P B_j^T      (j used)
+    t_j = e_j^T D_j^-1 e_j,   D_j = sigma_j^2 I + B_j P B_j^T      (j not used)
+
+(``r_j`` its residual, ``e_j = c_j - B_j phi`` its prediction error from the others, ``P``
+the increment covariance) is chi-square with 2 dof if ``j`` is healthy, and in the first
+form ``chi2 - t_j`` is exactly the statistic of the leave-one-out solution without ``j``.
+So leave-one-out isolation needs no re-solve: the sensor with the largest ``t_j`` is the
+one whose exclusion lowers ``chi2`` most (the "best normalised residual").
+
+**Per sample** (state: the excluded set ``E``; per sensor ``hold``, ``good``):
+
+1. ``U`` = sensors with a reading (and surface quality >= ``min_squal``) not in ``E``.
+2. If ``dof(U) >= 1`` and ``chi2(U) > T(dof)`` (an *alarm*): exclude ``argmax t_j`` and
+   test again, until the statistic is below the threshold, ``max_excluded`` sensors are
+   excluded, or an exclusion would leave no redundancy; in the last two cases the row is
+   flagged :data:`FLAG_UNRESOLVED`.
+3. Each sensor excluded before this row is judged by its prediction statistic ``t_j``
+   against the solution of ``U``: above ``chi2.isf(p_false_alarm, 2)`` it is faulty again
+   (``hold = hold_off``, ``good = 0``); at most ``chi2.isf(p_consistent, 2)`` the sample is
+   consistent (``good += 1``), otherwise ``good = 0``; ``hold`` counts down every row.  It
+   is re-admitted (from the next row) when ``hold == 0`` and ``good >= readmit_after``.
+
+A faulty sensor whose true reading is about zero (slow motion, or the motion happens to
+be along its optical axis) looks healthy under ``zero``, ``stuck``, ``saturate`` or
+``scale`` faults; that is harmless, because its error is then about zero too.
+
+**Cost.**  One vectorised pass computes ``chi2`` and ``t`` for every row with all its
+sensors (the fault-free case ends there).  The state machine then visits only rows that
+failed that test and rows while some sensor is excluded; its step is a few 3x3 and 2x2
+products, the same in C.
+
+**Redundancy** (:func:`redundancy`).  A fault of sensor ``j`` shows in the residuals iff
+the others still observe all three axes (then ``2N - 3 >= 1``); it can be told from a
+fault of sensor ``i`` iff the sensors other than ``i`` and ``j`` observe all three axes
+(which needs ``N >= 4``, i.e. at least 3 redundant readings left after excluding one
+sensor).  Monitoring warns (or, with ``strict``, raises :class:`InputError`) when a layout
+cannot detect, or cannot isolate; without isolation it detects and flags but never excludes.
+
+**Model.**  The test trusts the layout: ``noise_mm`` must be the sensors' real noise
+(including rounding to whole counts, which adds about ``1/6`` count^2 per axis when the
+sensor carries its remainder) and the calibration must be right.  If not, the test fails
+in many rows that exclusion cannot fix, and :func:`run_monitor` warns.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2 as _chi2
+
+from .errors import InputError
+from .layout import Layout
+
+__all__ = [
+    "MonitorConfig",
+    "MonitorResult",
+    "Monitor",
+    "Redundancy",
+    "redundancy",
+    "run_monitor",
+    "RedundancyWarning",
+    "FLAG_ALARM",
+    "FLAG_UNRESOLVED",
+    "FLAG_UNMONITORED",
+    "FLAG_SLOW",
+]
+
+#: Flag bit: the residual test failed on the sensors in use at the start of this row
+#: (a detection; the row's ``excluded`` mask shows what was done about it).
+FLAG_ALARM = 2
+#: Flag bit: the test still fails after the exclusions the layout's redundancy and
+#: ``max_excluded`` allow (or isolation is impossible): this row's attitude is suspect.
+FLAG_UNRESOLVED = 4
+#: Flag bit: too few sensors in this row for any test (``2k - 3 < 1``).
+FLAG_UNMONITORED = 8
+#: Flag bit (with FLAG_ALARM): the window test failed (a small, persistent error).
+FLAG_SLOW = 16
+
+# Same criterion as the estimator's: a pattern of sensors observes all three axes when the
+# smallest eigenvalue of its information exceeds this fraction of the full layout's largest.
+_SINGULAR = 1e-10
+
+
+class RedundancyWarning(UserWarning):
+    """The layout (or a log's pattern of readings) is too thin to detect or isolate faults."""
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Settings of the integrity monitor (defaults suit the paper's octant layout).
+
+    Parameters
+    ----------
+    p_false_alarm : float
+        Per-sample false-alarm probability of the chi-square test (and the level at which
+        an excluded sensor counts as faulty again).  1e-4: one false alarm in 10000
+        fault-free samples, 10x below the goal of one per 1000.
+    p_consistent : float
+        A sample of an excluded sensor is consistent when its 2-dof statistic is below
+        ``chi2.isf(p_consistent, 2)``.
+    hold_off : int
+        Samples an excluded sensor stays out after it was last found faulty (50 = 1 s at
+        20 ms).
+    readmit_after : int
+        Consecutive consistent samples needed before re-admission.
+    max_excluded : int
+        Most sensors excluded at once (2: two simultaneous faults).
+    window : int
+        Rows of the window test (the same test on the sum of the last ``window`` rows,
+        which finds persistent errors too small for one row: a bias of ``b`` counts shows
+        ``sqrt(window)`` times more clearly); 0 turns it off.  50 = 1 s at 20 ms.
+    min_squal : float or None
+        Readings with surface quality below this count as no reading (None: no gate).
+    strict : bool
+        Raise :class:`InputError` instead of warning when the layout cannot isolate.
+    """
+
+    p_false_alarm: float = 1e-4
+    p_consistent: float = 1e-3
+    hold_off: int = 50
+    readmit_after: int = 25
+    max_excluded: int = 2
+    window: int = 50
+    min_squal: float | None = None
+    strict: bool = False
+
+    def __post_init__(self):
+        for name in ("p_false_alarm", "p_consistent"):
+            v = getattr(self, name)
+            if not (0.0 < v < 1.0):
+                raise InputError(f"monitor: {name} must be in (0, 1), got {v!r}")
+        for name in ("hold_off", "readmit_after", "max_excluded", "window"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 0:
+                raise InputError(f"monitor: {name} must be a whole number >= 0, got {v!r}")
+        if self.min_squal is not None and not math.isfinite(self.min_squal):
+            raise InputError(f"monitor: min_squal must be a finite number, got {self.min_squal!r}")
+
+
+@dataclass(frozen=True)
+class Redundancy:
+    """What a layout's redundancy allows.
+
+    Attributes
+    ----------
+    dof : int
+        Redundant readings per sample with every sensor, ``2N - 3``.
+    undetectable : tuple of str
+        Sensors whose faults can hide in the solution (the others do not observe all axes).
+    inseparable : tuple of (str, str)
+        Pairs whose faults look alike (the rest does not observe all axes).
+    """
+
+    dof: int
+    undetectable: tuple
+    inseparable: tuple
+
+    @property
+    def can_detect(self) -> bool:
+        return self.dof >= 1 and not self.undetectable
+
+    @property
+    def can_isolate(self) -> bool:
+        return self.can_detect and not self.inseparable
+
+    def describe(self) -> str:
+        """One line: what the layout can and cannot do."""
+        if self.dof < 1:
+            return f"{self.dof} redundant readings per sample: sensor faults cannot be detected (needs 2N - 3 >= 1)"
+        if self.undetectable:
+            return (f"faults of {', '.join(self.undetectable)} cannot be detected: without that sensor "
+                    "the others do not observe all three axes")
+        if self.inseparable:
+            a, b = self.inseparable[0]
+            more = f" (and {len(self.inseparable) - 1} more pairs)" if len(self.inseparable) > 1 else ""
+            return (f"faults can be detected but not isolated: a fault of {a} looks like one of {b}{more}; "
+                    "isolation needs the sensors other than any two to observe all three axes (N >= 4)")
+        return f"{self.dof} redundant readings per sample: single faults can be detected and isolated"
+
+
+def _observable(B: np.ndarray, w: np.ndarray, mask: np.ndarray, scale: float) -> bool:
+    info = np.einsum("i,iak,ial->kl", np.where(mask, w, 0.0), B, B)
+    return bool(np.linalg.eigvalsh(info)[0] > _SINGULAR * scale)
+
+
+def redundancy(layout: Layout) -> Redundancy:
+    """How far ``layout`` can detect and isolate single-sensor faults (see module notes)."""
+    B = layout.reading_matrix_mm() * layout.counts_per_mm[:, None, None]
+    w = 1.0 / (layout.noise_mm * layout.counts_per_mm) ** 2
+    N = layout.n_sensors
+    scale = np.linalg.eigvalsh(np.einsum("i,iak,ial->kl", w, B, B))[-1]
+    names = layout.names
+    undetectable, inseparable = [], []
+    for j in range(N):
+        m = np.ones(N, bool)
+        m[j] = False
+        if not _observable(B, w, m, scale):
+            undetectable.append(names[j])
+        for i in range(j + 1, N):
+            m2 = m.copy()
+            m2[i] = False
+            if not _observable(B, w, m2, scale):
+                inseparable.append((names[j], names[i]))
+    return Redundancy(2 * N - 3, tuple(undetectable), tuple(inseparable))
+
+
+@dataclass(frozen=True, eq=False)
+class MonitorResult:
+    """What the monitor decided, row by row.
+
+    Attributes
+    ----------
+    used : (n, N) bool
+        Sensors the row's increment is to be solved from.
+    chi2 : (n,)
+        Residual statistic of the used sensors (NaN if they do not observe all axes).
+    dof : (n,) int
+        Its degrees of freedom, ``2k - 3`` (0 where unobservable).
+    excluded : (n,) int64
+        Bit mask of the sensors excluded by the monitor (bit i = sensor i, layout order).
+    flags : (n,) int64
+        :data:`FLAG_ALARM`, :data:`FLAG_UNRESOLVED`, :data:`FLAG_UNMONITORED`.
+    """
+
+    used: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
+    excluded: np.ndarray
+    flags: np.ndarray
+
+    @property
+    def n_alarms(self) -> int:
+        return int(np.count_nonzero(self.flags & FLAG_ALARM))
+
+
+class _Pattern:
+    """Everything the test needs for one set of used sensors (cached per bit mask).
+
+    ``L`` (3, 2N) gain (rad/count, zero columns for unused sensors), ``P`` (3, 3) rad^2,
+    ``Cinv`` (N, 2, 2) 1/count^2 inverse of the residual covariance (used sensors) or of
+    the prediction covariance (the others), ``isolable`` (N,) bool: used and excluding it
+    leaves an observable set, ``dof``.
+    """
+
+    __slots__ = ("L", "P", "Cinv", "isolable", "dof")
+
+
+class Monitor:
+    """The integrity monitor of one layout (see the module notes for the method).
+
+    Parameters
+    ----------
+    layout : Layout
+        Geometry, calibration and noise (``noise_mm`` sets the test's scale).
+    config : MonitorConfig, optional
+    """
+
+    def __init__(self, layout: Layout, config: MonitorConfig | None = None):
+        self.layout = layout
+        self.config = config = MonitorConfig() if config is None else config
+        N = layout.n_sensors
+        if N > 62:
+            raise InputError("monitoring handles at most 62 sensors")  # bit masks are int64
+        self.N = N
+        self.B = layout.reading_matrix_mm() * layout.counts_per_mm[:, None, None]  # (N, 2, 3) counts/rad
+        self.var = (layout.noise_mm * layout.counts_per_mm) ** 2  # (N,) count^2
+        self.w = 1.0 / self.var
+        self._scale = np.linalg.eigvalsh(np.einsum("i,iak,ial->kl", self.w, self.B, self.B))[-1]
+        self._bits = 1 << np.arange(N, dtype=np.int64)
+        dofs = np.arange(2 * N + 1)
+        # Thresholds indexed by dof (a table, as the C port will have it); index 0 unused.
+        self.T = np.r_[np.inf, _chi2.isf(config.p_false_alarm, dofs[1:])]
+        self.T_fault2 = float(_chi2.isf(config.p_false_alarm, 2))
+        self.T_ok2 = float(_chi2.isf(config.p_consistent, 2))
+        self.redundancy = redundancy(layout)
+        self.exclusion = self.redundancy.can_isolate and config.max_excluded > 0
+        self._cache: dict[int, _Pattern | None] = {}
+
+    # ------------------------------------------------------------------ per pattern
+
+    def pattern(self, key: int) -> _Pattern | None:
+        """Cached gain, covariance and per-sensor statistics' weights for bit mask ``key``."""
+        if key in self._cache:
+            return self._cache[key]
+        mask = ((key >> np.arange(self.N)) & 1).astype(bool)
+        w = np.where(mask, self.w, 0.0)
+        Bw = self.B * w[:, None, None]
+        info = np.einsum("iak,ial->kl", Bw, self.B)
+        if np.linalg.eigvalsh(info)[0] <= _SINGULAR * self._scale:
+            self._cache[key] = None
+            return None
+        p = _Pattern()
+        P = np.linalg.inv(info)
+        p.P = 0.5 * (P + P.T)
+        p.L = p.P @ Bw.reshape(-1, 3).T
+        BPB = np.einsum("iak,kl,ibl->iab", self.B, p.P, self.B)  # (N, 2, 2) count^2
+        eye = np.eye(2)[None] * self.var[:, None, None]
+        C = np.where(mask[:, None, None], eye - BPB, eye + BPB)
+        # C_j is singular for a used sensor the others cannot do without (its residual is
+        # identically zero in some direction): pinv tests the remaining direction, and such
+        # a sensor is not a candidate for exclusion.
+        p.Cinv = np.linalg.pinv(C, rcond=1e-9, hermitian=True)
+        iso = mask.copy()
+        for j in np.flatnonzero(mask):
+            m = mask.copy()
+            m[j] = False
+            iso[j] = _observable(self.B, self.w, m, self._scale) and m.sum() * 2 - 3 >= 1
+        p.isolable = iso
+        p.dof = int(2 * mask.sum() - 3)
+        self._cache[key] = p
+        return p
+
+    def _test(self, c: np.ndarray, key: int) -> tuple[_Pattern | None, float, np.ndarray]:
+        """One row: pattern, chi2 and per-sensor statistics t (N,) of used set ``key``.
+
+        ``c`` (N, 2) counts with zeros where there is no reading (those t are meaningless).
+        """
+        p = self.pattern(key)
+        if p is None:
+            return None, math.nan, np.zeros(self.N)
+        mask = ((key >> np.arange(self.N)) & 1).astype(bool)
+        phi = p.L @ c.reshape(-1)
+        r = c - self.B @ phi
+        x2 = float(np.sum(self.w[mask] * np.sum(r[mask] ** 2, axis=1)))
+        t = np.einsum("ia,iab,ib->i", r, p.Cinv, r)
+        return p, x2, t
+
+    # ------------------------------------------------------------------ all rows
+
+    def _pass1(self, c: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """chi2 (n,) and dof (n,) of every row ``c`` (n, N, 2) with its set ``keys`` (n,), vectorised."""
+        n, N, _ = c.shape
+        x2 = np.full(n, np.nan)
+        dof = np.zeros(n, dtype=np.int64)
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        for k, key in enumerate(uniq):
+            p = self.pattern(int(key))
+            if p is None:
+                continue
+            rows = inverse == k if len(uniq) > 1 else slice(None)
+            w = np.where(((int(key) >> np.arange(N)) & 1).astype(bool), self.w, 0.0)
+            ck = c[rows]
+            r = ck - np.einsum("iak,nk->nia", self.B, ck.reshape(len(ck), -1) @ p.L.T)
+            x2[rows] = np.einsum("nia,i->n", r**2, w)
+            dof[rows] = p.dof
+        return x2, dof
+
+    def run(self, counts: np.ndarray, squal: np.ndarray | None = None) -> MonitorResult:
+        """Monitor every row of a log.
+
+        Parameters
+        ----------
+        counts : (n, N, 2) counts, NaN where a sensor gave no reading
+        squal : (n, N), optional; surface quality, NaN where not logged
+
+        Returns
+        -------
+        MonitorResult
+        """
+        cfg = self.config
+        counts = np.asarray(counts, float)
+        n, N, _ = counts.shape
+        if N != self.N:
+            raise InputError(f"monitor: counts have {N} sensors, the layout {self.N}")
+        valid = ~np.isnan(counts[:, :, 0])
+        if cfg.min_squal is not None and squal is not None:
+            with np.errstate(invalid="ignore"):
+                valid &= ~(np.asarray(squal, float) < cfg.min_squal)  # NaN squal: not logged, no gate
+        c = np.where(valid[..., None], counts, 0.0)
+        keys = valid.astype(np.int64) @ self._bits
+
+        # Window sums over the last W rows, scaled by 1/sqrt(W) so that their noise is that of
+        # one row; a sensor takes part in a row's window test once it has read W rows in a row.
+        W = cfg.window
+        if W > 0:
+            idx = np.arange(n)[:, None]
+            run_len = idx - np.maximum.accumulate(np.where(valid, -1, idx), axis=0)
+            win_ok = run_len >= W
+            cs = np.concatenate([np.zeros((1, N, 2)), np.cumsum(c, axis=0)])
+            cw = (cs[1:] - cs[np.maximum(np.arange(1, n + 1) - W, 0)]) / math.sqrt(W)
+            keys_w = win_ok.astype(np.int64) @ self._bits
+        else:
+            win_ok = np.zeros_like(valid)
+            cw = np.zeros_like(c)
+            keys_w = np.zeros(n, dtype=np.int64)
+
+        # Pass 1, vectorised per pattern: every row with all its sensors.  Fault-free logs end here.
+        x2, dof = self._pass1(c, keys)
+        x2w, dofw = self._pass1(cw, keys_w) if W > 0 else (np.full(n, np.nan), np.zeros(n, np.int64))
+        alarm = ((dof >= 1) & (x2 > self.T[dof])) | ((dofw >= 1) & (x2w > self.T[dofw]))
+
+        used = valid.copy()
+        excluded = np.zeros(n, dtype=np.int64)
+        # Unsolvable rows (x2 NaN) get no monitor flag: the estimator flags them as unsolved.
+        flags = np.where((dof < 1) & ~np.isnan(x2), FLAG_UNMONITORED, 0).astype(np.int64)
+
+        # Pass 2: the state machine, over alarm rows and rows while a sensor is excluded.
+        state = _State(N)
+        alarm_rows = np.flatnonzero(alarm)
+        i = 0
+        while i < n:
+            if not state.excluded:
+                k = int(np.searchsorted(alarm_rows, i))
+                if k == len(alarm_rows):
+                    break
+                i = int(alarm_rows[k])
+                if not self.exclusion:
+                    flags[i] |= FLAG_ALARM | FLAG_UNRESOLVED
+                    if not (x2[i] > self.T[dof[i]]):
+                        flags[i] |= FLAG_SLOW
+                    i += 1
+                    continue
+            u, x2[i], dof[i], excluded[i], flags[i] = self.step(state, c[i], cw[i], int(keys[i]), int(keys_w[i]))
+            used[i] = u
+            i += 1
+
+        n_unresolved = int(np.count_nonzero(flags & FLAG_UNRESOLVED))
+        if n_unresolved > max(10, 0.01 * n):
+            warnings.warn(
+                f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "
+                f"(expected about {2 * cfg.p_false_alarm * n:.2g} alarms in all without faults): more sensors are "
+                "faulty than can be excluded, or the layout's noise_mm or calibration does not match the sensors",
+                RedundancyWarning, stacklevel=3)
+        return MonitorResult(used, x2, dof, excluded, flags)
+
+    def step(self, s: "_State", c: np.ndarray, cw: np.ndarray, key_valid: int, key_win: int):
+        """One row of the state machine (the part the C port mirrors line by line).
+
+        Parameters
+        ----------
+        s : the state, updated in place
+        c : (N, 2) the row's counts, 0 where there is no reading
+        cw : (N, 2) the sum of the last ``window`` rows' counts over ``sqrt(window)``
+        key_valid : bit mask of the sensors with a reading
+        key_win : bit mask of the sensors that read all of the last ``window`` rows
+
+        Returns
+        -------
+        (used (N,) bool, chi2, dof, excluded bit mask, flags) of the row
+        """
+        cfg = self.config
+        flags = 0
+        newly = 0
+        key = key_valid & ~s.excluded
+        p, x2, t = self._test(c, key)
+        pw, x2w, tw = self._test(cw, key & key_win) if key_win else (None, math.nan, None)
+        if p is None:
+            pass  # unsolvable: nothing to test, the estimator flags the row
+        elif p.dof < 1:
+            flags |= FLAG_UNMONITORED
+        else:
+            while True:
+                fail_row = x2 > self.T[p.dof]
+                fail_win = pw is not None and pw.dof >= 1 and x2w > self.T[pw.dof]
+                if not (fail_row or fail_win):
+                    break
+                flags |= FLAG_ALARM if fail_row else FLAG_ALARM | FLAG_SLOW
+                # Leave-one-out: the sensor whose exclusion lowers the failing statistic most.
+                cand = np.where(p.isolable, t, -np.inf) if fail_row else np.where(pw.isolable, tw, -np.inf)
+                j = int(np.argmax(cand))
+                if not np.isfinite(cand[j]) or bin(s.excluded).count("1") >= cfg.max_excluded:
+                    flags |= FLAG_UNRESOLVED
+                    break
+                key2 = key & ~(1 << j)
+                p2, x2b, t2 = self._test(c, key2)
+                if p2 is None or p2.dof < 1:
+                    flags |= FLAG_UNRESOLVED
+                    break
+                s.excluded |= 1 << j
+                newly |= 1 << j
+                s.hold[j] = cfg.hold_off
+                s.good[j] = 0
+                key, p, x2, t = key2, p2, x2b, t2
+                pw, x2w, tw = self._test(cw, key & key_win) if key_win else (None, math.nan, None)
+        row_excluded = s.excluded
+        # Re-admission bookkeeping for the sensors excluded before this row: judged by their
+        # prediction error from the sensors in use, in this row and over the window.
+        for j in range(self.N):
+            bit = 1 << j
+            if not (row_excluded & bit) or (newly & bit):
+                continue
+            if (key_valid & bit) and p is not None:
+                tj = t[j]
+                twj = tw[j] if (pw is not None and key_win & bit) else math.nan
+                if tj > self.T_fault2 or twj > self.T_fault2:
+                    s.hold[j] = cfg.hold_off
+                    s.good[j] = 0
+                    continue
+                # With the window test on, only a row with the window's verdict counts as evidence.
+                ok = tj <= self.T_ok2 and (twj <= self.T_ok2 if cfg.window > 0 else True)
+                s.good[j] = s.good[j] + 1 if ok else 0
+            if s.hold[j] > 0:
+                s.hold[j] -= 1
+            if s.hold[j] == 0 and s.good[j] >= cfg.readmit_after:
+                s.excluded &= ~bit
+        used = ((key >> np.arange(self.N)) & 1).astype(bool)
+        return used, x2, (p.dof if p is not None else 0), row_excluded, flags
+
+
+class _State:
+    """The monitor's state between rows: a bit mask and two small counters per sensor."""
+
+    __slots__ = ("excluded", "hold", "good")
+
+    def __init__(self, n: int):
+        self.excluded = 0
+        self.hold = [0] * n
+        self.good = [0] * n
+
+
+def run_monitor(counts: np.ndarray, layout: Layout, config: MonitorConfig | None = None,
+                squal: np.ndarray | None = None) -> MonitorResult:
+    """Check ``layout``'s redundancy (warn or raise) and monitor ``counts`` (n, N, 2)."""
+    mon = Monitor(layout, config)
+    red = mon.redundancy
+    if not red.can_isolate:
+        msg = f"layout {layout.name or ''}: {red.describe()}".replace("layout : ", "layout: ")
+        if mon.config.strict:
+            raise InputError(msg)
+        tail = "; monitoring detects and flags but does not exclude" if red.can_detect else "; monitoring is off"
+        warnings.warn(msg + tail, RedundancyWarning, stacklevel=3)
+        if not red.can_detect and red.dof < 1:
+            n = len(counts)
+            N = layout.n_sensors
+            valid = ~np.isnan(np.asarray(counts, float)[:, :, 0])
+            return MonitorResult(valid, np.full(n, np.nan), np.zeros(n, np.int64), np.zeros(n, np.int64),
+                                 np.full(n, FLAG_UNMONITORED, np.int64))
+    return mon.run(counts, squal)
