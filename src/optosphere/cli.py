@@ -126,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="reproduce-out", metavar="DIR", help="output folder (default ./reproduce-out)")
     r.add_argument("--seed", type=int, default=0, help="seed of the run shown in the figures (default 0)")
     r.set_defaults(func=cmd_reproduce)
+    _add_fault_commands(sub, s, e)
     return p
 
 
@@ -165,7 +166,7 @@ def cmd_simulate(a) -> int:
     with prog.stage("simulating"):
         sim = simulate(design, truth_layout=truth, duration_s=a.duration, dt_s=a.dt, seed=a.seed,
                        motion_kind=a.motion, max_step_deg=a.max_step_deg, rate_dps=a.rate_dps,
-                       noise=a.noise_mm != 0, rounding=a.rounding)
+                       noise=a.noise_mm != 0, rounding=a.rounding, faults=_faults_from_args(a, design))
     out = Path(a.out)
     with prog.stage(f"writing {out}"):
         design.to_toml(out / "layout.toml")
@@ -185,7 +186,7 @@ def cmd_estimate(a) -> int:
     with prog.stage(f"reading {a.log}"):
         log = read_log(a.log, layout)
     with prog.stage(f"estimating {len(log)} rows"):
-        track = estimate(log, layout, uncertainty=not a.no_uncertainty)
+        track = estimate(log, layout, uncertainty=not a.no_uncertainty, monitor=_monitor_from_args(a))
     with prog.stage(f"writing {a.out}"):
         track.write_csv(a.out, progress=prog.rows(f"writing {a.out}"))
     unsolved = int(track.gaps[-1])
@@ -194,6 +195,7 @@ def cmd_estimate(a) -> int:
         msg += f"; final 1-sigma {track.sigma_deg[-1]:.4g} deg"
     if unsolved:
         msg += f"; {unsolved} row(s) could not be solved (too few sensors with a reading; flags = 1)"
+    msg += _monitor_summary(track, layout)
     prog.say(msg)
     return EXIT_OK
 
@@ -202,6 +204,80 @@ def cmd_reproduce(a) -> int:
     from .reproduce import reproduce
 
     reproduce(a.out, seed=a.seed)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- faults and monitoring (issue 5)
+# Self-contained: the options of `simulate --fault`, `estimate --no-monitor/--min-squal`
+# and the `faults` command.
+
+
+def _add_fault_commands(sub, simulate_parser, estimate_parser) -> None:
+    simulate_parser.add_argument(
+        "--fault", action="append", default=[], metavar="KIND:SENSOR:START:DURATION[:PARAM]",
+        help="inject a sensor fault (repeatable): KIND one of zero, nan, stuck, spike (PARAM counts, 50), "
+             "scale (factor, 1.5), saturate (max. speed inch/s, 250), wrap (register bits, 16); SENSOR a name "
+             "or names joined by commas; START and DURATION in s. Example: stuck:s3:20:5")
+    estimate_parser.add_argument("--no-monitor", action="store_true",
+                                 help="use every sensor with a reading (no fault detection or exclusion)")
+    estimate_parser.add_argument("--min-squal", type=float, default=None, metavar="Q",
+                                 help="readings with surface quality below Q count as no reading")
+    estimate_parser.add_argument("--p-false-alarm", type=float, default=None, metavar="P",
+                                 help="false-alarm probability per sample of the residual test (default 1e-4)")
+    f = sub.add_parser("faults", help="fault-free vs faulted vs faulted with monitoring, side by side",
+                       description="Simulate every fault kind (one sensor, and two at once) on the paper's set-up, "
+                                   "estimate with and without monitoring, write DIR/faults.md, DIR/faults.csv and "
+                                   "figures.")
+    f.add_argument("--out", default="faults-out", metavar="DIR", help="output folder (default ./faults-out)")
+    f.add_argument("--seed", type=int, default=0, help="seed of the runs shown in the figures (default 0)")
+    f.add_argument("--seeds", type=int, default=10, metavar="K", help="seeds per scenario for the statistics (default 10)")
+    f.set_defaults(func=cmd_faults)
+
+
+def _faults_from_args(a, layout) -> tuple:
+    from .faults import parse_fault
+
+    faults = tuple(parse_fault(text) for text in getattr(a, "fault", []) or [])
+    for f in faults:
+        f.sensor_indices(layout.names)  # unknown sensor names: a clear error before simulating
+    return faults
+
+
+def _monitor_from_args(a):
+    from .monitor import MonitorConfig
+
+    if getattr(a, "no_monitor", False):
+        return False
+    kw = {}
+    if getattr(a, "min_squal", None) is not None:
+        kw["min_squal"] = a.min_squal
+    if getattr(a, "p_false_alarm", None) is not None:
+        kw["p_false_alarm"] = a.p_false_alarm
+    return MonitorConfig(**kw) if kw else True
+
+
+def _monitor_summary(track, layout) -> str:
+    from .monitor import FLAG_ALARM, FLAG_UNRESOLVED
+
+    if track.excluded is None:
+        return ""
+    alarms = int(np.count_nonzero(track.flags & FLAG_ALARM))
+    if not alarms and not track.excluded.any():
+        return "; no sensor fault detected"
+    hit = [name for i, name in enumerate(layout.names) if np.any((track.excluded >> i) & 1)]
+    msg = f"; {alarms} alarm(s), excluded at times: {', '.join(hit) or 'none'}"
+    unresolved = int(np.count_nonzero(track.flags & FLAG_UNRESOLVED))
+    if unresolved:
+        msg += f"; {unresolved} row(s) still inconsistent after exclusion (flags & 4)"
+    return msg
+
+
+def cmd_faults(a) -> int:
+    from .fault_report import fault_report
+
+    if a.seeds < 1:
+        raise InputError(f"--seeds must be >= 1, got {a.seeds}")
+    fault_report(a.out, seed=a.seed, seeds=a.seeds)
     return EXIT_OK
 
 
