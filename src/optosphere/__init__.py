@@ -15,8 +15,10 @@ Floated Inertial Platform".
 
 from .errors import InputError
 from .estimation import IncrementSolver, Track, estimate
+from .faults import Fault
 from .files import Log, read_attitude, read_log
 from .layout import Layout
+from .monitor import MonitorConfig
 from .simulation import Simulation, simulate
 
 __version__ = "0.1.0"
@@ -25,7 +27,9 @@ __all__ = [
     "InputError",
     "IncrementSolver",
     "Layout",
+    "Fault",
     "Log",
+    "MonitorConfig",
     "Simulation",
     "Track",
     "estimate",

@@ -86,8 +86,8 @@ __all__ = [
 #: Flag bit: the residual test failed on the sensors in use at the start of this row
 #: (a detection; the row's ``excluded`` mask shows what was done about it).
 FLAG_ALARM = 2
-#: Flag bit: the test still fails after the exclusions the layout's redundancy and
-#: ``max_excluded`` allow (or isolation is impossible): this row's attitude is suspect.
+#: Flag bit: the sample's own test still fails after the exclusions the layout's redundancy
+#: and ``max_excluded`` allow (or isolation is impossible): this row's attitude is suspect.
 FLAG_UNRESOLVED = 4
 #: Flag bit: too few sensors in this row for any test (``2k - 3 < 1``).
 FLAG_UNMONITORED = 8
@@ -260,7 +260,7 @@ class _Pattern:
     leaves an observable set, ``dof``.
     """
 
-    __slots__ = ("L", "P", "Cinv", "isolable", "dof")
+    __slots__ = ("L", "P", "R", "Cinv", "isolable", "dof")
 
 
 class Monitor:
@@ -311,6 +311,7 @@ class Monitor:
         P = np.linalg.inv(info)
         p.P = 0.5 * (P + P.T)
         p.L = p.P @ Bw.reshape(-1, 3).T
+        p.R = np.eye(2 * self.N) - self.B.reshape(-1, 3) @ p.L  # residual operator, (2N, 2N)
         BPB = np.einsum("iak,kl,ibl->iab", self.B, p.P, self.B)  # (N, 2, 2) count^2
         eye = np.eye(2)[None] * self.var[:, None, None]
         C = np.where(mask[:, None, None], eye - BPB, eye + BPB)
@@ -356,10 +357,11 @@ class Monitor:
             if p is None:
                 continue
             rows = inverse == k if len(uniq) > 1 else slice(None)
-            w = np.where(((int(key) >> np.arange(N)) & 1).astype(bool), self.w, 0.0)
-            ck = c[rows]
-            r = ck - np.einsum("iak,nk->nia", self.B, ck.reshape(len(ck), -1) @ p.L.T)
-            x2[rows] = np.einsum("nia,i->n", r**2, w)
+            w2 = np.repeat(np.where(((int(key) >> np.arange(N)) & 1).astype(bool), self.w, 0.0), 2)
+            ck = c[rows].reshape(-1, 2 * N)
+            # Residual = (I - B L) c: one (2N, 2N) product per row, all rows of the pattern at once.
+            r = ck @ p.R.T
+            x2[rows] = (r * r) @ w2
             dof[rows] = p.dof
         return x2, dof
 
@@ -423,9 +425,7 @@ class Monitor:
                     break
                 i = int(alarm_rows[k])
                 if not self.exclusion:
-                    flags[i] |= FLAG_ALARM | FLAG_UNRESOLVED
-                    if not (x2[i] > self.T[dof[i]]):
-                        flags[i] |= FLAG_SLOW
+                    flags[i] |= FLAG_ALARM | (FLAG_UNRESOLVED if x2[i] > self.T[dof[i]] else FLAG_SLOW)
                     i += 1
                     continue
             u, x2[i], dof[i], excluded[i], flags[i] = self.step(state, c[i], cw[i], int(keys[i]), int(keys_w[i]))
@@ -433,7 +433,8 @@ class Monitor:
             i += 1
 
         n_unresolved = int(np.count_nonzero(flags & FLAG_UNRESOLVED))
-        if n_unresolved > max(10, 0.01 * n):
+        # (A layout that cannot isolate was warned about already: it flags every alarm unresolved.)
+        if self.exclusion and n_unresolved > max(10, 0.01 * n):
             warnings.warn(
                 f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "
                 f"(expected about {2 * cfg.p_false_alarm * n:.2g} alarms in all without faults): more sensors are "
@@ -476,13 +477,17 @@ class Monitor:
                 # Leave-one-out: the sensor whose exclusion lowers the failing statistic most.
                 cand = np.where(p.isolable, t, -np.inf) if fail_row else np.where(pw.isolable, tw, -np.inf)
                 j = int(np.argmax(cand))
+                # Unresolved means this sample's own residuals still fail; a window that still
+                # fails (e.g. a spike of a sensor that cannot be excluded, for W rows) stays
+                # FLAG_ALARM | FLAG_SLOW.
+                stuck_here = FLAG_UNRESOLVED if fail_row else 0
                 if not np.isfinite(cand[j]) or bin(s.excluded).count("1") >= cfg.max_excluded:
-                    flags |= FLAG_UNRESOLVED
+                    flags |= stuck_here
                     break
                 key2 = key & ~(1 << j)
                 p2, x2b, t2 = self._test(c, key2)
                 if p2 is None or p2.dof < 1:
-                    flags |= FLAG_UNRESOLVED
+                    flags |= stuck_here
                     break
                 s.excluded |= 1 << j
                 newly |= 1 << j
