@@ -52,7 +52,7 @@ def test_with_reference_full_model_and_report(run, capsys):
     # Increments measured with the calibrated layout are as good as with the true one (the
     # calibration's own error, ~1e-5 relative, is far below the noise), with the design's not.
     sim = osp.simulate(design, truth_layout=truth, duration_s=30.0, seed=32)
-    err = lambda lay: np.sqrt(np.mean((osp.estimate(sim.log, lay, uncertainty=False).phi_c - sim.phi_c) ** 2))
+    err = lambda lay: np.sqrt(np.mean((osp.estimate(sim.log, lay, uncertainty=False, monitor=False).phi_c - sim.phi_c) ** 2))
     assert err(cal) < 1.01 * err(truth)
     assert err(design) > err(cal)
 

@@ -26,7 +26,8 @@ def angle_deg(q_est, q_true):
 def test_noise_free_is_exact_after_5000_samples(layout, motion):
     # The layout carries installation errors (irregular ones do): truth and estimator share them.
     sim = osp.simulate(layout, duration_s=100.0, seed=1, noise=False, motion_kind=motion, rate_dps=40.0)
-    track = osp.estimate(sim.log, layout)
+    # Three sensors cannot isolate a fault (the monitor says so); this test is about the solution.
+    track = osp.estimate(sim.log, layout, monitor=layout.n_sensors >= 4)
     assert len(track) == 5000
     assert angle_deg(track.quat, sim.quat).max() <= 1e-9
     np.testing.assert_allclose(track.phi_c, sim.phi_c, atol=1e-15)
@@ -41,7 +42,11 @@ def test_uncalibrated_estimator_is_biased_by_misalignment():
     design = osp.Layout.octant()
     truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
     sim = osp.simulate(design, truth_layout=truth, noise=False, seed=2)
-    assert float(angle_deg(osp.estimate(sim.log, design).quat, sim.quat).max()) > 0.06
+    with pytest.warns(osp.monitor.RedundancyWarning, match="calibration does not match"):
+        # ... and the monitor notices that the sensors disagree with the layout.
+        uncalibrated = osp.estimate(sim.log, design)
+    assert float(angle_deg(osp.estimate(sim.log, design, monitor=False).quat, sim.quat).max()) > 0.06
+    assert (uncalibrated.flags != 0).mean() > 0.5
     assert float(angle_deg(osp.estimate(sim.log, truth).quat, sim.quat).max()) < 1e-9
 
 

@@ -16,8 +16,10 @@ Floated Inertial Platform".
 from .calibration import CalibrationResult, calibrate, calibrate_report
 from .errors import InputError
 from .estimation import IncrementSolver, Track, estimate
+from .faults import Fault
 from .files import Log, read_attitude, read_log
 from .layout import Layout
+from .monitor import MonitorConfig
 from .simulation import Simulation, simulate
 
 __version__ = "0.1.0"
@@ -27,7 +29,9 @@ __all__ = [
     "InputError",
     "IncrementSolver",
     "Layout",
+    "Fault",
     "Log",
+    "MonitorConfig",
     "Simulation",
     "Track",
     "calibrate",
