@@ -13,6 +13,7 @@ Floated Inertial Platform".
 (50, 4)
 """
 
+from .core import Estimator, rls_update_batch
 from .errors import InputError
 from .estimate import IncrementSolver, Track, estimate
 from .files import Log, read_attitude, read_log
@@ -22,6 +23,7 @@ from .simulate import Simulation, simulate
 __version__ = "0.1.0"
 
 __all__ = [
+    "Estimator",
     "InputError",
     "IncrementSolver",
     "Layout",
@@ -32,5 +34,6 @@ __all__ = [
     "read_attitude",
     "read_log",
     "simulate",
+    "rls_update_batch",
     "__version__",
 ]

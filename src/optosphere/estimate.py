@@ -205,7 +205,7 @@ class Track:
         write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, fmts, progress=progress)
 
 
-def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
+def estimate(log: Log, layout: Layout, *, uncertainty: bool = True, backend: str = "auto") -> Track:
     """Attitude of the shell for every row of ``log``.
 
     Parameters
@@ -216,6 +216,11 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
         Geometry, resolution, noise (weights) and calibration of the sensors.
     uncertainty : bool
         Propagate the per-sample covariance to 1-sigma attitude and Euler angles.
+    backend : {"auto", "c", "numpy"}
+        ``"c"``: the compiled C core (:mod:`optosphere.core`, the same code as the
+        firmware library); ``"numpy"``: this module's vectorised reference;
+        ``"auto"`` (default): C if it is built and takes the layout (at most 32
+        sensors), else NumPy.  Both agree to 1e-12.
 
     Returns
     -------
@@ -225,6 +230,13 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> Track:
         raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
     if log.names is not None and tuple(log.names) != tuple(layout.names):
         raise ValueError("log and layout name the sensors differently; read the log with this layout")
+    if backend not in ("auto", "c", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    if backend != "numpy":
+        from . import core
+
+        if backend == "c" or core.supports(layout):
+            return core.estimate(log, layout, uncertainty=uncertainty)
     solver = IncrementSolver(layout)
     phi, pattern, covs, n_used = solver.solve(log.counts)
     unsolved = pattern < 0

@@ -1,0 +1,531 @@
+/*
+ * optosphere C99 core: see optosphere.h for the contract. The NumPy implementation in
+ * src/optosphere/estimate.py and rotation.py is the readable reference; this file follows
+ * it step by step so both agree to rounding (tests/test_core.py checks 1e-12).
+ */
+#include "optosphere.h"
+
+#include <math.h>
+#include <string.h>
+
+#define OSP_PI 3.14159265358979323846
+/* The same constants as numpy.degrees / numpy.radians (x * (180/pi), x * (pi/180)). */
+#define OSP_DEG_PER_RAD (180.0 / OSP_PI)
+#define OSP_RAD_PER_DEG (OSP_PI / 180.0)
+/* Below this angle (rad) sin(a/2)/a uses its series (as rotation.quat_from_rotvec). */
+#define OSP_SMALL_ANGLE_RAD 1e-4
+/* |R20| beyond this is gimbal lock (as rotation.quat_as_euler_zyx_deg). */
+#define OSP_GIMBAL_LOCK (1.0 - 1e-12)
+/* |cos psi_y| at or below this: Euler 1-sigma is infinite (as estimate.euler_sigma_deg). */
+#define OSP_SIGMA_LOCK 1e-9
+
+int osp_max_sensors(void) { return OSP_MAX_SENSORS; }
+
+/* ------------------------------------------------------------------ rotations */
+
+void osp_quat_multiply(const double p[4], const double q[4], double out[4])
+{
+    const double pw = p[0], px = p[1], py = p[2], pz = p[3];
+    const double qw = q[0], qx = q[1], qy = q[2], qz = q[3];
+    out[0] = pw * qw - px * qx - py * qy - pz * qz;
+    out[1] = pw * qx + px * qw + py * qz - pz * qy;
+    out[2] = pw * qy - px * qz + py * qw + pz * qx;
+    out[3] = pw * qz + px * qy - py * qx + pz * qw;
+}
+
+void osp_quat_from_rotvec(const double phi_rad[3], double q[4])
+{
+    const double angle = sqrt(phi_rad[0] * phi_rad[0] + phi_rad[1] * phi_rad[1] + phi_rad[2] * phi_rad[2]);
+    const double half = 0.5 * angle;
+    /* sin(a/2)/a; the division would lose digits for tiny a, where the series is exact. */
+    const double k = angle < OSP_SMALL_ANGLE_RAD ? 0.5 - angle * angle / 48.0 : sin(half) / angle;
+    q[0] = cos(half);
+    q[1] = k * phi_rad[0];
+    q[2] = k * phi_rad[1];
+    q[3] = k * phi_rad[2];
+}
+
+void osp_quat_to_matrix(const double q[4], double R[3][3])
+{
+    const double w = q[0], x = q[1], y = q[2], z = q[3];
+    R[0][0] = 1 - 2 * (y * y + z * z);
+    R[0][1] = 2 * (x * y - w * z);
+    R[0][2] = 2 * (x * z + w * y);
+    R[1][0] = 2 * (x * y + w * z);
+    R[1][1] = 1 - 2 * (x * x + z * z);
+    R[1][2] = 2 * (y * z - w * x);
+    R[2][0] = 2 * (x * z - w * y);
+    R[2][1] = 2 * (y * z + w * x);
+    R[2][2] = 1 - 2 * (x * x + y * y);
+}
+
+/* Z-Y-X angles {psi_z, psi_y, psi_x} in radians, before the (-180, 180] wrap. */
+static void euler_zyx_rad(const double q[4], double e[3])
+{
+    const double w = q[0], x = q[1], y = q[2], z = q[3];
+    const double s = -2 * (x * z - w * y); /* -R20 = sin(psi_y) */
+    const double sc = s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s);
+    e[1] = asin(sc);
+    if (fabs(s) > OSP_GIMBAL_LOCK) {
+        /* psi_x is not observable: put the whole rotation about z into psi_z. */
+        e[2] = 0.0;
+        e[0] = atan2(-2 * (x * y - w * z), 1 - 2 * (x * x + z * z)); /* -R01, R11 */
+    } else {
+        e[2] = atan2(2 * (y * z + w * x), 1 - 2 * (x * x + y * y)); /* R21, R22 */
+        e[0] = atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z)); /* R10, R00 */
+    }
+}
+
+static void euler_rad_to_deg(const double e[3], double deg[3])
+{
+    deg[0] = e[0] * OSP_DEG_PER_RAD;
+    deg[1] = e[1] * OSP_DEG_PER_RAD;
+    deg[2] = e[2] * OSP_DEG_PER_RAD;
+    /* atan2 gives -180 for a negative zero; the contract's interval is (-180, 180]. */
+    if (deg[0] <= -180.0) deg[0] += 360.0;
+    if (deg[2] <= -180.0) deg[2] += 360.0;
+}
+
+void osp_quat_to_euler_zyx_deg(const double q[4], double euler_deg[3])
+{
+    double e[3];
+    euler_zyx_rad(q, e);
+    euler_rad_to_deg(e, euler_deg);
+}
+
+/* ------------------------------------------------------------------ small linear algebra */
+
+/* Symmetric 3x3 as its upper triangle {xx, xy, xz, yy, yz, zz}. */
+
+/* LDL^T of a symmetric 3x3; returns 1 iff all pivots are > 0, i.e. the matrix is positive
+ * definite (Sylvester). l = {l10, l20, l21}. */
+static int ldl3(const double a[6], double d[3], double l[3])
+{
+    d[0] = a[0];
+    if (!(d[0] > 0.0)) return 0;
+    l[0] = a[1] / d[0];
+    l[1] = a[2] / d[0];
+    d[1] = a[3] - l[0] * a[1];
+    if (!(d[1] > 0.0)) return 0;
+    l[2] = (a[4] - l[1] * a[1]) / d[1];
+    d[2] = a[5] - l[1] * a[2] - l[2] * l[2] * d[1];
+    return d[2] > 0.0;
+}
+
+/* Inverse of A = L D L^T as M^T D^-1 M with M = L^-1; full symmetric 3x3 out. */
+static void ldl3_inverse(const double d[3], const double l[3], double inv[3][3])
+{
+    const double m[3][3] = {{1.0, 0.0, 0.0}, {-l[0], 1.0, 0.0}, {l[0] * l[2] - l[1], -l[2], 1.0}};
+    int j, k, i;
+    for (j = 0; j < 3; j++) {
+        for (k = j; k < 3; k++) {
+            double s = 0.0;
+            for (i = 0; i < 3; i++) s += m[i][j] * m[i][k] / d[i];
+            inv[j][k] = inv[k][j] = s;
+        }
+    }
+}
+
+/* Largest eigenvalue of a symmetric 3x3 by cyclic Jacobi rotations (set-up only). */
+static double sym3_max_eigenvalue(const double a[6])
+{
+    double m[3][3] = {{a[0], a[1], a[2]}, {a[1], a[3], a[4]}, {a[2], a[4], a[5]}};
+    static const int pairs[3][2] = {{0, 1}, {0, 2}, {1, 2}};
+    int sweep, k, i, j;
+    for (sweep = 0; sweep < 50; sweep++) {
+        const double off = m[0][1] * m[0][1] + m[0][2] * m[0][2] + m[1][2] * m[1][2];
+        const double diag = m[0][0] * m[0][0] + m[1][1] * m[1][1] + m[2][2] * m[2][2];
+        if (off <= 1e-36 * diag || off == 0.0) break;
+        for (k = 0; k < 3; k++) {
+            const int p = pairs[k][0], q = pairs[k][1];
+            double theta, t, c, s, J[3][3], T[3][3];
+            if (m[p][q] == 0.0) continue;
+            /* Rotation in the (p, q) plane that zeroes m[p][q] (Numerical Recipes' jacobi). */
+            theta = (m[q][q] - m[p][p]) / (2.0 * m[p][q]);
+            t = fabs(theta) > 1e150 ? 0.5 / theta
+                                    : (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+            c = 1.0 / sqrt(t * t + 1.0);
+            s = t * c;
+            memset(J, 0, sizeof J);
+            J[0][0] = J[1][1] = J[2][2] = 1.0;
+            J[p][p] = c;
+            J[q][q] = c;
+            J[p][q] = s;
+            J[q][p] = -s;
+            for (i = 0; i < 3; i++) /* T = M J */
+                for (j = 0; j < 3; j++) T[i][j] = m[i][0] * J[0][j] + m[i][1] * J[1][j] + m[i][2] * J[2][j];
+            for (i = 0; i < 3; i++) /* M = J^T T */
+                for (j = 0; j < 3; j++) m[i][j] = J[0][i] * T[0][j] + J[1][i] * T[1][j] + J[2][i] * T[2][j];
+        }
+    }
+    return fmax(m[0][0], fmax(m[1][1], m[2][2]));
+}
+
+/* ------------------------------------------------------------------ layout */
+
+static int finite3(const double v[3]) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
+
+static void cross3(const double a[3], const double b[3], double out[3])
+{
+    out[0] = a[1] * b[2] - a[2] * b[1];
+    out[1] = a[2] * b[0] - a[0] * b[2];
+    out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static int normalize3(const double v[3], double out[3])
+{
+    const double n = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    if (!(n > 0.0) || !isfinite(n)) return 0;
+    out[0] = v[0] / n;
+    out[1] = v[1] / n;
+    out[2] = v[2] / n;
+    return 1;
+}
+
+int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
+{
+    double info[6] = {0, 0, 0, 0, 0, 0};
+    int i, a, j, k;
+    if (lay == NULL || sensors == NULL || n_sensors < 1 || n_sensors > OSP_MAX_SENSORS) return OSP_EINVAL;
+    memset(lay, 0, sizeof *lay);
+    lay->n_sensors = n_sensors;
+    lay->full_mask = n_sensors == 32 ? 0xFFFFFFFFu : ((uint32_t)1 << n_sensors) - 1u;
+    for (i = 0; i < n_sensors; i++) {
+        const osp_sensor *s = &sensors[i];
+        double ax[2][3], h[2][3], e[2][2], c, sn, dot;
+        const double cpm = s->counts_per_mm, noise = s->noise_mm;
+        if (!finite3(s->position_mm) || !isfinite(s->misalignment_deg) || !isfinite(s->scale[0]) ||
+            !isfinite(s->scale[1]) || !(cpm > 0.0) || !isfinite(cpm) || !(noise > 0.0) || !isfinite(noise))
+            return OSP_EINVAL;
+        if (!normalize3(s->x_axis, ax[0]) || !normalize3(s->y_axis, ax[1])) return OSP_EINVAL;
+        dot = ax[0][0] * ax[1][0] + ax[0][1] * ax[1][1] + ax[0][2] * ax[1][2];
+        if (fabs(dot) > 1e-6) return OSP_EINVAL;
+        /* H_i = [x_i y_i]^T [r_i x] (paper eq. 5): row a is axis_a^T [r x] = (axis_a x r)^T. */
+        cross3(ax[0], s->position_mm, h[0]);
+        cross3(ax[1], s->position_mm, h[1]);
+        /* E_i = diag(kx, ky) M'(theta), M' = [[cos, sin], [-sin, cos]] (paper eq. 17-18). */
+        c = cos(s->misalignment_deg * OSP_RAD_PER_DEG);
+        sn = sin(s->misalignment_deg * OSP_RAD_PER_DEG);
+        e[0][0] = s->scale[0] * c;
+        e[0][1] = s->scale[0] * sn;
+        e[1][0] = s->scale[1] * -sn;
+        e[1][1] = s->scale[1] * c;
+        for (a = 0; a < 2; a++)
+            for (k = 0; k < 3; k++)
+                lay->reading_counts_per_rad[i][a][k] = (e[a][0] * h[0][k] + e[a][1] * h[1][k]) * cpm;
+        lay->weight_per_count2[i] = 1.0 / ((noise * cpm) * (noise * cpm));
+        {
+            const double *b0 = lay->reading_counts_per_rad[i][0], *b1 = lay->reading_counts_per_rad[i][1];
+            const double w = lay->weight_per_count2[i];
+            static const int idx[6][2] = {{0, 0}, {0, 1}, {0, 2}, {1, 1}, {1, 2}, {2, 2}};
+            for (j = 0; j < 6; j++) {
+                const int r = idx[j][0], q = idx[j][1];
+                lay->info_rad2inv[i][j] = (w * b0[r]) * b0[q] + (w * b1[r]) * b1[q];
+                info[j] += lay->info_rad2inv[i][j];
+            }
+        }
+    }
+    lay->info_max_rad2inv = sym3_max_eigenvalue(info);
+    if (!(lay->info_max_rad2inv > 0.0) || !isfinite(lay->info_max_rad2inv)) return OSP_EUNOBSERVABLE;
+    osp_layout_gain(lay, lay->full_mask, &lay->full);
+    return lay->full.solved ? OSP_OK : OSP_EUNOBSERVABLE;
+}
+
+void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
+{
+    double info[6] = {0, 0, 0, 0, 0, 0}, shifted[6], d[3], l[3], inv[3][3];
+    const double scale = 1.0 / lay->info_max_rad2inv;
+    int i, j, k;
+    mask &= lay->full_mask;
+    memset(g, 0, sizeof *g);
+    g->mask = mask;
+    for (i = 0; i < lay->n_sensors; i++)
+        if ((mask >> i) & 1u)
+            for (j = 0; j < 6; j++) info[j] += lay->info_rad2inv[i][j];
+    /* Work on info / lambda_max(full) so the test and the inverse are scale-free. */
+    for (j = 0; j < 6; j++) info[j] *= scale;
+    /* lambda_min(info) > OSP_SINGULAR_REL  <=>  info - OSP_SINGULAR_REL I is positive
+     * definite: the NumPy reference's eigenvalue test, without eigenvalues. */
+    memcpy(shifted, info, sizeof shifted);
+    shifted[0] -= OSP_SINGULAR_REL;
+    shifted[3] -= OSP_SINGULAR_REL;
+    shifted[5] -= OSP_SINGULAR_REL;
+    if (!ldl3(shifted, d, l) || !ldl3(info, d, l)) return; /* unsolved: zero gain */
+    ldl3_inverse(d, l, inv);
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) g->cov_rad2[j][k] = inv[j][k] * scale; /* P = (B^T W B)^-1 */
+    /* L = P B^T W (paper eq. 7), column by column; missing sensors keep zero columns. */
+    for (i = 0; i < lay->n_sensors; i++) {
+        int a;
+        if (!((mask >> i) & 1u)) continue;
+        for (a = 0; a < 2; a++) {
+            const double *b = lay->reading_counts_per_rad[i][a];
+            const double w = lay->weight_per_count2[i];
+            const double bw[3] = {b[0] * w, b[1] * w, b[2] * w};
+            for (k = 0; k < 3; k++)
+                g->gain_rad_per_count[k][2 * i + a] =
+                    g->cov_rad2[k][0] * bw[0] + g->cov_rad2[k][1] * bw[1] + g->cov_rad2[k][2] * bw[2];
+        }
+    }
+    g->solved = 1;
+}
+
+/* ------------------------------------------------------------------ estimation */
+
+void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
+{
+    memset(est, 0, sizeof *est);
+    est->layout = lay;
+    est->with_cov = with_cov != 0;
+    est->quat[0] = 1.0;
+    /* The memo never holds the full pattern (that one is precomputed): mark it empty. */
+    est->last.mask = lay->full_mask;
+}
+
+void osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3])
+{
+    double n;
+    int j, k;
+    if (quat != NULL) {
+        n = sqrt(quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]);
+        for (j = 0; j < 4; j++) est->quat[j] = quat[j] / n;
+    } else {
+        est->quat[0] = 1.0;
+        est->quat[1] = est->quat[2] = est->quat[3] = 0.0;
+    }
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
+    est->n_samples = 0;
+}
+
+static int popcount32(uint32_t m)
+{
+    int n = 0;
+    while (m) {
+        m &= m - 1u;
+        n++;
+    }
+    return n;
+}
+
+/* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
+ * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
+static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int want_euler, double *quat,
+                     double *euler_deg, double *phi, double *cov, double *sigma)
+{
+    const osp_layout *lay = est->layout;
+    const osp_gain *g;
+    unsigned flags = 0;
+    double q[4], e[3] = {0.0, 0.0, 0.0};
+    int i, j, k;
+
+    mask &= lay->full_mask;
+    if (mask == lay->full_mask) {
+        g = &lay->full;
+    } else {
+        /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
+         * and kept for the next row, which usually has the same sensors missing. */
+        if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
+        g = &est->last;
+    }
+
+    if (g->solved) {
+        double dq[4], n;
+        /* phi = L c over the sensors with a reading (paper eq. 7). */
+        phi[0] = phi[1] = phi[2] = 0.0;
+        for (i = 0; i < lay->n_sensors; i++) {
+            if (!((mask >> i) & 1u)) continue;
+            for (k = 0; k < 3; k++)
+                phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
+        }
+        osp_quat_from_rotvec(phi, dq); /* eq. 8 */
+        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
+        n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+        for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+        if (est->with_cov) {
+            /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n: the recursion of
+             * estimate.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k) R_n^T. */
+            double R[3][3], T[3][3];
+            osp_quat_to_matrix(dq, R);
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++)
+                    T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
+                              R[j][2] * est->cov_c_rad2[2][k];
+            for (j = 0; j < 3; j++)
+                for (k = j; k < 3; k++)
+                    est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
+                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + g->cov_rad2[j][k];
+        }
+    } else {
+        /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
+        flags |= OSP_FLAG_UNSOLVED;
+        phi[0] = phi[1] = phi[2] = NAN;
+    }
+    est->n_samples++;
+
+    /* Output: w >= 0 (SPEC §1). */
+    for (j = 0; j < 4; j++) quat[j] = est->quat[0] < 0.0 ? -est->quat[j] : est->quat[j];
+    if (want_euler || sigma != NULL) {
+        euler_zyx_rad(quat, e);
+        euler_rad_to_deg(e, euler_deg);
+    }
+    if (cov != NULL)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) cov[3 * j + k] = est->cov_c_rad2[j][k];
+    if (sigma != NULL) {
+        /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
+         * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
+         * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
+         * Computed from the chain's angles even in unsolved rows, as the reference. */
+        const double cz = cos(e[0]), sz = sin(e[0]), cy = cos(e[1]), sy = sin(e[1]);
+        if (fabs(cy) > OSP_SIGMA_LOCK) {
+            const double rows[3][3] = {{sy * cz / cy, sy * sz / cy, 1.0}, {-sz, cz, 0.0}, {cz / cy, sz / cy, 0.0}};
+            for (i = 0; i < 3; i++) {
+                double v = 0.0;
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
+                sigma[i] = sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
+            }
+        } else {
+            sigma[0] = sigma[1] = sigma[2] = INFINITY;
+        }
+    }
+    if (flags & OSP_FLAG_UNSOLVED) {
+        quat[0] = quat[1] = quat[2] = quat[3] = NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = NAN;
+    }
+    return flags;
+}
+
+static uint32_t reading_mask(const osp_layout *lay, const double counts[])
+{
+    uint32_t mask = 0;
+    int i;
+    for (i = 0; i < lay->n_sensors; i++)
+        if (isfinite(counts[2 * i]) && isfinite(counts[2 * i + 1])) mask |= (uint32_t)1 << i;
+    return mask;
+}
+
+unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)
+{
+    osp_sample scratch;
+    osp_sample *o = out != NULL ? out : &scratch;
+    const int with_cov = est->with_cov;
+    o->flags = step(est, counts, mask, 1, o->quat, o->euler_deg, o->phi_rad, with_cov ? (double *)o->cov_c_rad2 : NULL,
+                    with_cov ? o->sigma_euler_deg : NULL);
+    if (!with_cov) {
+        memset(o->cov_c_rad2, 0, sizeof o->cov_c_rad2);
+        memset(o->sigma_euler_deg, 0, sizeof o->sigma_euler_deg);
+    }
+    o->n_used = popcount32(mask & est->layout->full_mask);
+    return o->flags;
+}
+
+unsigned osp_update(osp_estimator *est, const double counts[], osp_sample *out)
+{
+    return osp_update_masked(est, counts, reading_mask(est->layout, counts), out);
+}
+
+size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat, double *euler_deg,
+               double *phi_rad, double *cov_c_rad2, double *sigma_euler_deg, int64_t *n_used, int64_t *flags)
+{
+    const size_t stride = 2 * (size_t)est->layout->n_sensors;
+    const int want_euler = euler_deg != NULL;
+    double q_s[4], e_s[3], p_s[3];
+    size_t r, unsolved = 0;
+    if (!est->with_cov) cov_c_rad2 = sigma_euler_deg = NULL;
+    for (r = 0; r < n; r++) {
+        const double *c = counts + r * stride;
+        const uint32_t mask = reading_mask(est->layout, c);
+        const unsigned f = step(est, c, mask, want_euler, quat ? quat + 4 * r : q_s, euler_deg ? euler_deg + 3 * r : e_s,
+                                phi_rad ? phi_rad + 3 * r : p_s, cov_c_rad2 ? cov_c_rad2 + 9 * r : NULL,
+                                sigma_euler_deg ? sigma_euler_deg + 3 * r : NULL);
+        if (n_used) n_used[r] = popcount32(mask);
+        if (flags) flags[r] = (int64_t)f;
+        unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+    }
+    return unsolved;
+}
+
+/* ------------------------------------------------------------------ calibration */
+
+int osp_rls_update(int p, double x[], double P[], const double A[], const double y[2], double w, double lambda)
+{
+    double PAt[OSP_RLS_MAX_PARAMS][2], AP[2][OSP_RLS_MAX_PARAMS], K[OSP_RLS_MAX_PARAMS][2];
+    double S[2][2], det, Si[2][2], r0, r1;
+    int i, j;
+    if (p < 1 || p > OSP_RLS_MAX_PARAMS || !(lambda > 0.0 && lambda <= 1.0) || !(w >= 0.0) || !isfinite(w))
+        return OSP_EINVAL;
+    if (!isfinite(y[0]) || !isfinite(y[1])) return OSP_EINVAL;
+    for (j = 0; j < 2 * p; j++)
+        if (!isfinite(A[j])) return OSP_EINVAL;
+    if (w > 0.0) {
+        for (i = 0; i < p; i++) { /* P A^T and A P (P need not be exactly symmetric on entry) */
+            PAt[i][0] = PAt[i][1] = AP[0][i] = AP[1][i] = 0.0;
+            for (j = 0; j < p; j++) {
+                PAt[i][0] += P[i * p + j] * A[j];
+                PAt[i][1] += P[i * p + j] * A[p + j];
+                AP[0][i] += A[j] * P[j * p + i];
+                AP[1][i] += A[p + j] * P[j * p + i];
+            }
+        }
+        S[0][0] = S[0][1] = S[1][0] = S[1][1] = 0.0;
+        for (j = 0; j < p; j++) {
+            S[0][0] += A[j] * PAt[j][0];
+            S[0][1] += A[j] * PAt[j][1];
+            S[1][0] += A[p + j] * PAt[j][0];
+            S[1][1] += A[p + j] * PAt[j][1];
+        }
+        S[0][0] += lambda / w;
+        S[1][1] += lambda / w;
+        det = S[0][0] * S[1][1] - S[0][1] * S[1][0];
+        if (!(S[0][0] > 0.0) || !(det > 0.0) || !isfinite(det)) return OSP_ESINGULAR;
+        Si[0][0] = S[1][1] / det;
+        Si[0][1] = -S[0][1] / det;
+        Si[1][0] = -S[1][0] / det;
+        Si[1][1] = S[0][0] / det;
+        r0 = y[0];
+        r1 = y[1];
+        for (j = 0; j < p; j++) { /* innovation y - A x */
+            r0 -= A[j] * x[j];
+            r1 -= A[p + j] * x[j];
+        }
+        for (i = 0; i < p; i++) {
+            K[i][0] = PAt[i][0] * Si[0][0] + PAt[i][1] * Si[1][0];
+            K[i][1] = PAt[i][0] * Si[0][1] + PAt[i][1] * Si[1][1];
+            x[i] += K[i][0] * r0 + K[i][1] * r1;
+        }
+        for (i = 0; i < p; i++)
+            for (j = 0; j < p; j++) P[i * p + j] = (P[i * p + j] - (K[i][0] * AP[0][j] + K[i][1] * AP[1][j])) / lambda;
+    } else {
+        /* No information in this row: K = 0, only the forgetting. */
+        for (i = 0; i < p * p; i++) P[i] /= lambda;
+    }
+    /* Symmetrise: rounding would otherwise let P drift from symmetric, and with forgetting
+     * the drift grows. */
+    for (i = 0; i < p; i++)
+        for (j = i + 1; j < p; j++) P[i * p + j] = P[j * p + i] = 0.5 * (P[i * p + j] + P[j * p + i]);
+    return OSP_OK;
+}
+
+int osp_rls_run(int p, double x[], double P[], size_t n, const double *A, const double *y, const double *w,
+                double lambda, double *x_history, size_t *failed_at)
+{
+    size_t r;
+    int j;
+    if (p < 1 || p > OSP_RLS_MAX_PARAMS) {
+        if (failed_at) *failed_at = 0;
+        return OSP_EINVAL;
+    }
+    for (r = 0; r < n; r++) {
+        const int st = osp_rls_update(p, x, P, A + r * 2 * (size_t)p, y + 2 * r, w[r], lambda);
+        if (st != OSP_OK) {
+            if (failed_at) *failed_at = r;
+            return st;
+        }
+        if (x_history)
+            for (j = 0; j < p; j++) x_history[r * (size_t)p + (size_t)j] = x[j];
+    }
+    if (failed_at) *failed_at = n;
+    return OSP_OK;
+}

@@ -1,0 +1,280 @@
+/**
+ * @file optosphere.h
+ * @brief optosphere C99 core: shell attitude from optical displacement sensors.
+ *
+ * The real-time path of the optosphere toolkit, for firmware and for the Python package
+ * (which compiles these very sources into `optosphere._core`).
+ *
+ * Rules of this library
+ * - C99, no heap, no globals, no I/O: every state lives in a struct the caller owns
+ *   (on the stack, static, wherever). Functions are re-entrant; one struct must not be
+ *   used by two threads at once.
+ * - One name prefix: `osp_` / `OSP_`.
+ * - Conventions are those of the project's SPEC.md:
+ *   - Frame C is fixed to the sphere that carries the sensors, frame S to the shell.
+ *   - Quaternions are `double q[4] = {w, x, y, z}` (scalar first), Hamilton product,
+ *     `v_C = q (x) v_S (x) q*`. Output quaternions have `w >= 0`.
+ *   - The increment of interval n is the rotation vector `phi_n` (rad, in C), and the
+ *     attitude follows `q_n = q(phi_n) (x) q_(n-1)` (paper eq. 13-15 as in SPEC §1).
+ *   - Euler angles are Z-Y-X, `R = Rz(psi_z) Ry(psi_y) Rx(psi_x)`, in degrees, ordered
+ *     `{psi_z, psi_y, psi_x}`; psi_z, psi_x in (-180, 180], psi_y in [-90, 90].
+ *   - Counts of sensor i over one interval are `counts[2*i + 0]` (dx) and
+ *     `counts[2*i + 1]` (dy): the (N, 2) row of a log, in C order.
+ * - Units are in names: `_mm`, `_rad`, `_deg`, `_rad2` (rad^2), `per_count`, ...
+ *
+ * Typical use (see examples/firmware/):
+ * @code
+ *   osp_sensor s[8] = {...};            // geometry, resolution, noise, calibration
+ *   osp_layout layout;                  // ~2 KB with OSP_MAX_SENSORS = 16
+ *   osp_estimator est;
+ *   osp_sample out;
+ *   if (osp_layout_init(&layout, 8, s) != OSP_OK) { ... }
+ *   osp_estimator_init(&est, &layout, 1);
+ *   for (;;) { read_sensors(counts); osp_update(&est, counts, &out); use(out.quat); }
+ * @endcode
+ */
+#ifndef OPTOSPHERE_H
+#define OPTOSPHERE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/**
+ * Largest number of sensors a layout may have; sets the size of the structs below.
+ * Define it identically for every translation unit (e.g. `-DOSP_MAX_SENSORS=8` on the
+ * command line); osp_max_sensors() reports the value the library was compiled with.
+ * The sensor pattern is a 32-bit mask, hence the limit of 32.
+ */
+#ifndef OSP_MAX_SENSORS
+#define OSP_MAX_SENSORS 16
+#endif
+#if OSP_MAX_SENSORS < 1 || OSP_MAX_SENSORS > 32
+#error "OSP_MAX_SENSORS must be between 1 and 32"
+#endif
+
+/** Largest parameter count of the recursive least-squares step, osp_rls_update(). */
+#define OSP_RLS_MAX_PARAMS 8
+
+/** Flag bit of a sample: its increment could not be solved, because the sensors with a
+ *  reading cannot observe all three rotation axes. The attitude output is NaN and the
+ *  chain carries on as if the shell had not turned (as `FLAG_UNSOLVED` in Python). */
+#define OSP_FLAG_UNSOLVED 1u
+
+/** A pattern of sensors is unobservable when the smallest eigenvalue of its information
+ *  matrix is at most this fraction of the largest eigenvalue of the full layout's. */
+#define OSP_SINGULAR_REL 1e-10
+
+/** Status codes: 0 is success, errors are negative. */
+enum osp_status {
+    OSP_OK = 0,
+    OSP_EINVAL = -1,        /**< an argument is out of range or not finite */
+    OSP_EUNOBSERVABLE = -2, /**< the full layout cannot observe all three axes */
+    OSP_ESINGULAR = -3      /**< a matrix that must be positive definite is not */
+};
+
+/** One sensor as installed (SPEC §2-3). All vectors in frame C. */
+typedef struct osp_sensor {
+    double position_mm[3];  /**< r_i: centre of the sphere to the observed point, mm */
+    double x_axis[3];       /**< designed measuring x axis (normalised by init) */
+    double y_axis[3];       /**< designed measuring y axis, orthogonal to x within 1e-6 */
+    double counts_per_mm;   /**< resolution, CPI / 25.4, > 0 */
+    double noise_mm;        /**< 1-sigma noise per axis per sample, mm, > 0 (sets weights) */
+    double misalignment_deg;/**< theta_i, turn about the optical axis (paper eq. 16-18) */
+    double scale[2];        /**< kx_i, ky_i per-axis scale factors (1 if uncalibrated) */
+} osp_sensor;
+
+/** Weighted least-squares gain of one pattern of sensors with a reading (paper eq. 7). */
+typedef struct osp_gain {
+    uint32_t mask;   /**< bit i set: sensor i has a reading */
+    int solved;      /**< 1 if the pattern observes all 3 axes; else gain and cov are 0 */
+    /** L, rad per count: `phi_rad[k] = sum_j gain[k][j] * counts[j]`, zero for missing
+     *  sensors' columns. Shape (3, 2N) of a (3, 2*OSP_MAX_SENSORS) array. */
+    double gain_rad_per_count[3][2 * OSP_MAX_SENSORS];
+    double cov_rad2[3][3]; /**< increment covariance P = (B^T W B)^-1, rad^2 */
+} osp_gain;
+
+/**
+ * A layout ready for estimation: reading matrices with the calibration applied and the
+ * gain of the full pattern precomputed. Filled by osp_layout_init(); read-only after.
+ */
+typedef struct osp_layout {
+    int n_sensors;
+    /** B_i = counts_per_mm_i E_i H_i: counts per rad of rotation (paper eq. 5, 16-18),
+     *  E_i = diag(kx, ky) M'(theta_i), H_i = [x_i y_i]^T [r_i x]. Shape (N, 2, 3). */
+    double reading_counts_per_rad[OSP_MAX_SENSORS][2][3];
+    /** w_i = 1 / (noise_mm_i counts_per_mm_i)^2, weight per count^2. */
+    double weight_per_count2[OSP_MAX_SENSORS];
+    /** w_i B_i^T B_i, upper triangle {xx, xy, xz, yy, yz, zz}, rad^-2. */
+    double info_rad2inv[OSP_MAX_SENSORS][6];
+    /** Largest eigenvalue of the full layout's information, rad^-2 (the scale of the
+     *  observability test). */
+    double info_max_rad2inv;
+    uint32_t full_mask;  /**< all sensors */
+    osp_gain full;       /**< gain of the full pattern */
+} osp_layout;
+
+/**
+ * Streaming estimator state. Refers to (does not copy) its layout, which must outlive it.
+ */
+typedef struct osp_estimator {
+    const osp_layout *layout;
+    double quat[4];          /**< attitude q_n (unit, not sign-canonicalised) */
+    double cov_c_rad2[3][3]; /**< attitude error covariance in C, rad^2 */
+    int with_cov;            /**< propagate the covariance */
+    uint64_t n_samples;      /**< samples processed since init/reset */
+    osp_gain last;           /**< memo of the last pattern other than the full one */
+} osp_estimator;
+
+/** Result of one sample. */
+typedef struct osp_sample {
+    double quat[4];            /**< attitude, w >= 0; NaN if unsolved */
+    double euler_deg[3];       /**< {psi_z, psi_y, psi_x}, deg; NaN if unsolved */
+    double phi_rad[3];         /**< increment of the interval, in C, rad; NaN if unsolved */
+    double cov_c_rad2[3][3];   /**< attitude covariance in C, rad^2 (0 without cov) */
+    double sigma_euler_deg[3]; /**< 1-sigma of euler_deg (inf at gimbal lock; 0 without cov) */
+    int n_used;                /**< sensors with a reading */
+    unsigned flags;            /**< OSP_FLAG_* bits */
+} osp_sample;
+
+/** OSP_MAX_SENSORS as compiled into the library. */
+int osp_max_sensors(void);
+
+/* ------------------------------------------------------------------ rotations */
+
+/** Hamilton product out = p (x) q. out may alias p or q. */
+void osp_quat_multiply(const double p[4], const double q[4], double out[4]);
+
+/** Quaternion of a rotation vector (paper eq. 8): {cos(a/2), phi/a sin(a/2)}, a = |phi|.
+ *  For a < 1e-4 rad, sin(a/2)/a is replaced by its series 1/2 - a^2/48 (as Python's
+ *  quat_from_rotvec), which is exact to double precision there. */
+void osp_quat_from_rotvec(const double phi_rad[3], double q[4]);
+
+/** Rotation matrix R (row-major 3x3) of a unit quaternion, v_C = R v_S. */
+void osp_quat_to_matrix(const double q[4], double R[3][3]);
+
+/** Z-Y-X Euler angles {psi_z, psi_y, psi_x} in degrees of a unit quaternion.
+ *  psi_y = asin(-R20) in [-90, 90]; at gimbal lock (|R20| > 1 - 1e-12) psi_x = 0 and the
+ *  whole rotation about z goes to psi_z (as scipy); psi_z, psi_x in (-180, 180]. */
+void osp_quat_to_euler_zyx_deg(const double q[4], double euler_deg[3]);
+
+/* ------------------------------------------------------------------ layout */
+
+/**
+ * Set up a layout: reading matrices with calibration, weights, and the full pattern's
+ * gain. Axes are normalised; they must be orthogonal within 1e-6.
+ *
+ * @param lay        layout to fill (caller-owned)
+ * @param n_sensors  N, 1 <= N <= OSP_MAX_SENSORS
+ * @param sensors    N sensors
+ * @return OSP_OK; OSP_EINVAL for a bad argument; OSP_EUNOBSERVABLE if all sensors together
+ *         cannot observe the three rotation axes.
+ */
+int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[]);
+
+/**
+ * Gain of any pattern of sensors (paper eq. 7): `L = (B^T W B)^-1 B^T W` over the
+ * sensors in `mask`, and the increment covariance. A pattern is unsolved (solved = 0,
+ * zero gain and covariance) if the smallest eigenvalue of its information is at most
+ * OSP_SINGULAR_REL times lay->info_max_rad2inv. About 0.2 us for 8 sensors.
+ */
+void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g);
+
+/* ------------------------------------------------------------------ estimation */
+
+/**
+ * Start an estimator at the identity attitude with zero covariance.
+ * @param with_cov  1: propagate the attitude covariance and Euler 1-sigma; 0: skip.
+ */
+void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov);
+
+/** Set the attitude (normalised; need not have w >= 0) and covariance (may be NULL: zero),
+ *  and restart the sample count. */
+void osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3]);
+
+/**
+ * Process one sample whose sensors with a reading are given by a mask.
+ *
+ * Increment (paper eq. 7), its quaternion (eq. 8), the chain q_n = q(phi_n) (x) q_(n-1)
+ * renormalised, Euler angles, and, with covariance, P_C,n = Exp(phi_n) P_C,n-1
+ * Exp(phi_n)^T + P_n (first-order; the same as Python's attitude_covariance).
+ *
+ * @param counts  2N counts (dx, dy per sensor) over the interval; entries of sensors not
+ *                in `mask` are not read.
+ * @param mask    bit i set: sensor i has a reading
+ * @param out     result; may be NULL (the state still advances)
+ * @return out->flags
+ */
+unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out);
+
+/**
+ * Process one sample; a sensor has a reading unless its dx or dy is NaN or infinite.
+ * A missing reading is data, not an error: with too few sensors the sample is flagged
+ * OSP_FLAG_UNSOLVED (NaN attitude) and the next sample carries on.
+ * @return out->flags
+ */
+unsigned osp_update(osp_estimator *est, const double counts[], osp_sample *out);
+
+/**
+ * Process n samples; the same arithmetic as n calls of osp_update(). Every output pointer
+ * may be NULL to skip that output (Euler angles are not computed if both euler_deg and
+ * sigma_euler_deg are NULL; cov/sigma need with_cov).
+ *
+ * @param counts          n * 2N counts, row-major (n, N, 2)
+ * @param quat            n * 4
+ * @param euler_deg       n * 3
+ * @param phi_rad         n * 3
+ * @param cov_c_rad2      n * 9 (row-major 3x3 per sample)
+ * @param sigma_euler_deg n * 3
+ * @param n_used          n
+ * @param flags           n
+ * @return number of unsolved samples
+ */
+size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat, double *euler_deg,
+               double *phi_rad, double *cov_c_rad2, double *sigma_euler_deg, int64_t *n_used,
+               int64_t *flags);
+
+/* ------------------------------------------------------------------ calibration */
+
+/**
+ * One step of weighted recursive least squares with forgetting (paper eq. 21-22), for
+ * p parameters x and a 2-row measurement y = A x + e, e of variance 1/w per row:
+ *
+ *     S = A P A^T + (lambda / w) I_2         (2x2)
+ *     K = P A^T S^-1                         (p x 2)
+ *     x <- x + K (y - A x)
+ *     P <- (P - K A P) / lambda
+ *     P <- (P + P^T) / 2
+ *
+ * w = 0 means the row carries no information: x is unchanged and only P <- P / lambda.
+ *
+ * @param p       number of parameters, 1 <= p <= OSP_RLS_MAX_PARAMS
+ * @param x       p parameters, updated
+ * @param P       p*p covariance, row-major, updated
+ * @param A       2*p, row-major (2, p)
+ * @param y       2 measurements
+ * @param w       weight >= 0 (1 / noise variance)
+ * @param lambda  forgetting factor in (0, 1]; 1 = none
+ * @return OSP_OK; OSP_EINVAL (bad p, lambda, w, or non-finite A, y) or OSP_ESINGULAR (S not
+ *         positive definite) leave x and P unchanged.
+ */
+int osp_rls_update(int p, double x[], double P[], const double A[], const double y[2], double w,
+                   double lambda);
+
+/**
+ * n steps of osp_rls_update() over rows A (n, 2, p), y (n, 2), w (n).
+ * @param x_history  n * p, x after every step, or NULL
+ * @param failed_at  if not NULL, set to the index of the failing row (n if none)
+ * @return OSP_OK, or the first failing step's status (x, P as after the row before it)
+ */
+int osp_rls_run(int p, double x[], double P[], size_t n, const double *A, const double *y,
+                const double *w, double lambda, double *x_history, size_t *failed_at);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* OPTOSPHERE_H */

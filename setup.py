@@ -1,0 +1,25 @@
+"""Build of the C extension optosphere._core (everything else is in pyproject.toml).
+
+The extension compiles the firmware library's own sources, csrc/optosphere.c, together
+with the CPython glue src/optosphere/_core.c: one implementation for the instrument and
+for Python.  It uses only CPython's stable ABI and the buffer protocol, so the build needs
+nothing but a C compiler (no NumPy headers, no Cython/pybind11), and one compiled module
+serves every CPython >= 3.11.  Why: docs/c-core.md.
+"""
+
+from setuptools import Extension, setup
+
+setup(
+    ext_modules=[
+        Extension(
+            "optosphere._core",
+            sources=["src/optosphere/_core.c", "csrc/optosphere.c"],
+            include_dirs=["csrc"],
+            depends=["csrc/optosphere.h"],
+            # 32 sensors: the most the 32-bit pattern mask takes (firmware builds default to 16).
+            define_macros=[("OSP_MAX_SENSORS", "32"), ("Py_LIMITED_API", "0x030B0000")],
+            py_limited_api=True,
+        )
+    ],
+    options={"bdist_wheel": {"py_limited_api": "cp311"}},
+)

@@ -1,0 +1,509 @@
+/*
+ * optosphere._core: the CPython binding of the C99 core in csrc/ (compiled from the same
+ * sources as the firmware library; see docs/c-core.md for why it is built this way).
+ *
+ * Arrays cross the boundary through the buffer protocol only (no NumPy C API): the module
+ * needs nothing but CPython's headers to build, and it uses the stable ABI (Py_LIMITED_API
+ * 3.11), so one compiled module serves every CPython >= 3.11. The Python side
+ * (optosphere/core.py) allocates the output arrays and validates shapes; this file checks
+ * again (dtype, contiguity, sizes) because a wrong buffer here would be memory corruption.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <string.h>
+
+#include "optosphere.h"
+
+typedef struct {
+    PyObject_HEAD
+    osp_layout layout;
+    osp_estimator est;
+    osp_sample out; /* the last sample, for the properties */
+    int initialised;
+    int busy; /* a batch runs without the GIL: refuse concurrent calls */
+} EstimatorObject;
+
+/* ------------------------------------------------------------------ buffers */
+
+static int is_f64(const Py_buffer *v)
+{
+    const char *f = v->format;
+    if (v->itemsize != 8 || f == NULL) return 0;
+    if (f[0] == '@' || f[0] == '=') f++;
+#if PY_LITTLE_ENDIAN
+    else if (f[0] == '<') f++;
+#else
+    else if (f[0] == '>') f++;
+#endif
+    return f[0] == 'd' && f[1] == '\0';
+}
+
+static int is_i64(const Py_buffer *v)
+{
+    const char *f = v->format;
+    if (v->itemsize != 8 || f == NULL) return 0;
+    if (f[0] == '@' || f[0] == '=') f++;
+    return (f[0] == 'q' || f[0] == 'l') && f[1] == '\0';
+}
+
+/* A C-contiguous buffer of `count` float64 (writable if asked); raises ValueError naming it. */
+static int get_f64(PyObject *obj, Py_buffer *v, Py_ssize_t count, int writable, const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, v, flags) < 0) return -1;
+    if (!is_f64(v) || v->len != count * 8) {
+        PyErr_Format(PyExc_ValueError, "%s must be %zd contiguous float64 values", name, count);
+        PyBuffer_Release(v);
+        return -1;
+    }
+    return 0;
+}
+
+static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t count, const char *name)
+{
+    if (PyObject_GetBuffer(obj, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return -1;
+    if (!is_i64(v) || v->len != count * 8) {
+        PyErr_Format(PyExc_ValueError, "%s must be %zd contiguous int64 values", name, count);
+        PyBuffer_Release(v);
+        return -1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ Estimator */
+
+static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
+{
+    static char *kwlist[] = {"position_mm", "x_axis", "y_axis", "counts_per_mm", "noise_mm",
+                             "misalignment_deg", "scale", "uncertainty", NULL};
+    PyObject *o[7];
+    Py_buffer v[7];
+    int uncertainty = 1, k, i, st, n;
+    osp_sensor sensors[OSP_MAX_SENSORS];
+    const char *names[7] = {"position_mm", "x_axis", "y_axis", "counts_per_mm", "noise_mm", "misalignment_deg", "scale"};
+    const int per[7] = {3, 3, 3, 1, 1, 1, 2};
+    Py_ssize_t len0;
+
+    if (self->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "Estimator is in use by another thread");
+        return -1;
+    }
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOO|p", kwlist, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                                     &o[6], &uncertainty))
+        return -1;
+    /* The sensor count comes from counts_per_mm. */
+    if (PyObject_GetBuffer(o[3], &v[3], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
+    len0 = v[3].len / 8;
+    PyBuffer_Release(&v[3]);
+    if (len0 < 1 || len0 > OSP_MAX_SENSORS) {
+        PyErr_Format(PyExc_ValueError, "the C core takes 1 to %d sensors, got %zd", OSP_MAX_SENSORS, len0);
+        return -1;
+    }
+    n = (int)len0;
+    for (k = 0; k < 7; k++) {
+        if (get_f64(o[k], &v[k], (Py_ssize_t)n * per[k], 0, names[k]) < 0) {
+            while (--k >= 0) PyBuffer_Release(&v[k]);
+            return -1;
+        }
+    }
+    for (i = 0; i < n; i++) {
+        const double *p = (const double *)v[0].buf + 3 * i, *x = (const double *)v[1].buf + 3 * i,
+                     *y = (const double *)v[2].buf + 3 * i;
+        osp_sensor *s = &sensors[i];
+        memcpy(s->position_mm, p, sizeof s->position_mm);
+        memcpy(s->x_axis, x, sizeof s->x_axis);
+        memcpy(s->y_axis, y, sizeof s->y_axis);
+        s->counts_per_mm = ((const double *)v[3].buf)[i];
+        s->noise_mm = ((const double *)v[4].buf)[i];
+        s->misalignment_deg = ((const double *)v[5].buf)[i];
+        s->scale[0] = ((const double *)v[6].buf)[2 * i];
+        s->scale[1] = ((const double *)v[6].buf)[2 * i + 1];
+    }
+    for (k = 0; k < 7; k++) PyBuffer_Release(&v[k]);
+    st = osp_layout_init(&self->layout, n, sensors);
+    if (st == OSP_EINVAL) {
+        PyErr_SetString(PyExc_ValueError, "invalid layout (non-finite values, non-positive resolution or noise, "
+                                          "or axes not orthogonal)");
+        return -1;
+    }
+    if (st == OSP_EUNOBSERVABLE) {
+        PyErr_SetString(PyExc_ValueError, "the layout cannot observe all three rotation axes");
+        return -1;
+    }
+    osp_estimator_init(&self->est, &self->layout, uncertainty);
+    memset(&self->out, 0, sizeof self->out);
+    self->out.quat[0] = 1.0;
+    self->initialised = 1;
+    return 0;
+}
+
+static void Estimator_dealloc(EstimatorObject *self)
+{
+    PyTypeObject *tp = Py_TYPE((PyObject *)self);
+    freefunc tp_free = (freefunc)PyType_GetSlot(tp, Py_tp_free);
+    tp_free((PyObject *)self);
+    Py_DECREF(tp); /* heap type */
+}
+
+static int check_ready(EstimatorObject *self)
+{
+    if (!self->initialised) {
+        PyErr_SetString(PyExc_RuntimeError, "Estimator.__init__ was not called");
+        return -1;
+    }
+    if (self->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "Estimator is in use by another thread");
+        return -1;
+    }
+    return 0;
+}
+
+/* Counts of one row: the fast path takes a C-contiguous float64 (N, 2) buffer directly;
+ * anything else (lists, int arrays, strided views) goes through numpy.ascontiguousarray. */
+static PyObject *Estimator_update(EstimatorObject *self, PyObject *row)
+{
+    Py_buffer v;
+    PyObject *conv = NULL;
+    const int n = self->layout.n_sensors;
+    int got;
+    if (check_ready(self) < 0) return NULL;
+    got = PyObject_GetBuffer(row, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0;
+    if (got && !is_f64(&v)) {
+        PyBuffer_Release(&v);
+        got = 0;
+    }
+    if (!got) {
+        PyObject *np;
+        PyErr_Clear();
+        np = PyImport_ImportModule("numpy");
+        if (np == NULL) return NULL;
+        conv = PyObject_CallMethod(np, "ascontiguousarray", "Os", row, "float64");
+        Py_DECREF(np);
+        if (conv == NULL) return NULL;
+        if (PyObject_GetBuffer(conv, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            Py_DECREF(conv);
+            return NULL;
+        }
+    }
+    if (v.ndim != 2 || v.shape[0] != n || v.shape[1] != 2) {
+        PyErr_Format(PyExc_ValueError, "counts_row must have shape (%d, 2)", n);
+        PyBuffer_Release(&v);
+        Py_XDECREF(conv);
+        return NULL;
+    }
+    osp_update(&self->est, (const double *)v.buf, &self->out);
+    PyBuffer_Release(&v);
+    Py_XDECREF(conv);
+    return Py_BuildValue("(dddd)", self->out.quat[0], self->out.quat[1], self->out.quat[2], self->out.quat[3]);
+}
+
+static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
+{
+    PyObject *o[8];
+    Py_buffer v[8];
+    int have[8] = {0, 0, 0, 0, 0, 0, 0, 0}, k, ok = 1;
+    const char *names[8] = {"counts", "quat", "euler_deg", "phi_rad", "cov_c", "sigma_euler_deg", "n_used", "flags"};
+    const Py_ssize_t per[8] = {0, 4, 3, 3, 9, 3, 1, 1};
+    Py_ssize_t n, stride;
+    size_t unsolved = 0;
+    double *out[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
+    int64_t *ints[2] = {NULL, NULL};
+
+    if (check_ready(self) < 0) return NULL;
+    if (!PyArg_ParseTuple(args, "OOOOOOOO:_run", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7])) return NULL;
+    stride = 2 * (Py_ssize_t)self->layout.n_sensors;
+    if (PyObject_GetBuffer(o[0], &v[0], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    have[0] = 1;
+    if (!is_f64(&v[0]) || v[0].len % (stride * 8) != 0) {
+        PyErr_Format(PyExc_ValueError, "counts must be contiguous float64 of shape (n, %zd, 2)", stride / 2);
+        ok = 0;
+    }
+    n = v[0].len / (stride * 8);
+    for (k = 1; ok && k < 8; k++) {
+        if (o[k] == Py_None) continue;
+        if ((k == 4 || k == 5) && !self->est.with_cov) continue; /* not computed */
+        if (k < 6 ? get_f64(o[k], &v[k], n * per[k], 1, names[k]) : get_i64(o[k], &v[k], n, names[k])) {
+            ok = 0;
+            break;
+        }
+        have[k] = 1;
+        if (k < 6)
+            out[k - 1] = (double *)v[k].buf;
+        else
+            ints[k - 6] = (int64_t *)v[k].buf;
+    }
+    if (ok && n > 0) {
+        const double *counts = (const double *)v[0].buf;
+        const Py_ssize_t last = n - 1;
+        self->busy = 1;
+        Py_BEGIN_ALLOW_THREADS
+        /* All rows but the last by osp_run, the last by osp_update so that the properties
+         * describe it; both run the same per-sample code (identical results). */
+        unsolved = osp_run(&self->est, (size_t)last, counts, out[0], out[1], out[2], out[3], out[4], ints[0], ints[1]);
+        osp_update(&self->est, counts + last * stride, &self->out);
+        Py_END_ALLOW_THREADS
+        self->busy = 0;
+        unsolved += (self->out.flags & OSP_FLAG_UNSOLVED) != 0;
+        if (out[0]) memcpy(out[0] + 4 * last, self->out.quat, sizeof self->out.quat);
+        if (out[1]) memcpy(out[1] + 3 * last, self->out.euler_deg, sizeof self->out.euler_deg);
+        if (out[2]) memcpy(out[2] + 3 * last, self->out.phi_rad, sizeof self->out.phi_rad);
+        if (out[3]) memcpy(out[3] + 9 * last, self->out.cov_c_rad2, sizeof self->out.cov_c_rad2);
+        if (out[4]) memcpy(out[4] + 3 * last, self->out.sigma_euler_deg, sizeof self->out.sigma_euler_deg);
+        if (ints[0]) ints[0][last] = self->out.n_used;
+        if (ints[1]) ints[1][last] = (int64_t)self->out.flags;
+    }
+    for (k = 0; k < 8; k++)
+        if (have[k]) PyBuffer_Release(&v[k]);
+    if (!ok) return NULL;
+    return PyLong_FromSize_t(unsolved);
+}
+
+static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject *kwds)
+{
+    static char *kwlist[] = {"quat", "cov_c", NULL};
+    PyObject *qo = Py_None, *co = Py_None;
+    Py_buffer qv, cv;
+    double q[4] = {1.0, 0.0, 0.0, 0.0}, c[3][3];
+    int have_c = 0;
+    if (check_ready(self) < 0) return NULL;
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "|OO:reset", kwlist, &qo, &co)) return NULL;
+    if (qo != Py_None) {
+        if (get_f64(qo, &qv, 4, 0, "quat") < 0) return NULL;
+        memcpy(q, qv.buf, sizeof q);
+        PyBuffer_Release(&qv);
+        if (!(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] > 0.0)) {
+            PyErr_SetString(PyExc_ValueError, "quat must be a non-zero quaternion");
+            return NULL;
+        }
+    }
+    if (co != Py_None) {
+        if (get_f64(co, &cv, 9, 0, "cov_c") < 0) return NULL;
+        memcpy(c, cv.buf, sizeof c);
+        PyBuffer_Release(&cv);
+        have_c = 1;
+    }
+    osp_estimator_reset(&self->est, q, have_c ? (const double(*)[3])c : NULL);
+    memset(&self->out, 0, sizeof self->out);
+    memcpy(self->out.quat, self->est.quat, sizeof q);
+    if (self->out.quat[0] < 0)
+        for (int j = 0; j < 4; j++) self->out.quat[j] = -self->out.quat[j];
+    Py_RETURN_NONE;
+}
+
+static PyObject *tuple_of(const double *v, int n)
+{
+    PyObject *t = PyTuple_New(n);
+    int i;
+    if (t == NULL) return NULL;
+    for (i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL || PyTuple_SetItem(t, i, f) < 0) {
+            Py_DECREF(t);
+            return NULL;
+        }
+    }
+    return t;
+}
+
+static PyObject *get_quat(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return tuple_of(self->out.quat, 4);
+}
+static PyObject *get_euler(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return tuple_of(self->out.euler_deg, 3);
+}
+static PyObject *get_phi(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return tuple_of(self->out.phi_rad, 3);
+}
+static PyObject *get_cov(EstimatorObject *self, void *c)
+{
+    (void)c;
+    if (!self->est.with_cov) Py_RETURN_NONE;
+    return tuple_of(&self->est.cov_c_rad2[0][0], 9);
+}
+static PyObject *get_sigma(EstimatorObject *self, void *c)
+{
+    (void)c;
+    if (!self->est.with_cov) Py_RETURN_NONE;
+    return tuple_of(self->out.sigma_euler_deg, 3);
+}
+static PyObject *get_flags(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromUnsignedLong(self->out.flags);
+}
+static PyObject *get_n_used(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromLong(self->out.n_used);
+}
+static PyObject *get_n_samples(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromUnsignedLongLong(self->est.n_samples);
+}
+static PyObject *get_n_sensors(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromLong(self->layout.n_sensors);
+}
+static PyObject *get_uncertainty(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyBool_FromLong(self->est.with_cov);
+}
+
+static PyGetSetDef Estimator_getset[] = {
+    {"quat", (getter)get_quat, NULL, "Attitude after the last sample, (w, x, y, z), w >= 0; NaN if it was unsolved.", NULL},
+    {"euler_deg", (getter)get_euler, NULL, "(psi_z, psi_y, psi_x) of the last sample, Z-Y-X, degrees.", NULL},
+    {"phi_c", (getter)get_phi, NULL, "Increment of the last interval, rotation vector in C, rad (NaN if unsolved).", NULL},
+    {"cov_c", (getter)get_cov, NULL,
+     "Attitude error covariance in C, rad^2, 9 values row-major (None without uncertainty).", NULL},
+    {"sigma_euler_deg", (getter)get_sigma, NULL, "1-sigma of euler_deg, degrees (None without uncertainty).", NULL},
+    {"flags", (getter)get_flags, NULL, "Flags of the last sample (bit 0: unsolved).", NULL},
+    {"n_used", (getter)get_n_used, NULL, "Sensors with a reading in the last sample.", NULL},
+    {"n_samples", (getter)get_n_samples, NULL, "Samples processed since construction or reset().", NULL},
+    {"n_sensors", (getter)get_n_sensors, NULL, "Sensors of the layout.", NULL},
+    {"uncertainty", (getter)get_uncertainty, NULL, "True if the covariance is propagated.", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
+
+static PyMethodDef Estimator_methods[] = {
+    {"update", (PyCFunction)Estimator_update, METH_O,
+     "update(counts_row)\n--\n\n"
+     "Process one sample and return the attitude.\n\n"
+     "Parameters\n----------\n"
+     "counts_row : array_like, shape (N, 2)\n"
+     "    ``[dx, dy]`` counts of every sensor over the interval; NaN (or inf) where a\n"
+     "    sensor gave no reading. A C-contiguous float64 array takes the fast path.\n\n"
+     "Returns\n-------\n"
+     "tuple of 4 float\n"
+     "    Attitude ``(w, x, y, z)``, ``w >= 0`` (SPEC §1); all NaN if the sensors with a\n"
+     "    reading cannot observe all three axes (then ``flags & 1``; the next sample\n"
+     "    carries on as if the shell had not turned). Euler angles, flags and\n"
+     "    uncertainty of the sample are in the properties.\n"},
+    {"_run", (PyCFunction)Estimator_run, METH_VARARGS,
+     "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags)\n--\n\n"
+     "Low level batch: fill preallocated C-contiguous outputs (or None to skip); returns the\n"
+     "number of unsolved rows. Use Estimator.batch.\n"},
+    {"reset", (PyCFunction)(void (*)(void))Estimator_reset, METH_VARARGS | METH_KEYWORDS,
+     "reset(quat=None, cov_c=None)\n--\n\n"
+     "Restart at attitude ``quat`` (w, x, y, z; identity if None) with covariance ``cov_c``\n"
+     "(3, 3) rad^2 (zero if None), and restart the sample count.\n"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyType_Slot Estimator_slots[] = {
+    {Py_tp_doc, "Estimator(position_mm, x_axis, y_axis, counts_per_mm, noise_mm, misalignment_deg, scale, "
+                "uncertainty=True)\n--\n\n"
+                "C estimator state (see optosphere.Estimator, which builds it from a Layout)."},
+    {Py_tp_init, (void *)Estimator_init},
+    {Py_tp_new, (void *)PyType_GenericNew},
+    {Py_tp_dealloc, (void *)Estimator_dealloc},
+    {Py_tp_methods, Estimator_methods},
+    {Py_tp_getset, Estimator_getset},
+    {0, NULL},
+};
+
+static PyType_Spec Estimator_spec = {
+    "optosphere._core.Estimator",
+    sizeof(EstimatorObject),
+    0,
+    Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE,
+    Estimator_slots,
+};
+
+/* ------------------------------------------------------------------ RLS */
+
+static PyObject *rls_run(PyObject *mod, PyObject *args)
+{
+    PyObject *o[6];
+    Py_buffer v[6];
+    int have[6] = {0, 0, 0, 0, 0, 0}, k, st = OSP_OK, ok = 1;
+    Py_ssize_t p, n;
+    double lam;
+    size_t failed = 0;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "OOOOOdO:rls_run", &o[0], &o[1], &o[2], &o[3], &o[4], &lam, &o[5])) return NULL;
+    /* x (p,) writable, P (p, p) writable, A (n, 2, p), y (n, 2), w (n,), hist (n, p) or None */
+    if (PyObject_GetBuffer(o[0], &v[0], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) return NULL;
+    have[0] = 1;
+    p = v[0].len / 8;
+    if (!is_f64(&v[0]) || p < 1 || p > OSP_RLS_MAX_PARAMS) {
+        PyErr_Format(PyExc_ValueError, "x must be 1 to %d contiguous float64 values", OSP_RLS_MAX_PARAMS);
+        ok = 0;
+    }
+    if (ok && PyObject_GetBuffer(o[4], &v[4], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+        have[4] = 1;
+        n = v[4].len / 8;
+        if (!is_f64(&v[4])) {
+            PyErr_SetString(PyExc_ValueError, "w must be contiguous float64");
+            ok = 0;
+        }
+    } else {
+        ok = 0;
+        n = 0;
+    }
+    if (ok && get_f64(o[1], &v[1], p * p, 1, "P") == 0) have[1] = 1; else ok = 0;
+    if (ok && get_f64(o[2], &v[2], n * 2 * p, 0, "A") == 0) have[2] = 1; else ok = 0;
+    if (ok && get_f64(o[3], &v[3], n * 2, 0, "y") == 0) have[3] = 1; else ok = 0;
+    if (ok && o[5] != Py_None) {
+        if (get_f64(o[5], &v[5], n * p, 1, "history") == 0) have[5] = 1; else ok = 0;
+    }
+    if (ok) {
+        Py_BEGIN_ALLOW_THREADS
+        st = osp_rls_run((int)p, (double *)v[0].buf, (double *)v[1].buf, (size_t)n, (const double *)v[2].buf,
+                         (const double *)v[3].buf, (const double *)v[4].buf, lam,
+                         have[5] ? (double *)v[5].buf : NULL, &failed);
+        Py_END_ALLOW_THREADS
+    }
+    for (k = 0; k < 6; k++)
+        if (have[k]) PyBuffer_Release(&v[k]);
+    if (!ok) return NULL;
+    if (st != OSP_OK) {
+        if (st == OSP_ESINGULAR)
+            PyErr_Format(PyExc_ValueError, "row %zu: A P A^T + lam/w I is not positive definite (is P?)", failed);
+        else
+            PyErr_Format(PyExc_ValueError,
+                         "row %zu: invalid input (lam must be in (0, 1], w >= 0, A and y finite)", failed);
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef module_methods[] = {
+    {"rls_run", rls_run, METH_VARARGS,
+     "rls_run(x, P, A, y, w, lam, history)\n--\n\n"
+     "In-place recursive least squares over n rows (see optosphere.core.rls_update_batch).\n"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module_def = {
+    PyModuleDef_HEAD_INIT, "_core", "optosphere C99 core (csrc/optosphere.h), CPython binding.", -1, module_methods,
+    NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__core(void)
+{
+    PyObject *m = PyModule_Create(&module_def), *tp;
+    if (m == NULL) return NULL;
+    tp = PyType_FromSpec(&Estimator_spec);
+    if (tp == NULL || PyModule_AddObject(m, "Estimator", tp) < 0) {
+        Py_XDECREF(tp);
+        Py_DECREF(m);
+        return NULL;
+    }
+    if (PyModule_AddIntConstant(m, "MAX_SENSORS", OSP_MAX_SENSORS) < 0 ||
+        PyModule_AddIntConstant(m, "RLS_MAX_PARAMS", OSP_RLS_MAX_PARAMS) < 0 ||
+        PyModule_AddIntConstant(m, "FLAG_UNSOLVED", OSP_FLAG_UNSOLVED) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
