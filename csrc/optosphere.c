@@ -270,6 +270,16 @@ void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
     g->solved = 1;
 }
 
+void osp_layout_predict(const osp_layout *lay, const double phi_rad[3], double counts[])
+{
+    int i, a;
+    for (i = 0; i < lay->n_sensors; i++)
+        for (a = 0; a < 2; a++) {
+            const double *b = lay->reading_counts_per_rad[i][a];
+            counts[2 * i + a] = b[0] * phi_rad[0] + b[1] * phi_rad[1] + b[2] * phi_rad[2];
+        }
+}
+
 /* ------------------------------------------------------------------ estimation */
 
 void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)

@@ -183,6 +183,14 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[]);
  */
 void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g);
 
+/**
+ * Noise-free counts of a rotation (the forward model, SPEC §2): counts[2i + a] =
+ * sum_k reading_counts_per_rad[i][a][k] phi_rad[k], for every sensor. For self-tests and
+ * simulation; the estimator inverts it exactly for every solvable pattern.
+ * @param counts 2N values out
+ */
+void osp_layout_predict(const osp_layout *lay, const double phi_rad[3], double counts[]);
+
 /* ------------------------------------------------------------------ estimation */
 
 /**

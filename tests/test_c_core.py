@@ -1,0 +1,153 @@
+"""The C core as a C library: its unit tests, strict-C99 builds, sanitizers, the firmware example.
+
+Each test compiles with the system's C compiler (``$CC``, else ``cc``), as a firmware
+author would; nothing here needs the Python extension.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CSRC = ROOT / "csrc"
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror"]
+
+
+def _compiler(name: str | None = None) -> str:
+    cc = name or os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if not cc or not shutil.which(cc.split()[0]):
+        pytest.skip("no C compiler found")
+    return cc
+
+
+def _build(cc: str, sources, out: Path, flags=(), libs=("-lm",)) -> None:
+    cmd = cc.split() + list(flags) + [f"-I{CSRC}"] + [str(s) for s in sources] + ["-o", str(out)] + list(libs)
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode == 0, f"{' '.join(cmd)}\n{res.stdout}{res.stderr}"
+    # -Werror turns warnings into errors; this also catches warnings with flags that lack it.
+    assert "warning" not in res.stderr, res.stderr
+
+
+def _run(exe: Path, *args, stdin: str | None = None, env=None) -> subprocess.CompletedProcess:
+    res = subprocess.run([str(exe), *args], input=stdin, capture_output=True, text=True, timeout=120, env=env)
+    return res
+
+
+UNIT = [ROOT / "tests" / "c" / "test_core.c", CSRC / "optosphere.c"]
+
+
+@pytest.mark.parametrize("opt", ["-O0", "-O2"])
+def test_c_unit_tests(tmp_path, opt):
+    cc = _compiler()
+    exe = tmp_path / "test_core"
+    _build(cc, UNIT, exe, STRICT + [opt])
+    res = _run(exe)
+    assert res.returncode == 0, res.stdout + res.stderr
+    m = re.search(r"(\d+) checks, 0 failures", res.stdout)
+    assert m and int(m.group(1)) > 1000, res.stdout
+
+
+def test_c_unit_tests_under_asan_ubsan(tmp_path):
+    cc = _compiler()
+    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1"]
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0", UBSAN_OPTIONS="print_stacktrace=1")
+    probe = tmp_path / "probe.c"
+    probe.write_text("int main(void) { return 0; }\n")
+    ok = subprocess.run(cc.split() + san + [str(probe), "-o", str(tmp_path / "probe")], capture_output=True)
+    if ok.returncode != 0 or _run(tmp_path / "probe", env=env).returncode != 0:
+        pytest.skip(f"{cc} cannot build or run -fsanitize=address,undefined programs here")
+    exe = tmp_path / "test_core_san"
+    _build(cc, UNIT, exe, STRICT + san)
+    res = _run(exe, env=env)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "0 failures" in res.stdout
+    assert "runtime error" not in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("max_sensors", ["1", "8", "32"])
+def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors):
+    cc = _compiler()
+    flags = STRICT + ["-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", f"-DOSP_MAX_SENSORS={max_sensors}", "-c"]
+    _build(cc, [CSRC / "optosphere.c"], tmp_path / "optosphere.o", flags, libs=())
+
+
+def test_header_is_self_contained(tmp_path):
+    """The header alone is self-contained (includes what it uses)."""
+    cc = _compiler()
+    src = tmp_path / "only_header.c"
+    src.write_text('#include "optosphere.h"\nint f(void) { return (int)sizeof(osp_estimator) + OSP_OK; }\n')
+    _build(cc, [src], tmp_path / "only_header.o", STRICT + ["-c"], libs=())
+
+
+def test_bad_sensor_limit_is_a_compile_error(tmp_path):
+    cc = _compiler()
+    cmd = cc.split() + STRICT + ["-DOSP_MAX_SENSORS=33", f"-I{CSRC}", "-c", str(CSRC / "optosphere.c"), "-o", str(tmp_path / "x.o")]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    assert res.returncode != 0 and "OSP_MAX_SENSORS" in res.stderr
+
+
+def test_clang_builds_warning_free(tmp_path):
+    if not shutil.which("clang"):
+        pytest.skip("clang not installed")
+    exe = tmp_path / "test_core_clang"
+    _build("clang", UNIT, exe, STRICT + ["-O2"])
+    res = _run(exe)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+# ---------------------------------------------------------------------- firmware example
+
+
+@pytest.fixture(scope="module")
+def firmware_exe(tmp_path_factory):
+    cc = _compiler()
+    ex = ROOT / "examples" / "firmware"
+    exe = tmp_path_factory.mktemp("fw") / "attitude"
+    # The documented one-line build, plus -Werror.
+    _build(cc, [ex / "attitude.c", CSRC / "optosphere.c"], exe, STRICT + ["-O2"])
+    return exe
+
+
+def _rows(text: str):
+    return [[float(v) for v in line.split()] for line in text.strip().splitlines()]
+
+
+def test_firmware_example_demo_ends_at_90_deg(firmware_exe):
+    res = _run(firmware_exe)
+    assert res.returncode == 0, res.stderr
+    rows = _rows(res.stdout)
+    assert [int(r[0]) for r in rows] == list(range(100, 1000, 100))
+    for r in rows:
+        n, q, euler, sigma, used, flags = r[0], r[1:5], r[5:8], r[8], r[9], r[10]
+        # 0.1 deg per sample about z. The sensors report whole counts and carry the
+        # remainder, so the error stays below one count's worth of rotation:
+        # 1 count / (393.7 counts/mm * 100 mm) = 2.5e-5 rad = 1.5e-3 deg.
+        assert euler[0] == pytest.approx(0.1 * n, abs=1.5e-3)
+        assert abs(euler[1]) < 1.5e-3 and abs(euler[2]) < 1.5e-3
+        assert q[0] >= 0 and sum(v * v for v in q) == pytest.approx(1.0, abs=1e-11)
+        assert flags == 0
+        assert used == (7 if n == 300 else 8)  # s3 gives no reading for samples 300..399
+    assert rows[-1][5] == pytest.approx(90.0, abs=1.5e-3)
+    sig = [r[8] for r in rows]
+    assert all(b > a for a, b in zip(sig, sig[1:]))  # uncertainty grows as a random walk
+
+
+def test_firmware_example_reads_counts_from_stdin(firmware_exe):
+    zero = " ".join(["0"] * 16)
+    one_sensor = "nan nan 1 2 " + " ".join(["nan"] * 12)
+    res = _run(firmware_exe, "-", stdin=f"{zero}\n# a comment\n{one_sensor}\n{zero}\n")
+    assert res.returncode == 0, res.stderr
+    rows = _rows(res.stdout)
+    assert len(rows) == 3
+    assert rows[0][1:8] == [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert rows[1][9:] == [1.0, 1.0]  # one sensor: unsolved, flagged, not an error
+    assert all(v != v for v in rows[1][1:8])  # NaN attitude
+    assert rows[2][1] == 1.0 and rows[2][10] == 0.0  # and the next row carries on
+    bad = _run(firmware_exe, "-", stdin="1 2 3\n")
+    assert bad.returncode == 2 and "expected 16 numbers" in bad.stderr
