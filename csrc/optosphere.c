@@ -59,8 +59,9 @@ void osp_quat_to_matrix(const double q[4], double R[3][3])
     R[2][2] = 1 - 2 * (x * x + y * y);
 }
 
-/* Z-Y-X angles {psi_z, psi_y, psi_x} in radians, before the (-180, 180] wrap. */
-static void euler_zyx_rad(const double q[4], double e[3])
+/* Z-Y-X angles {psi_z, psi_y, psi_x} in radians, before the (-180, 180] wrap; returns 1 at
+ * gimbal lock. */
+static int euler_zyx_rad(const double q[4], double e[3])
 {
     const double w = q[0], x = q[1], y = q[2], z = q[3];
     const double s = -2 * (x * z - w * y); /* -R20 = sin(psi_y) */
@@ -70,10 +71,11 @@ static void euler_zyx_rad(const double q[4], double e[3])
         /* psi_x is not observable: put the whole rotation about z into psi_z. */
         e[2] = 0.0;
         e[0] = atan2(-2 * (x * y - w * z), 1 - 2 * (x * x + z * z)); /* -R01, R11 */
-    } else {
-        e[2] = atan2(2 * (y * z + w * x), 1 - 2 * (x * x + y * y)); /* R21, R22 */
-        e[0] = atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z)); /* R10, R00 */
+        return 1;
     }
+    e[2] = atan2(2 * (y * z + w * x), 1 - 2 * (x * x + y * y)); /* R21, R22 */
+    e[0] = atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z)); /* R10, R00 */
+    return 0;
 }
 
 static void euler_rad_to_deg(const double e[3], double deg[3])
@@ -327,7 +329,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
     const osp_gain *g;
     unsigned flags = 0;
     double q[4], e[3] = {0.0, 0.0, 0.0};
-    int i, j, k;
+    int i, j, k, lock = 0;
 
     mask &= lay->full_mask;
     if (mask == lay->full_mask) {
@@ -376,7 +378,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
     /* Output: w >= 0 (SPEC §1). */
     for (j = 0; j < 4; j++) quat[j] = est->quat[0] < 0.0 ? -est->quat[j] : est->quat[j];
     if (want_euler || sigma != NULL) {
-        euler_zyx_rad(quat, e);
+        lock = euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
     }
     if (cov != NULL)
@@ -387,7 +389,22 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
          * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
          * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
          * Computed from the chain's angles even in unsolved rows, as the reference. */
-        const double cz = cos(e[0]), sz = sin(e[0]), cy = cos(e[1]), sy = sin(e[1]);
+        double cz, sz, cy, sy;
+        if (!lock) {
+            /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
+             * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
+            const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
+            const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
+            cy = sqrt(r00 * r00 + r10 * r10);
+            cz = r00 / cy;
+            sz = r10 / cy;
+            sy = sin(e[1]);
+        } else {
+            cz = cos(e[0]);
+            sz = sin(e[0]);
+            cy = cos(e[1]);
+            sy = sin(e[1]);
+        }
         if (fabs(cy) > OSP_SIGMA_LOCK) {
             const double rows[3][3] = {{sy * cz / cy, sy * sz / cy, 1.0}, {-sz, cz, 0.0}, {cz / cy, sz / cy, 0.0}};
             for (i = 0; i < 3; i++) {
