@@ -39,6 +39,14 @@ def _run(exe: Path, *args, stdin: str | None = None, env=None) -> subprocess.Com
     return res
 
 
+def test_extension_is_built():
+    """The package's C core is compiled and importable (a missing build fails here, once)."""
+    from optosphere import core
+
+    assert core.available(), f"optosphere._core is not built ({core._IMPORT_ERROR}): run `pip install -e .`"
+    assert core.MAX_SENSORS == 32
+
+
 UNIT = [ROOT / "tests" / "c" / "test_core.c", CSRC / "optosphere.c"]
 
 

@@ -21,14 +21,8 @@ from optosphere.estimate import FLAG_UNSOLVED
 TOL = 1e-12
 
 
-def test_extension_is_built():
-    """Everything below needs optosphere._core; a missing build must fail loudly here."""
-    assert core.available(), "optosphere._core is not built: run `pip install -e .` (needs a C compiler)"
-    assert core.MAX_SENSORS == 32
-
-
-needs_core = pytest.mark.skipif(not core.available(), reason="optosphere._core not built (see test_extension_is_built)")
-pytestmark = needs_core
+# Without the build these skip, and tests/test_c_core.py::test_extension_is_built fails.
+pytestmark = pytest.mark.skipif(not core.available(), reason="optosphere._core not built (see test_extension_is_built)")
 
 
 # ---------------------------------------------------------------------- shared test vectors

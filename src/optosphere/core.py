@@ -17,13 +17,15 @@ agree to 1e-12 (``tests/test_core.py``).
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 
 from .files import Log
 from .layout import Layout
 
 try:
-    from . import _core
+    _core = importlib.import_module("._core", __package__)
 except ImportError as exc:  # pragma: no cover - exercised only without a build
     _core = None
     _IMPORT_ERROR = exc
@@ -44,6 +46,24 @@ def available() -> bool:
 def supports(layout: Layout) -> bool:
     """True if the compiled core is available and takes ``layout`` (at most MAX_SENSORS)."""
     return _core is not None and layout.n_sensors <= MAX_SENSORS
+
+
+_warned = False
+
+
+def warn_fallback() -> None:
+    """Warn once per process that the NumPy reference runs because the core is not built."""
+    global _warned
+    if _core is None and not _warned:
+        _warned = True
+        import warnings
+
+        warnings.warn(
+            f"optosphere._core is not built ({_IMPORT_ERROR}); using the NumPy reference, which is "
+            "correct but slower. `pip install .` compiles the C core.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def _require() -> None:

@@ -237,6 +237,7 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True, backend: str
 
         if backend == "c" or core.supports(layout):
             return core.estimate(log, layout, uncertainty=uncertainty)
+        core.warn_fallback()
     solver = IncrementSolver(layout)
     phi, pattern, covs, n_used = solver.solve(log.counts)
     unsolved = pattern < 0
