@@ -17,6 +17,7 @@ import pytest
 import optosphere as osp
 from optosphere import core
 from optosphere.estimate import FLAG_UNSOLVED
+from optosphere.simulate import readings_counts
 
 TOL = 1e-12
 
@@ -118,7 +119,7 @@ def test_c_matches_numpy_at_gimbal_lock():
     layout = osp.Layout.octant()
     phi = np.zeros((90, 3))
     phi[:, 1] = math.radians(1.0)  # 1 deg per sample about y, 90 samples
-    counts = osp.simulate.__globals__["readings_counts"](layout, phi)
+    counts = readings_counts(layout, phi)
     log = osp.Log(np.arange(1, 91) * 0.02, counts)
     ref, got = osp.estimate(log, layout, backend="numpy"), osp.estimate(log, layout, backend="c")
     assert ref.euler_deg[-1, 1] == pytest.approx(90.0, abs=1e-5)

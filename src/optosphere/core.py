@@ -18,11 +18,16 @@ agree to 1e-12 (``tests/test_core.py``).
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .files import Log
 from .layout import Layout
+
+if TYPE_CHECKING:
+    from .estimate import Track
 
 try:
     _core = importlib.import_module("._core", __package__)
@@ -116,7 +121,7 @@ class Estimator(_Base):
         )
         self.layout = layout
 
-    def batch(self, counts: np.ndarray, t: np.ndarray | None = None, *, euler: bool = True):
+    def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True) -> "Track":
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -163,12 +168,14 @@ class Estimator(_Base):
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
 
 
-def estimate(log: Log, layout: Layout, *, uncertainty: bool = True):
+def estimate(log: Log, layout: Layout, *, uncertainty: bool = True) -> "Track":
     """:func:`optosphere.estimate` on the C core (the same Track, to 1e-12)."""
     return Estimator(layout, uncertainty=uncertainty).batch(log.counts, log.t)
 
 
-def rls_update_batch(x, P, A, y, w, lam: float = 1.0, *, history: bool = False):
+def rls_update_batch(
+    x: ArrayLike, P: ArrayLike, A: ArrayLike, y: ArrayLike, w: ArrayLike, lam: float = 1.0, *, history: bool = False
+) -> tuple[np.ndarray, ...]:
     """Weighted recursive least squares with forgetting over many 2-row measurements.
 
     For every row k, with ``y_k = A_k x + e``, ``var(e) = 1/w_k`` per component::
