@@ -1,15 +1,38 @@
-"""Compiled parts of optosphere; everything else is in pyproject.toml.
+"""Compiled parts of optosphere (everything else is in pyproject.toml).
 
-setuptools builds the C extensions with the system's C compiler (the only system
-requirement): no binding generator, no extra build dependency.
+- ``optosphere._core`` compiles the firmware library's own sources, csrc/optosphere.c,
+  together with the CPython glue src/optosphere/_core.c: one implementation for the
+  instrument and for Python.
+- ``optosphere._fastio`` parses and formats numeric CSV (the package's file path, not
+  firmware).
+
+Both use only CPython's stable ABI and the buffer protocol, so the build needs nothing but
+a C compiler (no NumPy headers, no Cython/pybind11), and one compiled module serves every
+CPython >= 3.11.  Why: docs/c-core.md.
 """
 
 from setuptools import Extension, setup
 
-C_FLAGS = ["-std=c99", "-O2"]
+LIMITED_API = ("Py_LIMITED_API", "0x030B0000")
 
 setup(
     ext_modules=[
-        Extension("optosphere._fastio", ["src/optosphere/_fastio.c"], extra_compile_args=C_FLAGS),
-    ]
+        Extension(
+            "optosphere._core",
+            sources=["src/optosphere/_core.c", "csrc/optosphere.c"],
+            include_dirs=["csrc"],
+            depends=["csrc/optosphere.h"],
+            # 32 sensors: the most the 32-bit pattern mask takes (firmware builds default to 16).
+            define_macros=[("OSP_MAX_SENSORS", "32"), LIMITED_API],
+            py_limited_api=True,
+        ),
+        Extension(
+            "optosphere._fastio",
+            sources=["src/optosphere/_fastio.c"],
+            define_macros=[LIMITED_API],
+            extra_compile_args=["-std=c99"],
+            py_limited_api=True,
+        ),
+    ],
+    options={"bdist_wheel": {"py_limited_api": "cp311"}},
 )

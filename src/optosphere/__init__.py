@@ -14,6 +14,7 @@ Floated Inertial Platform".
 """
 
 from .calibration import CalibrationResult, calibrate, calibrate_report
+from .core import Estimator, rls_update_batch
 from .errors import InputError
 from .estimation import IncrementSolver, Track, estimate
 from .faults import Fault
@@ -26,6 +27,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CalibrationResult",
+    "Estimator",
     "InputError",
     "IncrementSolver",
     "Layout",
@@ -40,5 +42,6 @@ __all__ = [
     "read_attitude",
     "read_log",
     "simulate",
+    "rls_update_batch",
     "__version__",
 ]

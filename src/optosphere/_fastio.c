@@ -10,6 +10,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -207,9 +208,8 @@ static PyObject *format_table(PyObject *self, PyObject *args)
     }
     {
         size_t cap = (size_t)nrows * width + 1;
-        result = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)cap);
-        if (!result) goto done;
-        char *p = PyBytes_AS_STRING(result);
+        char *text = (char *)PyMem_Malloc(cap), *p = text;
+        if (!text) { PyErr_NoMemory(); goto done; }
         const double *x = (const double *)data.buf;
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t i = 0; i < nrows; i++) {
@@ -220,7 +220,9 @@ static PyObject *format_table(PyObject *self, PyObject *args)
             *p++ = '\n';
         }
         Py_END_ALLOW_THREADS
-        if (_PyBytes_Resize(&result, p - PyBytes_AS_STRING(result)) != 0) result = NULL;
+        /* One copy into the bytes object: the stable ABI has no in-place resize. */
+        result = PyBytes_FromStringAndSize(text, (Py_ssize_t)(p - text));
+        PyMem_Free(text);
     }
 done:
     PyMem_Free(dec);

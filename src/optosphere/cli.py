@@ -171,8 +171,10 @@ def cmd_simulate(a) -> int:
                        noise=a.noise_mm != 0, rounding=a.rounding, faults=_faults_from_args(a, design))
     out = Path(a.out)
     with prog.stage(f"writing {out}"):
-        design.to_toml(out / "layout.toml")
-        truth.to_toml(out / "truth-layout.toml")
+        # sim.layout carries the noise the readings have (with --rounding, rounding's too);
+        # the as-built layout is told the same, so either file weighs the readings right.
+        sim.layout.to_toml(out / "layout.toml")
+        truth.with_errors(noise_mm=sim.layout.noise_mm).to_toml(out / "truth-layout.toml")
         sim.log.write_csv(out / ("log.csv.gz" if a.gzip else "log.csv"))
         write_attitude(out / "truth.csv", sim.t, sim.quat, sim.euler_deg)
     prog.say(f"{len(sim.t)} samples of {n} sensors -> {out}/")

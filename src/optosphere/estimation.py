@@ -12,7 +12,7 @@ This is the NumPy reference implementation: every step is vectorised over sample
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -235,7 +235,7 @@ class Track:
 
 
 def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
-             monitor: bool | MonitorConfig = True) -> Track:
+             monitor: bool | MonitorConfig = True, backend: str = "auto") -> Track:
     """Attitude of the shell for every row of ``log``.
 
     Parameters
@@ -252,6 +252,11 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         :class:`MonitorConfig`; False: every sensor with a reading is used, as in the paper.
         Warns (:class:`~optosphere.monitor.RedundancyWarning`) when the layout has too
         little redundancy to detect or isolate faults.
+    backend : {"auto", "c", "numpy"}
+        ``"c"``: the compiled C core (:mod:`optosphere.core`, the same code as the
+        firmware library); ``"numpy"``: this module's vectorised reference;
+        ``"auto"`` (default): C if it is built and takes the layout (at most 32
+        sensors), else NumPy.  Both agree to 1e-12.
 
     Returns
     -------
@@ -261,13 +266,32 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
     if log.names is not None and tuple(log.names) != tuple(layout.names):
         raise ValueError("log and layout name the sensors differently; read the log with this layout")
-    solver = IncrementSolver(layout)
+    if backend not in ("auto", "c", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
     counts, mon = log.counts, None
     if monitor is not False:
         config = monitor if isinstance(monitor, MonitorConfig) else None
         mon = run_monitor(log.counts, layout, config, squal=log.squal)
         if not np.array_equal(mon.used, ~np.isnan(log.counts[:, :, 0])):
-            counts = np.where(mon.used[..., None], log.counts, np.nan)
+            counts = np.where(mon.used[..., None], log.counts, np.nan)  # excluded = no reading
+    track = None
+    if backend != "numpy":
+        from . import core
+
+        if backend == "c" or core.supports(layout):
+            track = core.Estimator(layout, uncertainty=uncertainty).batch(counts, log.t)
+        else:
+            core.warn_fallback()
+    if track is None:
+        track = _estimate_numpy(log.t, counts, layout, uncertainty)
+    if mon is None:
+        return track
+    return replace(track, flags=track.flags | mon.flags, chi2=mon.chi2, chi2_dof=mon.dof, excluded=mon.excluded)
+
+
+def _estimate_numpy(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool) -> Track:
+    """The vectorised reference: paper eq. 7 per row, the chain, Euler angles, 1-sigma."""
+    solver = IncrementSolver(layout)
     phi, pattern, covs, n_used = solver.solve(counts)
     unsolved = pattern < 0
     q_inc = quat_from_rotvec(np.where(unsolved[:, None], 0.0, phi))
@@ -282,10 +306,7 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         quat = quat.copy()
         quat[unsolved] = np.nan
         euler[unsolved] = np.nan
-    if mon is None:
-        return Track(log.t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags)
-    return Track(log.t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags | mon.flags,
-                 mon.chi2, mon.dof, mon.excluded)
+    return Track(t, quat, euler, phi, cov, sig, n_used.astype(np.int64), flags)
 
 
 def euler_sigma_deg(euler_deg: np.ndarray, cov_c: np.ndarray) -> np.ndarray:

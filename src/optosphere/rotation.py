@@ -191,7 +191,7 @@ def euler_zyx_jacobian_inv(euler_deg: np.ndarray) -> np.ndarray:
     cy = np.cos(y)
     zero, one = np.zeros_like(z), np.ones_like(z)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv_cy = np.where(np.abs(cy) > 1e-12, 1.0 / cy, np.inf)
+        inv_cy = np.where(np.abs(cy) > 1e-9, 1.0 / cy, np.inf)  # the C core's OSP_SIGMA_LOCK
         J = np.stack(
             [
                 np.stack([sy * cz * inv_cy, sy * sz * inv_cy, one], -1),

@@ -148,7 +148,11 @@ def simulate(
         Add Gaussian noise of ``truth_layout.noise_mm`` per axis per sample.
     rounding : bool
         Report whole counts; the sensor keeps the sub-count remainder for the next
-        interval, as real sensors do, so rounding errors do not accumulate.
+        interval, as real sensors do, so rounding errors do not accumulate.  Each
+        reading then carries the difference of two rounding errors, variance 1/6
+        count^2, so the returned designed ``layout`` has ``noise_mm`` raised to
+        ``sqrt(noise_mm^2 + 1/(6 counts_per_mm^2))``: the weights and the fault
+        monitor's test then see the per-sample noise the readings really have.
     faults : sequence of Fault
         Sensor faults injected after noise and rounding (:mod:`optosphere.faults`).  With
         faults the log also has a surface-quality column (``squal``): nominal where the
@@ -183,4 +187,16 @@ def simulate(
     if faults:
         counts, squal, hit = apply_faults(t, counts, faults, truth.counts_per_mm, layout.names)
     log = Log(t, counts, squal, layout.names)
+    if rounding:
+        layout = layout.with_errors(noise_mm=rounded_noise_mm(layout.noise_mm if noise else 0.0, layout.counts_per_mm))
     return Simulation(log, layout, truth, phi, quat, faults, hit)
+
+
+def rounded_noise_mm(noise_mm, counts_per_mm) -> np.ndarray:
+    """Per-sample 1-sigma of a whole-count reading whose sensor keeps its remainder, mm.
+
+    The reported count is ``round(S_n) - round(S_(n-1))`` of the running sum ``S``: the
+    difference of two independent rounding errors, variance ``2/12`` count^2, on top of
+    the sensor's own noise.
+    """
+    return np.sqrt(np.asarray(noise_mm, float) ** 2 + 1.0 / (6.0 * np.asarray(counts_per_mm, float) ** 2))
