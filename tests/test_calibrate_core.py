@@ -178,3 +178,24 @@ def test_surface_quality_weights():
     np.testing.assert_allclose(w[:, [0, 1]], w0)
     np.testing.assert_allclose(w[:, 2], w0 / 4)
     np.testing.assert_array_equal(w[:, 3], 0.0)
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.99])
+def test_c_rls_equals_numpy_rls(lam):
+    # The calibration's recursion runs on the C core (the firmware's osp_rls_run) by default;
+    # the NumPy loop is the reference.  Same skipped samples, same forgetting, same history.
+    from optosphere import core
+
+    if not core.available():
+        pytest.fail("the C extension optosphere._core is not built")
+    rng = np.random.default_rng(int(lam * 100))
+    A, y, w, x0, P0 = _random_problem(rng, 2000, 4, 2)
+    ref = rls_run(A, y, w, x0, P0, lam, history_stride=9, backend="numpy")
+    got = rls_run(A, y, w, x0, P0, lam, history_stride=9, backend="c")
+    assert (w == 0).any() or np.isnan(A).any()  # the problem has samples to skip
+    for r, g in [(ref[0], got[0]), (ref[2].x, got[2].x)]:
+        np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-12 * np.abs(r).max())
+    # P shrinks from P0 = I by subtraction: its rounding is relative to P0, not to P.
+    for r, g in [(ref[1], got[1]), (ref[2].P, got[2].P)]:
+        np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-15 * np.abs(P0).max())
+    np.testing.assert_array_equal(ref[2].index, got[2].index)

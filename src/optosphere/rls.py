@@ -75,7 +75,7 @@ class RLSHistory:
         self.index, self.x, self.P = index, x, P
 
 
-def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1):
+def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1, backend: str = "auto"):
     """Run :func:`rls_step` over all samples, for B independent problems at once.
 
     Parameters
@@ -89,6 +89,10 @@ def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1
     history_stride : int or None
         Keep the state after every ``history_stride``-th sample (and after the last);
         None keeps none.
+    backend : {"auto", "c", "numpy"}
+        ``"c"``: the C core's ``osp_rls_run`` (the firmware's code), one call per problem
+        and history segment; ``"numpy"``: the loop below, vectorised over problems, the
+        reference.  ``"auto"``: C when it is built.  Both agree to rounding.
 
     Returns
     -------
@@ -108,6 +112,14 @@ def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1
     keep = None
     if history_stride is not None:
         keep = np.unique(np.r_[np.arange(history_stride - 1, n, history_stride), n - 1]) if n else np.zeros(0, int)
+    if backend not in ("auto", "c", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    if backend != "numpy":
+        from . import core
+
+        if backend == "c" or core.available():
+            return _rls_run_c(A, y, w, valid, x, P, lam, keep)
+    if keep is not None:
         hx = np.empty((len(keep),) + x.shape)
         hP = np.empty((len(keep),) + P.shape)
         is_kept = np.zeros(n, bool)
@@ -128,6 +140,28 @@ def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1
             slot += 1
     history = RLSHistory(keep, hx, hP) if keep is not None else None
     return x, P, history
+
+
+def _rls_run_c(A, y, w, valid, x, P, lam, keep):
+    """:func:`rls_run` on the C core: per problem, its valid rows in history segments."""
+    from .core import rls_update_batch
+
+    n, B = A.shape[:2]
+    ends = (keep + 1) if keep is not None else np.array([n])
+    hx = np.empty((len(ends),) + x.shape)
+    hP = np.empty((len(ends),) + P.shape)
+    for b in range(B):
+        rows = np.flatnonzero(valid[:, b])  # skipped samples do not count for forgetting
+        Ab, yb, wb = A[rows, b], y[rows, b], w[rows, b]
+        cut = np.searchsorted(rows, ends)  # valid rows before each history point
+        xb, Pb, start = x[b], P[b], 0
+        for slot, stop in enumerate(cut):
+            if stop > start:
+                xb, Pb = rls_update_batch(xb, Pb, Ab[start:stop], yb[start:stop], wb[start:stop], lam)
+            hx[slot, b], hP[slot, b] = xb, Pb
+            start = stop
+        x[b], P[b] = xb, Pb
+    return x, P, (RLSHistory(keep, hx, hP) if keep is not None else None)
 
 
 def batch_wls(A, y, w, x0, P0, lam: float = 1.0):
