@@ -39,6 +39,7 @@ def main() -> None:
               f"write log {t2 - t1:.2f} s ({size_mb:.0f} MB)")
         stages = []
         t = time.perf_counter()
+        layout = sim.layout  # whole counts: the designed layout with their rounding noise
         log = osp.read_log(d / "log.csv", layout)
         stages.append(("read", time.perf_counter() - t))
         t = time.perf_counter()
