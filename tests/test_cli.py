@@ -116,3 +116,30 @@ def test_reproduce_writes_report_and_figures(tmp_path, capsys):
     assert "0.04" in out and "Section 4.1" in out
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "fig4.png" in report and "| quantity | paper | optosphere |" in report
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["simulate", "--out", "{d}/x", "--seed", "-1"], ["--seed", ">= 0"]),
+        (["simulate", "--out", "{d}/x", "--dt", "10", "--duration", "1"], ["shorter than one interval"]),
+        (["simulate", "--out", "{d}/x", "--duration", "1e12"], ["samples", "at most"]),
+        (["simulate", "--out", "{d}/x", "--noise-mm", "1e300"], ["noise_mm", "beyond"]),
+        (["estimate", "{d}/log.csv", "--layout", "{d}/layout.toml", "--out", "{d}"], ["is a folder"]),
+        (["estimate", "{d}/log.csv", "--layout", "{d}/huge.toml", "--out", "{d}/a.csv"], ["huge.toml", "counts_per_mm"]),
+        (["calibrate", "{d}/log.csv", "--layout", "{d}/named.toml", "--out", "{d}/c.toml"], ["named.toml", "name must be a string"]),
+    ],
+)
+def test_more_bad_input(tmp_path, capsys, args, words):
+    d = tmp_path
+    osp.Layout.octant().to_toml(d / "layout.toml")
+    osp.simulate(duration_s=0.2).log.write_csv(d / "log.csv")
+    text = (d / "layout.toml").read_text()
+    (d / "huge.toml").write_text(text.replace("counts_per_mm = 393.7007874015748", "counts_per_mm = 1" + "0" * 400, 1))
+    (d / "named.toml").write_text(text.replace('name = "octant-100mm"', "name = 5"))
+    before = sorted(p.name for p in d.iterdir())
+    status, out, err = run([a.format(d=d) for a in args], capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    assert sorted(p.name for p in d.iterdir()) == before

@@ -52,4 +52,4 @@ def test_fault_report_meets_the_goals(tmp_path, capsys):
     rows = (tmp_path / "faults.csv").read_text().splitlines()
     assert rows[1].startswith("zero,") and len(rows) == len(SCENARIOS) + 1
     status, out, err = run(["faults", "--out", tmp_path / "cli", "--seeds", 0], capsys)
-    assert status == 2 and "--seeds must be >= 1" in err
+    assert status == 2 and "--seeds" in err and "at least 1" in err

@@ -165,3 +165,44 @@ def test_written_files_are_whole_or_absent(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError):
         files.write_csv(tmp_path / "out.csv", ["a"], np.zeros((3, 1)))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_more_logger_habits(tmp_path):
+    # A printf loop leaves a comma at the end of every line; CR-only line ends; "-nan".
+    p = write(tmp_path, HEADER + ",\n0.1,1,2,3,4,\n0.2,-nan,2,3,4,\n")
+    log = osp.read_log(p, L2)
+    np.testing.assert_array_equal(log.counts[0], [[1, 2], [3, 4]])
+    assert np.isnan(log.counts[1, 0]).all()
+    p = write(tmp_path, (HEADER + "\r0.1,1,2,3,4\r0.2,5,6,7,8\r"), name="cr.csv")
+    np.testing.assert_array_equal(osp.read_log(p, L2).counts[:, 0, 0], [1, 5])
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("t;a_dx;a_dy;b_dx;b_dy\n0.1;1;2;3;4\n", ["semicolons", "comma-separated"]),
+        (HEADER + "\n0.1,1,2,3," + "9" * 80 + "\n", ["line 2", "b_dy", "beyond any sensor's range"]),
+        (HEADER + "\n0.1,1,2,3," + "9" * 600 + "\n", ["line 2", "b_dy"]),  # C: too long; NumPy: inf
+        (HEADER + "\n0.1,1e300,2,3,4\n", ["line 2", "a_dx", "beyond any sensor's range"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.05,1,2,3,4\n", ["t goes back (0.05 after 0.1)"]),
+    ],
+)
+def test_more_bad_logs(tmp_path, text, words):
+    with pytest.raises(osp.InputError) as exc:
+        osp.read_log(write(tmp_path, text), L2)
+    for w in words:
+        assert w in str(exc.value), str(exc.value)
+
+
+def test_log_from_a_pipe(tmp_path):
+    # The file is read once, so a FIFO (a shell's <(...)) works.
+    import os
+    import threading
+
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    writer = threading.Thread(target=lambda: fifo.write_text(HEADER + "\n0.1,1,2,3,4\n"))
+    writer.start()
+    log = osp.read_log(fifo, L2)
+    writer.join()
+    assert log.counts.shape == (1, 2, 2)

@@ -43,14 +43,14 @@ static int parse_field(const char *p, const char *end, double *out)
         if (*w == '-' || *w == '+') { neg = (*w == '-'); w++; }
         if (end - w == 3) {
             char a = (char)(w[0] | 0x20), b = (char)(w[1] | 0x20), c = (char)(w[2] | 0x20);
-            if (a == 'n' && b == 'a' && c == 'n' && w == p) { *out = NAN; return 0; }
+            if (a == 'n' && b == 'a' && c == 'n') { *out = NAN; return 0; }
             if (a == 'i' && b == 'n' && c == 'f') { *out = neg ? -INFINITY : INFINITY; return 0; }
         }
     }
     {
         /* Decimal numbers: strtod rounds correctly.  It would also take hex and "inf" words,
          * which a sensor log never holds: refuse them so the Python side can name the cell. */
-        char buf[64];
+        char buf[512]; /* longer cells are refused; the Python side names them */
         char *stop;
         size_t n = (size_t)(end - p);
         const char *c;

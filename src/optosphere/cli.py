@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 import warnings
 from contextlib import contextmanager
@@ -76,6 +77,41 @@ def _positive(text: str) -> float:
     return v
 
 
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text}")
+    return v
+
+
+def _count(text: str) -> int:
+    v = _seed(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return v
+
+
+def _check_output(path, what: str = "--out") -> None:
+    """Refuse an output path that cannot be written, before any work is done."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {p} is a folder; give a file name", path=p)
+    parent = p.parent if str(p.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the folder for {what}: {exc.strerror}", path=parent) from None
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"cannot write into the folder of {what}", path=parent)
+
+
+#: Longest simulation the command line makes (samples): 100 M rows, ~13 GB of counts.
+MAX_SIM_SAMPLES = 100_000_000
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="optosphere", description=(
         "Attitude of a sphere's shell from optical displacement sensors, and the sensors' calibration. "
@@ -88,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and DIR/truth-layout.toml (with the true installation errors). "
                                    "Defaults: the paper's Section 4.1 set-up.")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     s.add_argument("--duration", type=_positive, default=100.0, metavar="S", help="length of the run, s (default 100)")
     s.add_argument("--dt", type=_positive, default=0.02, metavar="S", help="sample interval, s (default 0.02)")
     s.add_argument("--radius", type=_positive, default=100.0, metavar="MM",
@@ -126,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Re-run the paper's Section 4 with no input files: print its numbers beside "
                                    "ours, write figures and report.md to DIR.")
     r.add_argument("--out", default="reproduce-out", metavar="DIR", help="output folder (default ./reproduce-out)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the run shown in the figures (default 0)")
+    r.add_argument("--seed", type=_seed, default=0, help="seed of the run shown in the figures (default 0)")
     r.set_defaults(func=cmd_reproduce)
     _add_fault_commands(sub, s, e)
     return p
@@ -147,6 +183,15 @@ def cmd_simulate(a) -> int:
     from .simulation import simulate
 
     prog = Progress(a.quiet)
+    n_samples = round(a.duration / a.dt)
+    if n_samples < 1:
+        raise InputError(f"--duration {a.duration:g} s is shorter than one interval --dt {a.dt:g} s")
+    if n_samples > MAX_SIM_SAMPLES:
+        raise InputError(f"--duration / --dt gives {n_samples:.3g} samples; at most {MAX_SIM_SAMPLES:.0e} "
+                         "(simulate in pieces with other seeds)")
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out must be a folder; this is a file", path=out)
     design = _load_layout(a.layout) if a.layout else Layout.octant(radius_mm=a.radius)
     n = design.n_sensors
     if a.noise_mm is not None:
@@ -169,14 +214,21 @@ def cmd_simulate(a) -> int:
         sim = simulate(design, truth_layout=truth, duration_s=a.duration, dt_s=a.dt, seed=a.seed,
                        motion_kind=a.motion, max_step_deg=a.max_step_deg, rate_dps=a.rate_dps,
                        noise=a.noise_mm != 0, rounding=a.rounding, faults=_faults_from_args(a, design))
-    out = Path(a.out)
     with prog.stage(f"writing {out}"):
-        # sim.layout carries the noise the readings have (with --rounding, rounding's too);
-        # the as-built layout is told the same, so either file weighs the readings right.
-        sim.layout.to_toml(out / "layout.toml")
-        truth.with_errors(noise_mm=sim.layout.noise_mm).to_toml(out / "truth-layout.toml")
-        sim.log.write_csv(out / ("log.csv.gz" if a.gzip else "log.csv"))
-        write_attitude(out / "truth.csv", sim.t, sim.quat, sim.euler_deg)
+        # All four files are written into a temporary folder first and moved only when all
+        # are whole: a failure leaves DIR as it was, not a log without its truth.
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=".simulate-", dir=out) as tmp:
+            t = Path(tmp)
+            log_name = "log.csv.gz" if a.gzip else "log.csv"
+            # sim.layout carries the noise the readings have (with --rounding, rounding's too);
+            # the as-built layout is told the same, so either file weighs the readings right.
+            sim.layout.to_toml(t / "layout.toml")
+            truth.with_errors(noise_mm=sim.layout.noise_mm).to_toml(t / "truth-layout.toml")
+            sim.log.write_csv(t / log_name)
+            write_attitude(t / "truth.csv", sim.t, sim.quat, sim.euler_deg)
+            for name in ("layout.toml", "truth-layout.toml", log_name, "truth.csv"):
+                os.replace(t / name, out / name)
     prog.say(f"{len(sim.t)} samples of {n} sensors -> {out}/")
     return EXIT_OK
 
@@ -186,6 +238,7 @@ def cmd_estimate(a) -> int:
     from .files import read_log
 
     prog = Progress(a.quiet)
+    _check_output(a.out)
     layout = _load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
         log = read_log(a.log, layout)
@@ -242,6 +295,7 @@ def cmd_calibrate(a) -> int:
         raise InputError(f"--forgetting must be in (0, 1], got {a.forgetting:g}")
     if a.forgetting != 1.0 and a.reference is None:
         raise InputError("--forgetting needs --reference (it applies to the recursive method)")
+    _check_output(a.out)
     layout = _load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
         log = read_log(a.log, layout)
@@ -302,8 +356,8 @@ def _add_fault_commands(sub, simulate_parser, estimate_parser) -> None:
                                    "estimate with and without monitoring, write DIR/faults.md, DIR/faults.csv and "
                                    "figures.")
     f.add_argument("--out", default="faults-out", metavar="DIR", help="output folder (default ./faults-out)")
-    f.add_argument("--seed", type=int, default=0, help="seed of the runs shown in the figures (default 0)")
-    f.add_argument("--seeds", type=int, default=10, metavar="K", help="seeds per scenario for the statistics (default 10)")
+    f.add_argument("--seed", type=_seed, default=0, help="seed of the runs shown in the figures (default 0)")
+    f.add_argument("--seeds", type=_count, default=10, metavar="K", help="seeds per scenario for the statistics (default 10)")
     f.set_defaults(func=cmd_faults)
 
 
@@ -348,8 +402,6 @@ def _monitor_summary(track, layout) -> str:
 def cmd_faults(a) -> int:
     from .fault_report import fault_report
 
-    if a.seeds < 1:
-        raise InputError(f"--seeds must be >= 1, got {a.seeds}")
     fault_report(a.out, seed=a.seed, seeds=a.seeds)
     return EXIT_OK
 

@@ -28,6 +28,9 @@ __all__ = ["Log", "read_log", "read_attitude", "write_attitude", "write_csv", "a
 ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
 # Decimals per column: quaternions to 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
 ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
+#: Largest plausible |count|: 2^53, beyond which float64 cannot even hold whole counts.
+#: Anything larger is a corrupted value, refused before it can overflow the arithmetic.
+MAX_COUNT = 2.0**53
 #: ``decimals`` value of :func:`write_csv` for 17 significant digits (exact round trip).
 EXACT = -1
 
@@ -74,11 +77,12 @@ class Log:
         if np.any(dt <= 0):
             k = int(np.argmax(dt <= 0)) + 1
             raise InputError(
-                f"t must increase strictly: row {k} has t = {t[k]!r} after {t[k - 1]!r}", path=self.source, field="t"
+                f"t must increase strictly: row {k} has t = {t[k]:.9g} after {t[k - 1]:.9g}", path=self.source, field="t"
             )
-        if np.isinf(c).any():
-            k = int(np.argwhere(np.isinf(c))[0][0])
-            raise InputError(f"counts are infinite at row {k}", path=self.source)
+        huge = np.abs(c) > MAX_COUNT  # False for NaN
+        if huge.any():
+            k = int(np.argwhere(huge)[0][0])
+            raise InputError(f"counts beyond any sensor's range (|c| > 2^53) or infinite at row {k}", path=self.source)
         # A reading is a pair: one axis missing means the sensor gave no valid reading.
         nan = np.isnan(c)
         half = nan[:, :, 0] != nan[:, :, 1]
@@ -153,6 +157,8 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 def _atomic_write(path, fill) -> None:
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a folder, not a file", str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
@@ -256,11 +262,17 @@ class _Table:
     line_of_row: callable  # data row index -> 1-based line number in the file
 
 
-def _read_table(path: Path, wanted: Sequence[str] | None, required: Sequence[str]) -> _Table:
-    """Parse a numeric CSV with a header; empty cells and ``nan`` become NaN."""
+def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
+    """Parse a numeric CSV with a header; empty cells and ``nan`` become NaN.
+
+    ``wanted``: the columns to return, or a callable that picks them from the header's
+    names (so the file is read once: it may be a pipe), or None for all.
+    """
     raw = _read_bytes(path)
     if b"\x00" in raw[:65536]:
         raise InputError("contains NUL bytes; it is not a text CSV file", path=path)
+    if b"\n" not in raw and b"\r" in raw:
+        raw = raw.replace(b"\r", b"\n")  # CR-only line ends (some serial terminals)
     # Header: the first line that is neither blank nor a comment.
     pos = 0
     header_line = 0
@@ -278,9 +290,16 @@ def _read_table(path: Path, wanted: Sequence[str] | None, required: Sequence[str
     except UnicodeDecodeError:
         raise InputError("the header is not plain ASCII", path=path, row=header_line) from None
     columns = [c.strip().strip('"').strip() for c in header_text.split(",")]
+    if len(columns) == 1:
+        for sep, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
+            if sep in header_text:
+                raise InputError(f"the header is separated by {name}; SPEC §3 logs are comma-separated CSV",
+                                 path=path, row=header_line)
     body = raw[end + 1 :] if end >= 0 else b""
     seen: dict[str, int] = {}
     for j, c in enumerate(columns):
+        if c == "" and j == len(columns) - 1 and j > 0:
+            continue  # a trailing comma on every line (a printf loop): an unnamed, ignored column
         if c == "":
             raise InputError(f"header column {j + 1} has no name", path=path, row=header_line)
         if c in seen:
@@ -290,7 +309,9 @@ def _read_table(path: Path, wanted: Sequence[str] | None, required: Sequence[str
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
         raise InputError(f"missing column(s) {shown}", path=path, row=header_line)
-    names = list(wanted) if wanted is not None else columns
+    if callable(wanted):
+        wanted = wanted([c for c in columns if c])
+    names = list(wanted) if wanted is not None else [c for c in columns if c]
     usecols = [seen[c] for c in names]
 
     def line_of_row(k: int) -> int:
@@ -366,6 +387,8 @@ def _locate_bad_cell(path, body: bytes, header_line: int, columns: list[str], us
             c = cells[j].strip()
             if c == "":
                 continue
+            if len(c) > 400:
+                raise InputError(f"a cell of {len(c)} characters is not a count", path=path, row=ln, field=columns[j])
             if not _NUMBER_RE.match(c):
                 raise InputError(f"{c[:40]!r} is not a number", path=path, row=ln, field=columns[j])
     if raise_if_clean:
@@ -381,7 +404,7 @@ def _check_finite_time(path, t: np.ndarray, line_of_row) -> None:
     if np.any(d <= 0):
         k = int(np.argmax(d <= 0)) + 1
         what = "repeats" if d[k - 1] == 0 else "goes back"
-        raise InputError(f"t {what} ({t[k]!r} after {t[k - 1]!r}); time must increase strictly", path=path,
+        raise InputError(f"t {what} ({t[k]:.9g} after {t[k - 1]:.9g}); time must increase strictly", path=path,
                          row=line_of_row(k), field="t")
 
 
@@ -407,50 +430,34 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     path = Path(path)
     names = list(layout.names)
     need = ["t"] + [f"{s}_{a}" for s in names for a in ("dx", "dy")]
-    head = _peek_header(path)
-    squal_cols = [f"{s}_squal" for s in names if f"{s}_squal" in head]
-    known = set(need) | {f"{s}_squal" for s in names}
-    stray = sorted({c.rsplit("_", 1)[0] for c in head if re.fullmatch(r".+_(dx|dy)", c) and c not in known})
-    if stray:
-        warnings.warn(f"{path}: columns of sensor(s) {', '.join(stray)} are not in the layout and are ignored", stacklevel=2)
-    table = _read_table(path, need + squal_cols, need)
+    squal_cols: list[str] = []
+
+    def pick(head: list[str]) -> list[str]:
+        squal_cols.extend(f"{s}_squal" for s in names if f"{s}_squal" in head)
+        known = set(need) | {f"{s}_squal" for s in names}
+        stray = sorted({c.rsplit("_", 1)[0] for c in head if re.fullmatch(r".+_(dx|dy)", c) and c not in known})
+        if stray:
+            warnings.warn(f"{path}: columns of sensor(s) {', '.join(stray)} are not in the layout and are ignored",
+                          stacklevel=3)
+        return need + squal_cols
+
+    table = _read_table(path, pick, need)
     d = table.data
     t = d[:, 0]
     _check_finite_time(path, t, table.line_of_row)
     counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
-    inf = np.isinf(counts)
-    if inf.any():
-        k, i, a = np.argwhere(inf)[0]
-        raise InputError("infinite count", path=path, row=table.line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
+    huge = np.abs(counts) > MAX_COUNT
+    if huge.any():
+        k, i, a = np.argwhere(huge)[0]
+        v = counts[k, i, a]
+        what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's range (|c| > 2^53)"
+        raise InputError(what, path=path, row=table.line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
     squal = None
     if squal_cols:
         squal = np.full((len(d), len(names)), np.nan)
         for j, c in enumerate(squal_cols):
             squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
     return Log(t, counts, squal, tuple(names), str(path))
-
-
-def _peek_header(path: Path) -> list[str]:
-    opener = gzip.open if _is_gzip(path) else open
-    try:
-        with opener(path, "rb") as f:
-            for line in f:
-                s = line.strip()
-                if s.startswith(b"\xef\xbb\xbf"):
-                    s = s[3:]
-                if s and not s.startswith(b"#"):
-                    return [c.strip().strip('"').strip() for c in s.decode("latin-1").split(",")]
-    except (OSError, EOFError):
-        return []  # _read_table gives the precise message
-    return []
-
-
-def _is_gzip(path: Path) -> bool:
-    try:
-        with open(path, "rb") as f:
-            return f.read(2) == b"\x1f\x8b"
-    except OSError:
-        return False
 
 
 def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

@@ -151,7 +151,12 @@ class Layout:
             try:
                 a = np.array(np.broadcast_to(np.asarray(value, dtype=float), shape))
             except ValueError:
-                a = np.asarray(value, dtype=float)
+                try:
+                    a = np.asarray(value, dtype=float)
+                except (ValueError, TypeError, OverflowError):
+                    raise InputError(f"{what} must be numbers", path=path, field=what) from None
+            except (TypeError, OverflowError):
+                raise InputError(f"{what} must be finite numbers", path=path, field=what) from None
             if a.shape != shape:
                 raise InputError(f"{what} must have shape {shape}, got {a.shape}", path=path, field=what)
             bad = ~np.isfinite(a)
@@ -181,6 +186,19 @@ class Layout:
                 raise InputError(f"sensor {s}: noise_mm must be positive, got {noise[i]:g}", path=path, field="noise_mm")
             if np.any(sc[i] <= 0):
                 raise InputError(f"sensor {s}: scale factors must be positive, got {list(sc[i])}", path=path, field="scale")
+            for value, what, hi in ((np.linalg.norm(r[i]), "position_mm", 1e7), (cpm[i], "counts_per_mm", 1e9),
+                                    (noise[i], "noise_mm", 1e3), (np.abs(mis[i]), "misalignment_deg", 180.0)):
+                # Beyond these the numbers are a unit mix-up, and would overflow the arithmetic.
+                if value > hi:
+                    raise InputError(f"sensor {s}: {what} of {value:g} is beyond {hi:g}; check the units "
+                                     "(mm, counts per mm, degrees)", path=path, field=what)
+            if noise[i] * cpm[i] < 1e-9:
+                raise InputError(f"sensor {s}: noise_mm of {noise[i]:g} is below 1e-9 counts; "
+                                 "give the sensor's real noise (or omit it for the rounding noise)",
+                                 path=path, field="noise_mm")
+            if np.any(sc[i] > 10.0):
+                raise InputError(f"sensor {s}: scale {list(sc[i])} is beyond 10; scale factors are near 1",
+                                 path=path, field="scale")
         xu, yu = _unit(x), _unit(y)
         dots = np.abs(np.einsum("ij,ij->i", xu, yu))
         for i in np.flatnonzero(dots > 1e-6):
@@ -314,7 +332,10 @@ class Layout:
 
     def _check_observable(self) -> None:
         info = self.information()
-        evals, evecs = np.linalg.eigh(info)
+        try:
+            evals, evecs = np.linalg.eigh(info)
+        except np.linalg.LinAlgError:
+            raise InputError("the layout's numbers are too large or too small to compute with", path=self.source) from None
         if evals[-1] <= 0:
             raise InputError("the sensors see no rotation at all", path=self.source)
         singular = evals[0] <= 1e-12 * evals[-1]
@@ -387,6 +408,8 @@ class Layout:
         def opt(k, default):
             vals = cols[k]
             return [default if v is None else v for v in vals]
+        if "name" in doc and not isinstance(doc["name"], str):
+            raise InputError("name must be a string", path=source, field="name")
         radius = doc.get("radius_mm")
         if radius is not None and (not isinstance(radius, (int, float)) or isinstance(radius, bool)):
             raise InputError("radius_mm must be a number", path=source, field="radius_mm")

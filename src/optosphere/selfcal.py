@@ -215,10 +215,13 @@ def _gauge(S, theta, scale, q, names, max_sigma, prior_note):
             rest = U_[:, sv > 0.5]
     sigs = [1.0 / np.sqrt(max(float(v @ S @ v), 1e-300)) for v in rest.T]
     if rest.shape[1] > 3:  # a poor motion: say it once
-        msgs.append(f"{rest.shape[1]} combinations of the parameters are determined only to 1σ = "
-                    f"{min(sigs):.3g} .. {max(sigs):.3g} (worse than {max_sigma:g}): the motion does not excite them "
-                    f"(e.g. turns about one axis only); held at {prior_note}, the 1σ of the parameters involved "
-                    "includes this")
+        unseen = sum(sg > 1e6 for sg in sigs)
+        how = ("not determined at all" if unseen == len(sigs)
+               else f"determined only to 1σ = {min(sigs):.3g} .. {max(sigs):.3g} (worse than {max_sigma:g})"
+               + (f", {unseen} of them not at all" if unseen else ""))
+        msgs.append(f"{rest.shape[1]} combinations of the parameters are {how}: the motion does not excite them "
+                    f"(e.g. turns about one axis only, or no motion); held at {prior_note}, the 1σ of the "
+                    "parameters involved includes this")
     for k in range(rest.shape[1]):
         v = rest[:, k]
         if rest.shape[1] <= 3:
