@@ -14,12 +14,15 @@
 #include <string.h>
 
 #include "optosphere.h"
+#include "osp_monitor.h"
 
 typedef struct {
     PyObject_HEAD
     osp_layout layout;
     osp_estimator est;
     osp_sample out; /* the last sample, for the properties */
+    osp_monitor *mon; /* NULL without monitoring (PyMem: ~140 KB with the window ring) */
+    osp_decision dec; /* the monitor's decision of the last sample */
     int initialised;
     int busy; /* a batch runs without the GIL: refuse concurrent calls */
 } EstimatorObject;
@@ -132,6 +135,9 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         return -1;
     }
     osp_estimator_init(&self->est, &self->layout, uncertainty);
+    PyMem_Free(self->mon); /* __init__ again: monitoring is set up again by _set_monitor */
+    self->mon = NULL;
+    memset(&self->dec, 0, sizeof self->dec);
     memset(&self->out, 0, sizeof self->out);
     self->out.quat[0] = 1.0;
     self->initialised = 1;
@@ -142,6 +148,7 @@ static void Estimator_dealloc(EstimatorObject *self)
 {
     PyTypeObject *tp = Py_TYPE((PyObject *)self);
     freefunc tp_free = (freefunc)PyType_GetSlot(tp, Py_tp_free);
+    PyMem_Free(self->mon);
     tp_free((PyObject *)self);
     Py_DECREF(tp); /* heap type */
 }
@@ -161,12 +168,46 @@ static int check_ready(EstimatorObject *self)
 
 /* Counts of one row: the fast path takes a C-contiguous float64 (N, 2) buffer directly;
  * anything else (lists, int arrays, strided views) goes through numpy.ascontiguousarray. */
-static PyObject *Estimator_update(EstimatorObject *self, PyObject *row)
+/* squal of one row for the monitor: None or n float64 values (any sequence numpy takes). */
+static int get_squal_row(PyObject *obj, Py_buffer *v, PyObject **conv, int n)
 {
-    Py_buffer v;
-    PyObject *conv = NULL;
+    *conv = NULL;
+    if (PyObject_GetBuffer(obj, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+        if (is_f64(v) && v->len == 8 * (Py_ssize_t)n) return 0;
+        PyBuffer_Release(v);
+    }
+    PyErr_Clear();
+    {
+        PyObject *np = PyImport_ImportModule("numpy");
+        if (np == NULL) return -1;
+        *conv = PyObject_CallMethod(np, "ascontiguousarray", "Os", obj, "float64");
+        Py_DECREF(np);
+    }
+    if (*conv == NULL) return -1;
+    if (PyObject_GetBuffer(*conv, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        Py_CLEAR(*conv);
+        return -1;
+    }
+    if (v->len != 8 * (Py_ssize_t)n) {
+        PyErr_Format(PyExc_ValueError, "squal must have %d values", n);
+        PyBuffer_Release(v);
+        Py_CLEAR(*conv);
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *Estimator_update(EstimatorObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Py_buffer v, sv;
+    PyObject *conv = NULL, *sconv = NULL, *row;
     const int n = self->layout.n_sensors;
-    int got;
+    int got, have_s = 0;
+    if (nargs < 1 || nargs > 2) {
+        PyErr_SetString(PyExc_TypeError, "update(counts_row, squal=None) takes 1 or 2 positional arguments");
+        return NULL;
+    }
+    row = args[0];
     if (check_ready(self) < 0) return NULL;
     got = PyObject_GetBuffer(row, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0;
     if (got && !is_f64(&v)) {
@@ -192,26 +233,52 @@ static PyObject *Estimator_update(EstimatorObject *self, PyObject *row)
         Py_XDECREF(conv);
         return NULL;
     }
-    osp_update(&self->est, (const double *)v.buf, &self->out);
+    if (nargs == 2 && args[1] != Py_None && self->mon != NULL) {
+        if (get_squal_row(args[1], &sv, &sconv, n) < 0) {
+            PyBuffer_Release(&v);
+            Py_XDECREF(conv);
+            return NULL;
+        }
+        have_s = 1;
+    }
+    if (self->mon != NULL)
+        osp_update_monitored(&self->est, self->mon, (const double *)v.buf, have_s ? (const double *)sv.buf : NULL,
+                             &self->out, &self->dec);
+    else
+        osp_update(&self->est, (const double *)v.buf, &self->out);
     PyBuffer_Release(&v);
     Py_XDECREF(conv);
+    if (have_s) {
+        PyBuffer_Release(&sv);
+        Py_XDECREF(sconv);
+    }
     return Py_BuildValue("(dddd)", self->out.quat[0], self->out.quat[1], self->out.quat[2], self->out.quat[3]);
 }
 
 static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
 {
-    PyObject *o[8];
-    Py_buffer v[8];
-    int have[8] = {0, 0, 0, 0, 0, 0, 0, 0}, k, ok = 1;
-    const char *names[8] = {"counts", "quat", "euler_deg", "phi_rad", "cov_c", "sigma_euler_deg", "n_used", "flags"};
-    const Py_ssize_t per[8] = {0, 4, 3, 3, 9, 3, 1, 1};
+    enum { NB = 12 };
+    PyObject *o[NB];
+    Py_buffer v[NB];
+    int have[NB] = {0}, k, ok = 1;
+    /* 0 counts, 1-5 float outputs, 6-7 int outputs, 8 squal (input), 9 chi2 (float),
+     * 10-11 chi2_dof, excluded (int): the last four only with monitoring. */
+    const char *names[NB] = {"counts", "quat", "euler_deg", "phi_rad", "cov_c", "sigma_euler_deg", "n_used", "flags",
+                             "squal", "chi2", "chi2_dof", "excluded"};
+    const Py_ssize_t per[NB] = {0, 4, 3, 3, 9, 3, 1, 1, 0, 1, 1, 1};
     Py_ssize_t n, stride;
     size_t unsolved = 0;
     double *out[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
     int64_t *ints[2] = {NULL, NULL};
+    const double *squal = NULL;
+    double *chi2 = NULL;
+    int64_t *dofs = NULL, *excl = NULL;
 
     if (check_ready(self) < 0) return NULL;
-    if (!PyArg_ParseTuple(args, "OOOOOOOO:_run", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7])) return NULL;
+    for (k = 8; k < NB; k++) o[k] = Py_None;
+    if (!PyArg_ParseTuple(args, "OOOOOOOO|OOOO:_run", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+                          &o[9], &o[10], &o[11]))
+        return NULL;
     stride = 2 * (Py_ssize_t)self->layout.n_sensors;
     if (PyObject_GetBuffer(o[0], &v[0], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
     have[0] = 1;
@@ -233,6 +300,19 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         else
             ints[k - 6] = (int64_t *)v[k].buf;
     }
+    for (k = 8; ok && k < NB; k++) {
+        if (o[k] == Py_None || self->mon == NULL) continue;
+        if (k == 8 ? get_f64(o[k], &v[k], n * self->layout.n_sensors, 0, names[k])
+                   : (k == 9 ? get_f64(o[k], &v[k], n, 1, names[k]) : get_i64(o[k], &v[k], n, names[k]))) {
+            ok = 0;
+            break;
+        }
+        have[k] = 1;
+    }
+    if (have[8]) squal = (const double *)v[8].buf;
+    if (have[9]) chi2 = (double *)v[9].buf;
+    if (have[10]) dofs = (int64_t *)v[10].buf;
+    if (have[11]) excl = (int64_t *)v[11].buf;
     if (ok && n > 0) {
         const double *counts = (const double *)v[0].buf;
         const Py_ssize_t last = n - 1;
@@ -240,8 +320,17 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         Py_BEGIN_ALLOW_THREADS
         /* All rows but the last by osp_run, the last by osp_update so that the properties
          * describe it; both run the same per-sample code (identical results). */
-        unsolved = osp_run(&self->est, (size_t)last, counts, out[0], out[1], out[2], out[3], out[4], ints[0], ints[1]);
-        osp_update(&self->est, counts + last * stride, &self->out);
+        if (self->mon != NULL) {
+            const Py_ssize_t ns = self->layout.n_sensors;
+            unsolved = osp_run_monitored(&self->est, self->mon, (size_t)last, counts, squal, out[0], out[1], out[2],
+                                         out[3], out[4], ints[0], ints[1], chi2, dofs, excl);
+            osp_update_monitored(&self->est, self->mon, counts + last * stride, squal ? squal + last * ns : NULL,
+                                 &self->out, &self->dec);
+        } else {
+            unsolved = osp_run(&self->est, (size_t)last, counts, out[0], out[1], out[2], out[3], out[4], ints[0],
+                               ints[1]);
+            osp_update(&self->est, counts + last * stride, &self->out);
+        }
         Py_END_ALLOW_THREADS
         self->busy = 0;
         unsolved += (self->out.flags & OSP_FLAG_UNSOLVED) != 0;
@@ -252,8 +341,11 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         if (out[4]) memcpy(out[4] + 3 * last, self->out.sigma_euler_deg, sizeof self->out.sigma_euler_deg);
         if (ints[0]) ints[0][last] = self->out.n_used;
         if (ints[1]) ints[1][last] = (int64_t)self->out.flags;
+        if (chi2) chi2[last] = self->dec.chi2;
+        if (dofs) dofs[last] = self->dec.dof;
+        if (excl) excl[last] = (int64_t)self->dec.excluded;
     }
-    for (k = 0; k < 8; k++)
+    for (k = 0; k < NB; k++)
         if (have[k]) PyBuffer_Release(&v[k]);
     if (!ok) return NULL;
     return PyLong_FromSize_t(unsolved);
@@ -284,11 +376,58 @@ static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject
         have_c = 1;
     }
     osp_estimator_reset(&self->est, q, have_c ? (const double(*)[3])c : NULL);
+    if (self->mon != NULL) osp_monitor_reset(self->mon);
+    memset(&self->dec, 0, sizeof self->dec);
     memset(&self->out, 0, sizeof self->out);
     memcpy(self->out.quat, self->est.quat, sizeof q);
     if (self->out.quat[0] < 0)
         for (int j = 0; j < 4; j++) self->out.quat[j] = -self->out.quat[j];
     Py_RETURN_NONE;
+}
+
+/* _set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal)
+ * thresholds: chi2.isf(p_false_alarm, d) for d = 1 .. 2N - 3. Returns (can_isolate,
+ * undetectable mask, exclusion). Restarts monitoring (nothing excluded, empty window). */
+static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
+{
+    PyObject *to;
+    Py_buffer tv;
+    osp_monitor_config cfg;
+    double fault2, ok2, min_squal;
+    int hold_off, readmit_after, max_excluded, window, d, st;
+    const int N = self->layout.n_sensors;
+    if (check_ready(self) < 0) return NULL;
+    if (!PyArg_ParseTuple(args, "Oddiiiid:_set_monitor", &to, &fault2, &ok2, &hold_off, &readmit_after, &max_excluded,
+                          &window, &min_squal))
+        return NULL;
+    if (get_f64(to, &tv, 2 * N - 3, 0, "thresholds") < 0) return NULL;
+    memset(&cfg, 0, sizeof cfg);
+    cfg.chi2_threshold[0] = Py_HUGE_VAL;
+    for (d = 1; d <= 2 * N - 3; d++) cfg.chi2_threshold[d] = ((const double *)tv.buf)[d - 1];
+    PyBuffer_Release(&tv);
+    cfg.fault_threshold_2dof = fault2;
+    cfg.consistent_threshold_2dof = ok2;
+    cfg.hold_off = hold_off;
+    cfg.readmit_after = readmit_after;
+    cfg.max_excluded = max_excluded;
+    cfg.window = window;
+    cfg.min_squal = min_squal;
+    if (self->mon == NULL) {
+        self->mon = (osp_monitor *)PyMem_Calloc(1, sizeof(osp_monitor));
+        if (self->mon == NULL) return PyErr_NoMemory();
+    }
+    st = osp_monitor_init(self->mon, &self->layout, &cfg);
+    if (st != OSP_OK) {
+        PyMem_Free(self->mon);
+        self->mon = NULL;
+        PyErr_Format(PyExc_ValueError,
+                     "invalid monitor settings (window must be 0 .. %d, counts >= 0, thresholds > 0)",
+                     OSP_MONITOR_MAX_WINDOW);
+        return NULL;
+    }
+    memset(&self->dec, 0, sizeof self->dec);
+    return Py_BuildValue("(iki)", self->mon->can_isolate, (unsigned long)self->mon->undetectable,
+                         self->mon->exclusion);
 }
 
 static PyObject *tuple_of(const double *v, int n)
@@ -353,6 +492,29 @@ static PyObject *get_n_sensors(EstimatorObject *self, void *c)
     (void)c;
     return PyLong_FromLong(self->layout.n_sensors);
 }
+static PyObject *get_chi2(EstimatorObject *self, void *c)
+{
+    (void)c;
+    if (self->mon == NULL) Py_RETURN_NONE;
+    return PyFloat_FromDouble(self->dec.chi2);
+}
+static PyObject *get_chi2_dof(EstimatorObject *self, void *c)
+{
+    (void)c;
+    if (self->mon == NULL) Py_RETURN_NONE;
+    return PyLong_FromLong(self->dec.dof);
+}
+static PyObject *get_excluded(EstimatorObject *self, void *c)
+{
+    (void)c;
+    if (self->mon == NULL) Py_RETURN_NONE;
+    return PyLong_FromUnsignedLong(self->dec.excluded);
+}
+static PyObject *get_monitoring(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyBool_FromLong(self->mon != NULL);
+}
 static PyObject *get_uncertainty(EstimatorObject *self, void *c)
 {
     (void)c;
@@ -371,12 +533,17 @@ static PyGetSetDef Estimator_getset[] = {
     {"n_samples", (getter)get_n_samples, NULL, "Samples processed since construction or reset().", NULL},
     {"n_sensors", (getter)get_n_sensors, NULL, "Sensors of the layout.", NULL},
     {"uncertainty", (getter)get_uncertainty, NULL, "True if the covariance is propagated.", NULL},
+    {"chi2", (getter)get_chi2, NULL, "Residual statistic of the last sample's used sensors (None without monitoring).", NULL},
+    {"chi2_dof", (getter)get_chi2_dof, NULL, "Its degrees of freedom, 2k - 3 (None without monitoring).", NULL},
+    {"excluded", (getter)get_excluded, NULL,
+     "Bit mask of the sensors the monitor excluded in the last sample (None without monitoring).", NULL},
+    {"monitoring", (getter)get_monitoring, NULL, "True if the integrity monitor runs.", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
 
 static PyMethodDef Estimator_methods[] = {
-    {"update", (PyCFunction)Estimator_update, METH_O,
-     "update(counts_row)\n--\n\n"
+    {"update", (PyCFunction)(void (*)(void))Estimator_update, METH_FASTCALL,
+     "update(counts_row, squal=None, /)\n--\n\n"
      "Process one sample and return the attitude.\n\n"
      "Parameters\n----------\n"
      "counts_row : array_like, shape (N, 2)\n"
@@ -387,7 +554,12 @@ static PyMethodDef Estimator_methods[] = {
      "    Attitude ``(w, x, y, z)``, ``w >= 0`` (SPEC §1); all NaN if the sensors with a\n"
      "    reading cannot observe all three axes (then ``flags & 1``; the next sample\n"
      "    carries on as if the shell had not turned). Euler angles, flags and\n"
-     "    uncertainty of the sample are in the properties.\n"},
+     "    uncertainty of the sample are in the properties.\n"
+     "squal : array_like, shape (N,), optional\n"
+     "    Surface quality of the row, for the monitor's gate (NaN: not logged).\n"},
+    {"_set_monitor", (PyCFunction)Estimator_set_monitor, METH_VARARGS,
+     "_set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal)\n--\n\n"
+     "Turn on the C integrity monitor (use Estimator(layout, monitor=...)).\n"},
     {"_run", (PyCFunction)Estimator_run, METH_VARARGS,
      "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags)\n--\n\n"
      "Low level batch: fill preallocated C-contiguous outputs (or None to skip); returns the\n"
@@ -477,7 +649,18 @@ static PyObject *rls_run(PyObject *mod, PyObject *args)
     Py_RETURN_NONE;
 }
 
+static PyObject *chi2_isf(PyObject *mod, PyObject *args)
+{
+    double p;
+    int dof;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "di:chi2_isf", &p, &dof)) return NULL;
+    return PyFloat_FromDouble(osp_chi2_isf(p, dof));
+}
+
 static PyMethodDef module_methods[] = {
+    {"chi2_isf", chi2_isf, METH_VARARGS,
+     "chi2_isf(p, dof)\n--\n\nThe C core's chi-square upper quantile (osp_chi2_isf), for firmware thresholds.\n"},
     {"rls_run", rls_run, METH_VARARGS,
      "rls_run(x, P, A, y, w, lam, history)\n--\n\n"
      "In-place recursive least squares over n rows (see optosphere.core.rls_update_batch).\n"},
@@ -501,7 +684,8 @@ PyMODINIT_FUNC PyInit__core(void)
     }
     if (PyModule_AddIntConstant(m, "MAX_SENSORS", OSP_MAX_SENSORS) < 0 ||
         PyModule_AddIntConstant(m, "RLS_MAX_PARAMS", OSP_RLS_MAX_PARAMS) < 0 ||
-        PyModule_AddIntConstant(m, "FLAG_UNSOLVED", OSP_FLAG_UNSOLVED) < 0) {
+        PyModule_AddIntConstant(m, "FLAG_UNSOLVED", OSP_FLAG_UNSOLVED) < 0 ||
+        PyModule_AddIntConstant(m, "MONITOR_MAX_WINDOW", OSP_MONITOR_MAX_WINDOW) < 0) {
         Py_DECREF(m);
         return NULL;
     }

@@ -27,6 +27,7 @@ from .layout import Layout
 
 if TYPE_CHECKING:
     from .estimation import Track
+    from .monitor import MonitorConfig
 
 try:
     _core = importlib.import_module("._core", __package__)
@@ -36,10 +37,13 @@ except ImportError as exc:  # pragma: no cover - exercised only without a build
 else:
     _IMPORT_ERROR = None
 
-__all__ = ["Estimator", "available", "supports", "estimate", "rls_update_batch", "MAX_SENSORS"]
+__all__ = ["Estimator", "available", "supports", "supports_monitor", "estimate", "rls_update_batch", "MAX_SENSORS",
+           "MONITOR_MAX_WINDOW"]
 
 #: Most sensors the compiled core takes (its sensor pattern is a 32-bit mask).
 MAX_SENSORS = _core.MAX_SENSORS if _core is not None else 0
+#: Longest window test of the compiled monitor, rows (OSP_MONITOR_MAX_WINDOW).
+MONITOR_MAX_WINDOW = _core.MONITOR_MAX_WINDOW if _core is not None else 0
 
 
 def available() -> bool:
@@ -50,6 +54,11 @@ def available() -> bool:
 def supports(layout: Layout) -> bool:
     """True if the compiled core is available and takes ``layout`` (at most MAX_SENSORS)."""
     return _core is not None and layout.n_sensors <= MAX_SENSORS
+
+
+def supports_monitor(layout: Layout, config: "MonitorConfig") -> bool:
+    """True if the compiled core can monitor ``layout`` with ``config`` (window short enough)."""
+    return supports(layout) and config.window <= MONITOR_MAX_WINDOW
 
 
 _warned = False
@@ -92,6 +101,12 @@ class Estimator(_Base):
     uncertainty : bool
         Propagate the attitude covariance (``cov_c``, rad^2) and the Euler angles'
         1-sigma (``sigma_euler_deg``), as :func:`optosphere.estimate` does.
+    monitor : bool or MonitorConfig
+        Integrity monitoring in the C core (``csrc/osp_monitor.h``, the same decisions as
+        :mod:`optosphere.monitor`): every sample is tested, faulty sensors are excluded
+        before the increment is solved and re-admitted later.  False (default): off;
+        True: the default :class:`~optosphere.MonitorConfig`.  Warns (or raises, with
+        ``strict``) when the layout has too little redundancy to isolate faults.
 
     Notes
     -----
@@ -99,17 +114,21 @@ class Estimator(_Base):
     the first sample).  ``update(counts_row)`` takes one (N, 2) row of counts (NaN = no
     reading) and returns the attitude quaternion ``(w, x, y, z)`` as a tuple; the other
     results of that sample are the properties ``euler_deg``, ``phi_c``, ``flags``,
-    ``n_used``, ``cov_c`` and ``sigma_euler_deg`` (tuples).  A call costs well under
-    a microsecond for a C-contiguous float64 row.  :meth:`batch` processes an array of
-    rows with the same code, so ``batch`` and repeated ``update`` agree bit for bit, and
-    both continue from the current state.
+    ``n_used``, ``cov_c`` and ``sigma_euler_deg`` (tuples); with monitoring also
+    ``chi2``, ``chi2_dof`` and ``excluded`` (bit mask), and ``flags`` carries the monitor's
+    bits.  ``update(counts_row, squal)`` passes the row's surface quality (N,) for the
+    monitor's gate.  A call costs well under a microsecond for a C-contiguous float64 row
+    (about one with monitoring).  :meth:`batch` processes an array of rows with the same
+    code, so ``batch`` and repeated ``update`` agree bit for bit, and both continue from the
+    current state.  :meth:`reset` restarts the monitor too.
 
     A row whose sensors with a reading cannot observe all three rotation axes is not an
     error: it is flagged (``flags & 1``), its attitude is NaN, and the estimator carries
     on as if the shell had not turned during that interval.
     """
 
-    def __init__(self, layout: Layout, uncertainty: bool = True):
+    def __init__(self, layout: Layout, uncertainty: bool = True, monitor: "bool | MonitorConfig" = False,
+                 *, _stacklevel: int = 2):
         _require()
         if layout.n_sensors > MAX_SENSORS:
             raise ValueError(f"the C core takes at most {MAX_SENSORS} sensors, the layout has {layout.n_sensors}")
@@ -119,8 +138,25 @@ class Estimator(_Base):
             f(layout.noise_mm), f(layout.misalignment_deg), f(layout.scale), bool(uncertainty),
         )
         self.layout = layout
+        self.monitor_config = None
+        self.exclusion = False
+        if monitor is not False:
+            from .monitor import MonitorConfig, check_redundancy, thresholds
 
-    def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True) -> "Track":
+            cfg = monitor if isinstance(monitor, MonitorConfig) else MonitorConfig()
+            if cfg.window > MONITOR_MAX_WINDOW:
+                raise ValueError(f"the C monitor's window takes at most {MONITOR_MAX_WINDOW} rows, got {cfg.window} "
+                                 "(rebuild with a larger OSP_MONITOR_MAX_WINDOW, or use backend='numpy')")
+            check_redundancy(layout, cfg, stacklevel=_stacklevel + 1)
+            T, t_fault2, t_ok2 = thresholds(cfg, layout.n_sensors)
+            _, _, self.exclusion = self._set_monitor(
+                f(T[1:2 * layout.n_sensors - 2]), t_fault2, t_ok2, int(cfg.hold_off), int(cfg.readmit_after),
+                int(cfg.max_excluded), int(cfg.window), -np.inf if cfg.min_squal is None else float(cfg.min_squal))
+            self.exclusion = bool(self.exclusion)
+            self.monitor_config = cfg
+
+    def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
+              squal: ArrayLike | None = None) -> "Track":
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -132,13 +168,17 @@ class Estimator(_Base):
             estimator started (1, 2, ...).
         euler : bool
             Compute Euler angles (``euler_deg``; NaN-filled if False).
+        squal : array_like, shape (n, N), optional
+            Surface quality for the monitor's gate (NaN: not logged); ignored without
+            monitoring or without ``min_squal``.
 
         Returns
         -------
         Track
             ``quat`` (n, 4), ``euler_deg`` (n, 3), ``phi_c`` (n, 3) rad, ``cov_c``
             (n, 3, 3) rad^2 and ``sigma_euler_deg`` (n, 3) deg (None without
-            uncertainty), ``n_used`` (n,), ``flags`` (n,).
+            uncertainty), ``n_used`` (n,), ``flags`` (n,); with monitoring ``chi2``,
+            ``chi2_dof`` and ``excluded`` (n,) too.
         """
         from .estimation import Track
 
@@ -155,7 +195,15 @@ class Estimator(_Base):
         sig = np.empty((n, 3)) if self.uncertainty else None
         n_used = np.empty(n, dtype=np.int64)
         flags = np.empty(n, dtype=np.int64)
-        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags)
+        mon = ()
+        if self.monitoring:
+            sq = None
+            if squal is not None and self.monitor_config.min_squal is not None:
+                sq = np.ascontiguousarray(squal, dtype=np.float64)
+                if sq.shape != (n, N):
+                    raise ValueError(f"squal must have shape ({n}, {N}), got {sq.shape}")
+            mon = (sq, np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
+        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon)
         if not euler and not self.uncertainty:
             eul.fill(np.nan)
         if t is None:
@@ -164,6 +212,8 @@ class Estimator(_Base):
             t = np.asarray(t, dtype=np.float64).reshape(-1)
             if len(t) != n:
                 raise ValueError(f"t has {len(t)} values for {n} rows")
+        if mon:
+            return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
 
 

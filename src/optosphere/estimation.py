@@ -18,7 +18,7 @@ import numpy as np
 
 from .files import Log, write_attitude
 from .layout import Layout
-from .monitor import MonitorConfig, run_monitor
+from .monitor import MonitorConfig, run_monitor, warn_unresolved
 from .rotation import (
     euler_zyx_jacobian_inv,
     quat_as_euler_zyx_deg,
@@ -254,9 +254,12 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         little redundancy to detect or isolate faults.
     backend : {"auto", "c", "numpy"}
         ``"c"``: the compiled C core (:mod:`optosphere.core`, the same code as the
-        firmware library); ``"numpy"``: this module's vectorised reference;
+        firmware library), monitor included (``csrc/osp_monitor.c``); ``"numpy"``: this
+        module's vectorised reference and :mod:`optosphere.monitor` (the oracle);
         ``"auto"`` (default): C if it is built and takes the layout (at most 32
-        sensors), else NumPy.  Both agree to 1e-12.
+        sensors; the NumPy monitor if the window is longer than the C core's
+        ``MONITOR_MAX_WINDOW``), else NumPy.  Both make the same monitor decisions and
+        agree to 1e-12 in attitude.
 
     Returns
     -------
@@ -268,20 +271,27 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         raise ValueError("log and layout name the sensors differently; read the log with this layout")
     if backend not in ("auto", "c", "numpy"):
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
-    counts, mon = log.counts, None
-    if monitor is not False:
-        config = monitor if isinstance(monitor, MonitorConfig) else None
-        mon = run_monitor(log.counts, layout, config, squal=log.squal)
-        if not np.array_equal(mon.used, ~np.isnan(log.counts[:, :, 0])):
-            counts = np.where(mon.used[..., None], log.counts, np.nan)  # excluded = no reading
-    track = None
+    counts, mon, track = log.counts, None, None
+    config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
+    use_c = False
     if backend != "numpy":
         from . import core
 
-        if backend == "c" or core.supports(layout):
-            track = core.Estimator(layout, uncertainty=uncertainty).batch(counts, log.t)
-        else:
+        use_c = backend == "c" or core.supports(layout)
+        if not use_c:
             core.warn_fallback()
+        elif config is not None and (backend == "c" or core.supports_monitor(layout, config)):
+            # The real-time path: monitor and estimator per sample in C.
+            est = core.Estimator(layout, uncertainty=uncertainty, monitor=config, _stacklevel=3)
+            track = est.batch(log.counts, log.t, squal=log.squal)
+            warn_unresolved(track.flags, config, est.exclusion, stacklevel=3)
+            return track
+    if config is not None:
+        mon = run_monitor(log.counts, layout, config, squal=log.squal)
+        if not np.array_equal(mon.used, ~np.isnan(log.counts[:, :, 0])):
+            counts = np.where(mon.used[..., None], log.counts, np.nan)  # excluded = no reading
+    if use_c:
+        track = core.Estimator(layout, uncertainty=uncertainty).batch(counts, log.t)
     if track is None:
         track = _estimate_numpy(log.t, counts, layout, uncertainty)
     if mon is None:

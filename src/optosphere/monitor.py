@@ -76,6 +76,8 @@ __all__ = [
     "Redundancy",
     "redundancy",
     "run_monitor",
+    "thresholds",
+    "check_redundancy",
     "RedundancyWarning",
     "FLAG_ALARM",
     "FLAG_UNRESOLVED",
@@ -285,11 +287,8 @@ class Monitor:
         self.w = 1.0 / self.var
         self._scale = np.linalg.eigvalsh(np.einsum("i,iak,ial->kl", self.w, self.B, self.B))[-1]
         self._bits = 1 << np.arange(N, dtype=np.int64)
-        dofs = np.arange(2 * N + 1)
-        # Thresholds indexed by dof (a table, as the C port will have it); index 0 unused.
-        self.T = np.r_[np.inf, _chi2.isf(config.p_false_alarm, dofs[1:])]
-        self.T_fault2 = float(_chi2.isf(config.p_false_alarm, 2))
-        self.T_ok2 = float(_chi2.isf(config.p_consistent, 2))
+        # Thresholds indexed by dof (a table, as the C port has it); index 0 unused.
+        self.T, self.T_fault2, self.T_ok2 = thresholds(config, N)
         self.redundancy = redundancy(layout)
         self.exclusion = self.redundancy.can_isolate and config.max_excluded > 0
         self._cache: dict[int, _Pattern | None] = {}
@@ -432,14 +431,7 @@ class Monitor:
             used[i] = u
             i += 1
 
-        n_unresolved = int(np.count_nonzero(flags & FLAG_UNRESOLVED))
-        # (A layout that cannot isolate was warned about already: it flags every alarm unresolved.)
-        if self.exclusion and n_unresolved > max(10, 0.01 * n):
-            warnings.warn(
-                f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "
-                f"(expected about {2 * cfg.p_false_alarm * n:.2g} alarms in all without faults): more sensors are "
-                "faulty than can be excluded, or the layout's noise_mm or calibration does not match the sensors",
-                RedundancyWarning, stacklevel=3)
+        warn_unresolved(flags, cfg, self.exclusion, stacklevel=4)
         return MonitorResult(used, x2, dof, excluded, flags)
 
     def step(self, s: "_State", c: np.ndarray, cw: np.ndarray, key_valid: int, key_win: int):
@@ -520,6 +512,41 @@ class Monitor:
         return used, x2, (p.dof if p is not None else 0), row_excluded, flags
 
 
+def thresholds(config: MonitorConfig, n_sensors: int) -> tuple[np.ndarray, float, float]:
+    """The test's thresholds: ``T`` (2N + 1,) indexed by dof (``T[0] = inf``), and the 2-dof
+    thresholds of "faulty again" and "consistent" (what the C core takes as its table)."""
+    dofs = np.arange(2 * n_sensors + 1)
+    T = np.r_[np.inf, _chi2.isf(config.p_false_alarm, dofs[1:])]
+    return T, float(_chi2.isf(config.p_false_alarm, 2)), float(_chi2.isf(config.p_consistent, 2))
+
+
+def warn_unresolved(flags: np.ndarray, config: MonitorConfig, exclusion: bool, stacklevel: int = 3) -> None:
+    """Warn when many rows stay unresolved: the faults outnumber what exclusion can fix, or
+    the layout's noise or calibration is wrong.  (A layout that cannot isolate was warned
+    about already: it flags every alarm unresolved.)"""
+    n = len(flags)
+    n_unresolved = int(np.count_nonzero(flags & FLAG_UNRESOLVED))
+    if exclusion and n_unresolved > max(10, 0.01 * n):
+        warnings.warn(
+            f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "
+            f"(expected about {2 * config.p_false_alarm * n:.2g} alarms in all without faults): more sensors are "
+            "faulty than can be excluded, or the layout's noise_mm or calibration does not match the sensors",
+            RedundancyWarning, stacklevel=stacklevel)
+
+
+def check_redundancy(layout: Layout, config: MonitorConfig, stacklevel: int = 3) -> Redundancy:
+    """Warn (or with ``config.strict`` raise :class:`InputError`) when ``layout`` cannot
+    isolate faults; returns its :class:`Redundancy`."""
+    red = redundancy(layout)
+    if not red.can_isolate:
+        msg = f"layout {layout.name or ''}: {red.describe()}".replace("layout : ", "layout: ")
+        if config.strict:
+            raise InputError(msg)
+        tail = "; monitoring detects and flags but does not exclude" if red.can_detect else "; monitoring is off"
+        warnings.warn(msg + tail, RedundancyWarning, stacklevel=stacklevel)
+    return red
+
+
 class _State:
     """The monitor's state between rows: a bit mask and two small counters per sensor."""
 
@@ -535,13 +562,8 @@ def run_monitor(counts: np.ndarray, layout: Layout, config: MonitorConfig | None
                 squal: np.ndarray | None = None) -> MonitorResult:
     """Check ``layout``'s redundancy (warn or raise) and monitor ``counts`` (n, N, 2)."""
     mon = Monitor(layout, config)
-    red = mon.redundancy
+    red = check_redundancy(layout, mon.config, stacklevel=4)
     if not red.can_isolate:
-        msg = f"layout {layout.name or ''}: {red.describe()}".replace("layout : ", "layout: ")
-        if mon.config.strict:
-            raise InputError(msg)
-        tail = "; monitoring detects and flags but does not exclude" if red.can_detect else "; monitoring is off"
-        warnings.warn(msg + tail, RedundancyWarning, stacklevel=3)
         if not red.can_detect and red.dof < 1:
             n = len(counts)
             N = layout.n_sensors

@@ -1,0 +1,208 @@
+/**
+ * @file osp_monitor.h
+ * @brief optosphere integrity monitor: detect, isolate and exclude faulty sensors, per sample.
+ *
+ * The C port of the NumPy reference `src/optosphere/monitor.py` (read its module docstring
+ * for the method); it makes the same decisions row by row. Same rules as optosphere.h:
+ * C99, no heap, no globals, caller-owned structs, prefix `osp_`, units in names.
+ *
+ * Per sample, for the k sensors U in use (a reading, surface quality >= min_squal, not
+ * excluded):
+ *
+ *     chi2 = sum_{i in U} |c_i - B_i phi|^2 / sigma_i^2      ~ chi-square, 2k - 3 dof
+ *     t_j  = r_j^T C_j^-1 r_j, C_j = sigma_j^2 I -/+ B_j P B_j^T   (j used / not used)
+ *
+ * (counts c_i, B_i counts/rad, sigma_i^2 = 1 / weight_per_count2 count^2, P the increment
+ * covariance in rad^2). If chi2 > T[2k - 3] (an alarm), the isolable sensor with the
+ * largest t_j is excluded and the test repeated (greedy leave-one-out, at most
+ * max_excluded sensors out at once). The same test runs on the window: the sums of the
+ * last `window` rows' counts over sqrt(window), for sensors that read all of those rows.
+ * An excluded sensor is judged every row by its prediction statistic t_j (and the
+ * window's): above fault_threshold_2dof it is faulty again (hold = hold_off, good = 0);
+ * at most consistent_threshold_2dof counts as consistent (good += 1), else good = 0;
+ * hold counts down every row; it is re-admitted from the next row when hold == 0 and
+ * good >= readmit_after.
+ *
+ * Use per sample (see examples/firmware/attitude.c):
+ * @code
+ *   static osp_monitor mon;             // ~13 KB for 8 sensors (see sizes below)
+ *   osp_monitor_config cfg;
+ *   osp_monitor_config_init(&cfg, 1e-4, 1e-3);   // thresholds computed on the target
+ *   osp_monitor_init(&mon, &layout, &cfg);
+ *   for (;;) {
+ *       read_sensors(counts);                     // NaN: no reading
+ *       osp_update_monitored(&est, &mon, counts, NULL, &out, &dec);
+ *       // dec.used: sensors the attitude was solved from; dec.excluded, dec.chi2, out.flags
+ *   }
+ * @endcode
+ *
+ * Bounded time and memory: a row costs two residual tests (row and window, O(N) each)
+ * without faults; with faults at most (max_excluded + 1) re-tests, each of which may set
+ * up a pattern (one 3x3 LDL^T and N 2x2 inverses; the isolation candidates N more 3x3
+ * LDL^T), all in the struct's fixed-size pattern cache.
+ */
+#ifndef OSP_MONITOR_H
+#define OSP_MONITOR_H
+
+#include "optosphere.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/**
+ * Longest window test, rows (the window ring buffer holds this many rows of 2 *
+ * OSP_MAX_SENSORS doubles: 8 * 2 * OSP_MAX_SENSORS * OSP_MONITOR_MAX_WINDOW bytes, 16 KB
+ * with the defaults 16 sensors and 64 rows; 8 KB with -DOSP_MAX_SENSORS=8). Define it
+ * identically for every translation unit. The Python extension uses 256.
+ */
+#ifndef OSP_MONITOR_MAX_WINDOW
+#define OSP_MONITOR_MAX_WINDOW 64
+#endif
+#if OSP_MONITOR_MAX_WINDOW < 1
+#error "OSP_MONITOR_MAX_WINDOW must be at least 1"
+#endif
+
+/** Patterns (sets of used sensors) whose test matrices are kept, besides the full one.
+ *  Each costs (12 + 3 N) doubles; a fault needs about 2 + 2 * max_excluded. */
+#ifndef OSP_MONITOR_CACHE
+#define OSP_MONITOR_CACHE 8
+#endif
+
+/** Flag bits of a monitored sample (osp_decision.flags, merged into osp_sample.flags);
+ *  the same values as optosphere.monitor.FLAG_*. */
+#define OSP_FLAG_ALARM 2u       /**< a residual test failed on the sensors in use at the row's start */
+#define OSP_FLAG_UNRESOLVED 4u  /**< the row's own test still fails after the allowed exclusions */
+#define OSP_FLAG_UNMONITORED 8u /**< too few sensors for a test (2k - 3 < 1) */
+#define OSP_FLAG_SLOW 16u       /**< (with ALARM) the window test raised the alarm */
+
+/** Settings, thresholds included (chi-square quantiles are not computed per row). */
+typedef struct osp_monitor_config {
+    /** chi2_threshold[d]: the test's threshold for d degrees of freedom,
+     *  chi2.isf(p_false_alarm, d), for d = 1 .. 2N - 3 (index 0 unused). */
+    double chi2_threshold[2 * OSP_MAX_SENSORS];
+    /** An excluded sensor whose 2-dof statistic exceeds this is faulty again:
+     *  chi2.isf(p_false_alarm, 2). */
+    double fault_threshold_2dof;
+    /** ... and at most this is a consistent sample: chi2.isf(p_consistent, 2). */
+    double consistent_threshold_2dof;
+    int hold_off;      /**< samples an excluded sensor stays out after its last fault evidence (>= 0) */
+    int readmit_after; /**< consecutive consistent samples before re-admission (>= 0) */
+    int max_excluded;  /**< most sensors excluded at once (>= 0; 0: detect and flag only) */
+    int window;        /**< rows of the window test, 0 (off) .. OSP_MONITOR_MAX_WINDOW */
+    /** Readings with surface quality below this count as no reading; -INFINITY (or NaN):
+     *  no gate. A NaN squal value is "not logged" and never gated. */
+    double min_squal;
+} osp_monitor_config;
+
+/** One pattern's test matrices (internal; in the monitor's cache). */
+typedef struct osp_monitor_pattern {
+    uint32_t mask;     /**< used sensors */
+    int solved;        /**< observes all three axes */
+    int dof;           /**< 2k - 3 */
+    int isolable_done; /**< isolable computed */
+    uint32_t isolable; /**< used sensors whose exclusion leaves an observable set with dof >= 1 */
+    unsigned stamp;    /**< last use (cache replacement) */
+    double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
+    /** C_j^-1 (pseudo-inverse, rcond 1e-9), 1/count^2, upper triangle {00, 01, 11} */
+    double cinv_per_count2[OSP_MAX_SENSORS][3];
+} osp_monitor_pattern;
+
+/** The monitor of one layout: settings and the state between rows. Refers to (does not
+ *  copy) its layout, which must outlive it. */
+typedef struct osp_monitor {
+    const osp_layout *layout;
+    osp_monitor_config cfg;
+    /** Redundancy of the layout (as optosphere.monitor.redundancy): sensors whose fault
+     *  the others cannot see (they do not observe all axes without it), and whether every
+     *  pair's faults can be told apart. */
+    uint32_t undetectable;
+    int can_isolate;
+    int exclusion; /**< can_isolate and max_excluded > 0: excludes; else detects and flags */
+    double var_count2[OSP_MAX_SENSORS]; /**< sigma_i^2, count^2 */
+    /* state */
+    uint32_t excluded;          /**< sensors out */
+    int hold[OSP_MAX_SENSORS];  /**< rows left of hold-off */
+    int good[OSP_MAX_SENSORS];  /**< consecutive consistent rows */
+    uint64_t n_rows;            /**< rows since init/reset */
+    int run_len[OSP_MAX_SENSORS]; /**< consecutive rows with a reading, capped at window */
+    int ring_pos;
+    double cum_counts[2 * OSP_MAX_SENSORS]; /**< running sum of the counts (0 for no reading) */
+    /** cum_counts after each of the last `window` rows (the window sum is the difference;
+     *  exact for whole counts up to 2^53). */
+    double ring[OSP_MONITOR_MAX_WINDOW][2 * OSP_MAX_SENSORS];
+    unsigned clock;
+    osp_monitor_pattern full; /**< the pattern of all sensors */
+    osp_monitor_pattern cache[OSP_MONITOR_CACHE];
+} osp_monitor;
+
+/** What the monitor decided for one row. */
+typedef struct osp_decision {
+    uint32_t used;     /**< sensors to solve the increment from (reading, gate, not excluded) */
+    uint32_t excluded; /**< sensors excluded by the monitor in this row */
+    double chi2;       /**< residual statistic of `used` (NaN if unobservable) */
+    int dof;           /**< its degrees of freedom, 2k - 3 (0 if unobservable) */
+    unsigned flags;    /**< OSP_FLAG_ALARM, _UNRESOLVED, _UNMONITORED, _SLOW */
+} osp_decision;
+
+/**
+ * Upper quantile of the chi-square law: x with P(X > x) = p for `dof` degrees of freedom
+ * (scipy.stats.chi2.isf(p, dof)), to about 1e-13 relative. For thresholds on the target;
+ * costs ~100 us, not for the per-sample path.
+ * @return NaN for p outside (0, 1) or dof < 1.
+ */
+double osp_chi2_isf(double p, int dof);
+
+/**
+ * Defaults of optosphere.MonitorConfig with the thresholds computed by osp_chi2_isf():
+ * hold_off 50, readmit_after 25, max_excluded 2, window min(50, OSP_MONITOR_MAX_WINDOW),
+ * no squal gate.
+ * @return OSP_OK, or OSP_EINVAL for p outside (0, 1).
+ */
+int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, double p_consistent);
+
+/**
+ * Set up a monitor for `lay` (copies cfg): the full pattern's test matrices, the layout's
+ * redundancy, the empty state.
+ * @return OSP_OK; OSP_EINVAL for negative counts, window > OSP_MONITOR_MAX_WINDOW, or
+ *         thresholds that are not positive (NaN) for a dof the layout uses.
+ */
+int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_config *cfg);
+
+/** Back to the state after init: nothing excluded, empty window. */
+void osp_monitor_reset(osp_monitor *mon);
+
+/**
+ * Monitor one row. A sensor has a reading unless its dx or dy is not finite (as
+ * osp_update) or its squal is below cfg.min_squal.
+ * @param counts 2N counts of the row
+ * @param squal  N surface-quality values, or NULL (no gate)
+ * @param dec    the decision (required)
+ * @return dec->flags
+ */
+unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec);
+
+/**
+ * Monitor one row, then estimate it from the sensors the monitor kept
+ * (osp_update_masked with mask dec->used); out->flags holds both the estimator's and the
+ * monitor's bits. dec and out may be NULL.
+ * @return out->flags
+ */
+unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double counts[], const double squal[],
+                              osp_sample *out, osp_decision *dec);
+
+/**
+ * n rows of osp_update_monitored(). squal is n * N values or NULL; every output may be
+ * NULL (shapes as osp_run(); chi2, chi2_dof and excluded n each; flags merged).
+ * @return number of unsolved samples
+ */
+size_t osp_run_monitored(osp_estimator *est, osp_monitor *mon, size_t n, const double *counts, const double *squal,
+                         double *quat, double *euler_deg, double *phi_rad, double *cov_c_rad2,
+                         double *sigma_euler_deg, int64_t *n_used, int64_t *flags, double *chi2, int64_t *chi2_dof,
+                         int64_t *excluded);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* OSP_MONITOR_H */
