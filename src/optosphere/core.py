@@ -149,10 +149,13 @@ class Estimator(_Base):
                                  "(rebuild with a larger OSP_MONITOR_MAX_WINDOW, or use backend='numpy')")
             check_redundancy(layout, cfg, stacklevel=_stacklevel + 1)
             T, t_fault2, t_ok2 = thresholds(cfg, layout.n_sensors)
-            _, _, self.exclusion = self._set_monitor(
+            can_isolate, undetectable, exclusion = self._set_monitor(
                 f(T[1:2 * layout.n_sensors - 2]), t_fault2, t_ok2, int(cfg.hold_off), int(cfg.readmit_after),
                 int(cfg.max_excluded), int(cfg.window), -np.inf if cfg.min_squal is None else float(cfg.min_squal))
-            self.exclusion = bool(self.exclusion)
+            #: What the C monitor found the layout's redundancy to be (as monitor.redundancy).
+            self.can_isolate, self.undetectable = bool(can_isolate), int(undetectable)
+            #: True if the monitor excludes (it can isolate and max_excluded > 0); else it flags only.
+            self.exclusion = bool(exclusion)
             self.monitor_config = cfg
 
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
