@@ -25,7 +25,7 @@
  *
  * Use per sample (see examples/firmware/attitude.c):
  * @code
- *   static osp_monitor mon;             // ~13 KB for 8 sensors (see sizes below)
+ *   static osp_monitor mon;             // 11 KB for -DOSP_MAX_SENSORS=8 (21 KB for 16)
  *   osp_monitor_config cfg;
  *   osp_monitor_config_init(&cfg, 1e-4, 1e-3);   // thresholds computed on the target
  *   osp_monitor_init(&mon, &layout, &cfg);

@@ -47,21 +47,27 @@ def test_extension_is_built():
     assert core.MAX_SENSORS == 32
 
 
-UNIT = [ROOT / "tests" / "c" / "test_core.c", CSRC / "optosphere.c"]
+CORE_SOURCES = [CSRC / "optosphere.c", CSRC / "osp_monitor.c"]
+UNITS = {
+    "core": [ROOT / "tests" / "c" / "test_core.c", CSRC / "optosphere.c"],
+    "monitor": [ROOT / "tests" / "c" / "test_monitor.c", *CORE_SOURCES],
+}
 
 
+@pytest.mark.parametrize("unit", UNITS)
 @pytest.mark.parametrize("opt", ["-O0", "-O2"])
-def test_c_unit_tests(tmp_path, opt):
+def test_c_unit_tests(tmp_path, opt, unit):
     cc = _compiler()
-    exe = tmp_path / "test_core"
-    _build(cc, UNIT, exe, STRICT + [opt])
+    exe = tmp_path / f"test_{unit}"
+    _build(cc, UNITS[unit], exe, STRICT + [opt])
     res = _run(exe)
     assert res.returncode == 0, res.stdout + res.stderr
     m = re.search(r"(\d+) checks, 0 failures", res.stdout)
     assert m and int(m.group(1)) > 1000, res.stdout
 
 
-def test_c_unit_tests_under_asan_ubsan(tmp_path):
+@pytest.mark.parametrize("unit", UNITS)
+def test_c_unit_tests_under_asan_ubsan(tmp_path, unit):
     cc = _compiler()
     san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1"]
     env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0", UBSAN_OPTIONS="print_stacktrace=1")
@@ -70,26 +76,29 @@ def test_c_unit_tests_under_asan_ubsan(tmp_path):
     ok = subprocess.run(cc.split() + san + [str(probe), "-o", str(tmp_path / "probe")], capture_output=True)
     if ok.returncode != 0 or _run(tmp_path / "probe", env=env).returncode != 0:
         pytest.skip(f"{cc} cannot build or run -fsanitize=address,undefined programs here")
-    exe = tmp_path / "test_core_san"
-    _build(cc, UNIT, exe, STRICT + san)
+    exe = tmp_path / f"test_{unit}_san"
+    _build(cc, UNITS[unit], exe, STRICT + san)
     res = _run(exe, env=env)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "0 failures" in res.stdout
     assert "runtime error" not in res.stderr, res.stderr
 
 
-@pytest.mark.parametrize("max_sensors", ["1", "8", "32"])
-def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors):
+@pytest.mark.parametrize("source", ["optosphere.c", "osp_monitor.c"])
+@pytest.mark.parametrize("max_sensors, window", [("1", "1"), ("8", "64"), ("32", "256")])
+def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors, window, source):
     cc = _compiler()
-    flags = STRICT + ["-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", f"-DOSP_MAX_SENSORS={max_sensors}", "-c"]
-    _build(cc, [CSRC / "optosphere.c"], tmp_path / "optosphere.o", flags, libs=())
+    flags = STRICT + ["-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", f"-DOSP_MAX_SENSORS={max_sensors}",
+                      f"-DOSP_MONITOR_MAX_WINDOW={window}", "-c"]
+    _build(cc, [CSRC / source], tmp_path / "x.o", flags, libs=())
 
 
-def test_header_is_self_contained(tmp_path):
-    """The header alone is self-contained (includes what it uses)."""
+@pytest.mark.parametrize("header, struct", [("optosphere.h", "osp_estimator"), ("osp_monitor.h", "osp_monitor")])
+def test_header_is_self_contained(tmp_path, header, struct):
+    """Each header alone is self-contained (includes what it uses)."""
     cc = _compiler()
     src = tmp_path / "only_header.c"
-    src.write_text('#include "optosphere.h"\nint f(void) { return (int)sizeof(osp_estimator) + OSP_OK; }\n')
+    src.write_text(f'#include "{header}"\nint f(void) {{ return (int)sizeof({struct}) + OSP_OK; }}\n')
     _build(cc, [src], tmp_path / "only_header.o", STRICT + ["-c"], libs=())
 
 
@@ -104,9 +113,10 @@ def test_clang_builds_warning_free(tmp_path):
     if not shutil.which("clang"):
         pytest.skip("clang not installed")
     exe = tmp_path / "test_core_clang"
-    _build("clang", UNIT, exe, STRICT + ["-O2"])
-    res = _run(exe)
-    assert res.returncode == 0, res.stdout + res.stderr
+    for unit, sources in UNITS.items():
+        _build("clang", sources, exe, STRICT + ["-O2"])
+        res = _run(exe)
+        assert res.returncode == 0, unit + res.stdout + res.stderr
 
 
 # ---------------------------------------------------------------------- firmware example
@@ -118,7 +128,7 @@ def firmware_exe(tmp_path_factory):
     ex = ROOT / "examples" / "firmware"
     exe = tmp_path_factory.mktemp("fw") / "attitude"
     # The documented one-line build, plus -Werror.
-    _build(cc, [ex / "attitude.c", CSRC / "optosphere.c"], exe, STRICT + ["-O2"])
+    _build(cc, [ex / "attitude.c", *CORE_SOURCES], exe, STRICT + ["-O2"])
     return exe
 
 
@@ -126,22 +136,29 @@ def _rows(text: str):
     return [[float(v) for v in line.split()] for line in text.strip().splitlines()]
 
 
-def test_firmware_example_demo_ends_at_90_deg(firmware_exe):
+def test_firmware_example_demo_ends_at_90_deg_and_excludes_the_faulty_sensor(firmware_exe):
     res = _run(firmware_exe)
     assert res.returncode == 0, res.stderr
     rows = _rows(res.stdout)
-    assert [int(r[0]) for r in rows] == list(range(100, 1000, 100))
+    assert [int(r[0]) for r in rows] == [100, 200, 300, 400, 450, 500, 600, 700, 800, 900]
     for r in rows:
-        n, q, euler, sigma, used, flags = r[0], r[1:5], r[5:8], r[8], r[9], r[10]
+        n, q, euler, sigma, used, flags, excluded, dof = r[0], r[1:5], r[5:8], r[8], r[9], r[10], r[11], r[13]
         # 0.1 deg per sample about z. The sensors report whole counts and carry the
         # remainder, so the error stays below one count's worth of rotation:
         # 1 count / (393.7 counts/mm * 100 mm) = 2.5e-5 rad = 1.5e-3 deg.
         assert euler[0] == pytest.approx(0.1 * n, abs=1.5e-3)
         assert abs(euler[1]) < 1.5e-3 and abs(euler[2]) < 1.5e-3
         assert q[0] >= 0 and sum(v * v for v in q) == pytest.approx(1.0, abs=1e-11)
-        assert flags == 0
-        assert used == (7 if n == 300 else 8)  # s3 gives no reading for samples 300..399
+        # s3 gives no reading for samples 300..399 (no fault); s5 reports zeros for 450..649:
+        # caught in its first sample (flag 2), kept out while faulty and for the hold-off and
+        # window after, re-admitted by 800.
+        faulty = 450 <= n <= 700
+        assert excluded == (16 if faulty else 0)
+        assert flags == (2 if n == 450 else 0)
+        assert used == (7 if n == 300 or faulty else 8)
+        assert dof == 2 * used - 3
     assert rows[-1][5] == pytest.approx(90.0, abs=1.5e-3)
+    assert abs(rows[-1][14] - 90.0) > 1.0  # without monitoring the zeros cost degrees
     sig = [r[8] for r in rows]
     assert all(b > a for a, b in zip(sig, sig[1:]))  # uncertainty grows as a random walk
 
@@ -154,7 +171,7 @@ def test_firmware_example_reads_counts_from_stdin(firmware_exe):
     rows = _rows(res.stdout)
     assert len(rows) == 3
     assert rows[0][1:8] == [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-    assert rows[1][9:] == [1.0, 1.0]  # one sensor: unsolved, flagged, not an error
+    assert rows[1][9:11] == [1.0, 1.0]  # one sensor: unsolved, flagged, not an error
     assert all(v != v for v in rows[1][1:8])  # NaN attitude
     assert rows[2][1] == 1.0 and rows[2][10] == 0.0  # and the next row carries on
     bad = _run(firmware_exe, "-", stdin="1 2 3\n")

@@ -2,8 +2,9 @@ CC ?= cc
 CFLAGS ?= -std=c99 -O2 -Wall -Wextra -pedantic
 
 # The whole build: the example and the core, nothing else.
-attitude: attitude.c ../../csrc/optosphere.c ../../csrc/optosphere.h
-	$(CC) $(CFLAGS) -I../../csrc attitude.c ../../csrc/optosphere.c -lm -o $@
+SRC = ../../csrc/optosphere.c ../../csrc/osp_monitor.c
+attitude: attitude.c $(SRC) ../../csrc/optosphere.h ../../csrc/osp_monitor.h
+	$(CC) $(CFLAGS) -I../../csrc attitude.c $(SRC) -lm -o $@
 
 clean:
 	rm -f attitude
