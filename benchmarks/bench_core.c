@@ -4,6 +4,8 @@
  * and runs it). Not part of the library: it may use the heap and stdio.
  *
  *   bench_core estimate FILE REPEATS   FILE: n, N, with_cov, N x 15 sensor values, n*N*2 counts
+ *   bench_core monitored FILE REPEATS  the same, through osp_run_monitored (default monitor
+ *                                      settings, thresholds from osp_chi2_isf)
  *   bench_core rls FILE REPEATS        FILE: n, p, lam, x0 (p), P0 (p*p), A (n*2*p), y (n*2), w (n)
  *
  * Prints "samples_per_s <best of REPEATS>" and a checksum (so the work cannot be elided and
@@ -16,6 +18,7 @@
 #include <time.h>
 
 #include "optosphere.h"
+#include "osp_monitor.h"
 
 static double now_s(void)
 {
@@ -43,13 +46,16 @@ static double *read_all(const char *path, size_t *count)
     return buf;
 }
 
-static int bench_estimate(const double *d, int repeats)
+static int bench_estimate(const double *d, int repeats, int monitored)
 {
     const size_t n = (size_t)d[0];
     const int N = (int)d[1], with_cov = (int)d[2];
     const double *s = d + 3, *counts = d + 3 + 15 * N;
     osp_sensor sensors[OSP_MAX_SENSORS];
     static osp_layout layout;
+    static osp_monitor mon;
+    osp_monitor_config cfg;
+    long n_excluded = 0;
     osp_estimator est;
     double best = 1e300, check = 0.0;
     int i, r;
@@ -70,19 +76,31 @@ static int bench_estimate(const double *d, int repeats)
         double *phi = malloc(n * 3 * sizeof(double)), *cov = with_cov ? malloc(n * 9 * sizeof(double)) : NULL;
         double *sig = with_cov ? malloc(n * 3 * sizeof(double)) : NULL;
         int64_t *used = malloc(n * sizeof(int64_t)), *flags = malloc(n * sizeof(int64_t));
+        double *chi2 = malloc(n * sizeof(double));
+        int64_t *dof = malloc(n * sizeof(int64_t)), *excl = malloc(n * sizeof(int64_t));
+        size_t k;
+        if (osp_monitor_config_init(&cfg, 1e-4, 1e-3) != OSP_OK) return 2;
         for (r = -1; r < repeats; r++) {
             const double t0 = now_s();
             double dt;
             if (osp_layout_init(&layout, N, sensors) != OSP_OK) return 2;
             osp_estimator_init(&est, &layout, with_cov);
-            osp_run(&est, n, counts, quat, euler, phi, cov, sig, used, flags);
+            if (monitored) {
+                if (osp_monitor_init(&mon, &layout, &cfg) != OSP_OK) return 2;
+                osp_run_monitored(&est, &mon, n, counts, NULL, quat, euler, phi, cov, sig, used, flags, chi2, dof, excl);
+            } else {
+                osp_run(&est, n, counts, quat, euler, phi, cov, sig, used, flags);
+            }
             dt = now_s() - t0;
             if (r >= 0 && dt < best) best = dt;
         }
         check = quat[4 * (n - 1)] + euler[3 * (n - 1)];
+        if (monitored)
+            for (k = 0; k < n; k++) n_excluded += excl[k] != 0;
+        free(chi2), free(dof), free(excl);
         free(quat), free(euler), free(phi), free(cov), free(sig), free(used), free(flags);
     }
-    printf("samples_per_s %.6e\nchecksum %.17g\n", (double)n / best, check);
+    printf("samples_per_s %.6e\nchecksum %.17g\nrows_excluded %ld\n", (double)n / best, check, n_excluded);
     return 0;
 }
 
@@ -112,11 +130,12 @@ int main(int argc, char **argv)
     double *d;
     int st;
     if (argc != 4) {
-        fprintf(stderr, "usage: bench_core estimate|rls FILE REPEATS\n");
+        fprintf(stderr, "usage: bench_core estimate|monitored|rls FILE REPEATS\n");
         return 2;
     }
     d = read_all(argv[2], &count);
-    st = strcmp(argv[1], "rls") == 0 ? bench_rls(d, atoi(argv[3])) : bench_estimate(d, atoi(argv[3]));
+    st = strcmp(argv[1], "rls") == 0 ? bench_rls(d, atoi(argv[3]))
+                                     : bench_estimate(d, atoi(argv[3]), strcmp(argv[1], "monitored") == 0);
     free(d);
     return st;
 }

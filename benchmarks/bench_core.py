@@ -31,7 +31,7 @@ import numpy as np
 import optosphere as osp
 from optosphere import core
 from optosphere.estimation import IncrementSolver
-from optosphere.rotation import euler_zyx_jacobian
+from optosphere.rotation import euler_zyx_jacobian_inv
 from optosphere.simulation import motion, readings_counts
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,7 +84,7 @@ def naive_estimate(counts: np.ndarray, layout: osp.Layout, uncertainty: bool = T
                 cov = E @ cov @ E.T + P
         e = r.as_euler("ZYX", degrees=True)
         if uncertainty:
-            Jinv = np.linalg.inv(euler_zyx_jacobian(e))
+            Jinv = euler_zyx_jacobian_inv(e)
             sigma[k] = np.degrees(np.sqrt(np.diag(Jinv @ cov @ Jinv.T)))
         if g is not None:
             q = r.as_quat()  # x, y, z, w
@@ -115,21 +115,63 @@ def build_c(tmp: Path) -> tuple[Path, list[str]]:
     # The flags the extension is compiled with (Python's CFLAGS: -O3 -fwrapv ... here),
     # and the same sensor limit as the extension, so both run the same code.
     py_flags = [f for f in (sysconfig.get_config_var("CFLAGS") or "").split() if f.startswith(("-O", "-f"))]
-    flags = ["-std=c99"] + (py_flags or ["-O2"]) + ["-DOSP_MAX_SENSORS=32"]
+    flags = ["-std=c99"] + (py_flags or ["-O2"]) + ["-DOSP_MAX_SENSORS=32", "-DOSP_MONITOR_MAX_WINDOW=256"]
     exe = tmp / "bench_core"
     cmd = cc.split() + flags + [f"-I{ROOT / 'csrc'}", str(ROOT / "benchmarks" / "bench_core.c"),
-                                str(ROOT / "csrc" / "optosphere.c"), "-lm", "-o", str(exe)]
+                                str(ROOT / "csrc" / "optosphere.c"), str(ROOT / "csrc" / "osp_monitor.c"), "-lm",
+                                "-o", str(exe)]
     subprocess.run(cmd, check=True)
     return exe, [cc] + flags
 
 
-def run_c(exe: Path, mode: str, data: np.ndarray, tmp: Path, repeats: int) -> tuple[float, float]:
+def run_c(exe: Path, mode: str, data: np.ndarray, tmp: Path, repeats: int, *, extra: bool = False):
     path = tmp / f"{mode}.bin"
     np.ascontiguousarray(data, dtype="<f8").tofile(path)
     out = subprocess.run([str(exe), mode, str(path), str(repeats)], check=True, capture_output=True, text=True).stdout
     vals = dict(line.split() for line in out.strip().splitlines())
     path.unlink()
+    if extra:
+        return float(vals["samples_per_s"]), float(vals["checksum"]), vals
     return float(vals["samples_per_s"]), float(vals["checksum"])
+
+
+# ---------------------------------------------------------------------- monitoring
+
+
+def faulty(log: osp.Log, seed: int) -> osp.Log:
+    """The same log with s3 reporting zeros (lost tracking) for the middle half and a
+    60-count spike on s6 every 1000 samples: the monitor's state machine runs in most rows."""
+    c = log.counts.copy()
+    n = len(c)
+    c[n // 4: 3 * n // 4, 2] = 0.0
+    c[::1000, 5] += 60.0
+    return osp.Log(log.t, c)
+
+
+def monitor_section(layout, log, small, exe, tmp, sens, rep):
+    n, nn = len(log), len(small)
+    L = layout
+    print(f"\nestimation with integrity monitoring (default MonitorConfig: row + 50-row window test), "
+          f"{n:,} samples, with covariance")
+    for name, lg, sm in (("fault-free", log, small), ("faulty s3 (zeros, half the run) + s6 spikes", faulty(log, 0),
+                                                      faulty(small, 0))):
+        t_api = best_time(lambda: osp.estimate(lg, layout), rep)
+        track = osp.estimate(lg, layout)
+        r_api = n / t_api
+        data = np.concatenate([[n, L.n_sensors, 1.0], sens.ravel(), lg.counts.ravel()])
+        r_c, check, vals = run_c(exe, "monitored", data, tmp, rep, extra=True)
+        del data
+        n_excl = int(np.count_nonzero(track.excluded))
+        assert abs(check - (track.quat[-1, 0] + track.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
+        assert int(vals["rows_excluded"]) == n_excl, "C loop and API exclude differently"
+        t_np = best_time(lambda: osp.estimate(sm, layout, backend="numpy"), 1)
+        r_np = nn / t_np
+        print(f" {name}: {n_excl:,} rows with a sensor excluded")
+        print(f"  plain C loop (osp_run_monitored)              {fmt(r_c)}")
+        print(f"  osp.estimate (C monitor + core via Python)    {fmt(r_api)}   {r_api / r_c:5.2f} x the C loop")
+        print(f"  osp.estimate(backend='numpy'), {nn:,} samples  {fmt(r_np)}   (NumPy monitor + estimator; "
+              f"C is {r_api / r_np:.0f} x faster)")
+        del track
 
 
 # ---------------------------------------------------------------------- main
@@ -146,6 +188,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
     ap.add_argument("--missing", type=float, default=0.01, help="fraction of readings missing (default 0.01)")
     ap.add_argument("--rls-params", type=int, default=2, help="RLS parameters p (default 2: the paper's a_i, b_i)")
+    ap.add_argument("--no-monitor", action="store_true", help="skip the monitoring section")
     a = ap.parse_args(argv)
     if not core.available():
         sys.exit("optosphere._core is not built: pip install . first")
@@ -169,14 +212,14 @@ def main(argv=None) -> int:
               "quaternion + Euler Z-Y-X angles")
         goal_est = True
         for unc in (True, False):
-            t_api = best_time(lambda: osp.estimate(log, layout, uncertainty=unc), rep)
-            track = osp.estimate(log, layout, uncertainty=unc)
+            t_api = best_time(lambda: osp.estimate(log, layout, uncertainty=unc, monitor=False), rep)
+            track = osp.estimate(log, layout, uncertainty=unc, monitor=False)
             r_api = n / t_api
             data = np.concatenate([[n, L.n_sensors, float(unc)], sens.ravel(), log.counts.ravel()])
             r_c, check = run_c(exe, "estimate", data, tmp, rep)
             del data
             assert abs(check - (track.quat[-1, 0] + track.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
-            t_np = best_time(lambda: osp.estimate(small, layout, uncertainty=unc, backend="numpy"), 1)
+            t_np = best_time(lambda: osp.estimate(small, layout, uncertainty=unc, backend="numpy", monitor=False), 1)
             t_naive = best_time(lambda: naive_estimate(small.counts, layout, unc), 1)
             r_np, r_naive = nn / t_np, nn / t_naive
             q_naive = naive_estimate(small.counts[:2000], layout, unc)[0]
@@ -192,13 +235,15 @@ def main(argv=None) -> int:
             del track
 
         row = np.ascontiguousarray(log.counts[0])
-        est = osp.Estimator(layout)
-        upd = est.update
         k = 200_000
-        t_call = best_time(lambda: [upd(row) for _ in range(k)], rep) / k
         t_empty = best_time(lambda: [None for _ in range(k)], rep) / k
-        print(f" Estimator.update(row) from Python, per call    {t_call * 1e6:8.3f} us "
-              f"(of which {t_empty * 1e6:.3f} us the for loop itself)")
+        for mon in (False, True):
+            upd = osp.Estimator(layout, monitor=mon).update
+            t_call = best_time(lambda: [upd(row) for _ in range(k)], rep) / k
+            print(f" Estimator(monitor={mon!s:5}).update(row) from Python, per call {t_call * 1e6:6.3f} us "
+                  f"(of which {t_empty * 1e6:.3f} us the for loop itself)")
+        if not a.no_monitor:
+            monitor_section(layout, log, small, exe, tmp, sens, rep)
         del log, small
 
         # ------------------------------------------------------------ calibration RLS
