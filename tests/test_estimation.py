@@ -42,11 +42,15 @@ def test_uncalibrated_estimator_is_biased_by_misalignment():
     design = osp.Layout.octant()
     truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
     sim = osp.simulate(design, truth_layout=truth, noise=False, seed=2)
-    with pytest.warns(osp.monitor.RedundancyWarning, match="calibration does not match"):
-        # ... and the monitor notices that the sensors disagree with the layout.
+    with pytest.warns(osp.monitor.RedundancyWarning, match="calibration does not fit the sensors"):
+        # ... and the monitor notices that the sensors disagree with the layout ...
         uncalibrated = osp.estimate(sim.log, design)
-    assert float(angle_deg(osp.estimate(sim.log, design, monitor=False).quat, sim.quat).max()) > 0.06
+    plain = float(angle_deg(osp.estimate(sim.log, design, monitor=False).quat, sim.quat).max())
+    assert plain > 0.06
     assert (uncalibrated.flags != 0).mean() > 0.5
+    # ... but does not make it worse by excluding healthy sensors: exclusion that does not
+    # restore consistency is not applied (it broke the octant's symmetry: 0.44 deg).
+    assert float(angle_deg(uncalibrated.quat, sim.quat).max()) < 1.1 * plain
     assert float(angle_deg(osp.estimate(sim.log, truth).quat, sim.quat).max()) < 1e-9
 
 

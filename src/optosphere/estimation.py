@@ -12,13 +12,14 @@ This is the NumPy reference implementation: every step is vectorised over sample
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .files import Log, write_attitude
 from .layout import Layout
-from .monitor import MonitorConfig, run_monitor, warn_unresolved
+from .monitor import FLAG_ALARM, FLAG_UNRESOLVED, MonitorConfig, RedundancyWarning, redundancy, run_monitor, warn_unresolved
 from .rotation import (
     euler_zyx_jacobian_inv,
     quat_as_euler_zyx_deg,
@@ -271,8 +272,44 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         raise ValueError("log and layout name the sensors differently; read the log with this layout")
     if backend not in ("auto", "c", "numpy"):
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
-    counts, mon, track = log.counts, None, None
     config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
+    with warnings.catch_warnings(record=True) as held:
+        warnings.simplefilter("always")
+        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
+    alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
+    unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
+    if exclusion and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED:
+        # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
+        # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
+        # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
+        # uncalibrated octant: 0.44 deg of error with exclusion, 0.09 deg without), so the
+        # log is monitored again without exclusion: detect and flag only.
+        warnings.warn(
+            f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
+            "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
+            "sensors were not excluded, every row uses all sensors and alarms are flagged",
+            RedundancyWarning, stacklevel=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RedundancyWarning)
+            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
+        return track
+    for w in held:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return track
+
+
+#: A log whose rows alarm at least this often, and at least MISMATCH_UNRESOLVED of them stay
+#: inconsistent after exclusion, is taken to have a layout that does not fit its sensors
+#: (measured: uncalibrated octants alarm in 79-100 % of rows, 54-97 % unresolved), and is
+#: monitored without exclusion.  Faults beyond max_excluded over half a log alarm in ~50 %.
+MISMATCH_ALARMED = 0.7
+MISMATCH_UNRESOLVED = 0.5
+
+
+def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,
+                        backend: str) -> tuple[Track, bool]:
+    """One pass of :func:`estimate`; also returns whether the monitor could exclude."""
+    counts, mon, track = log.counts, None, None
     use_c = False
     if backend != "numpy":
         from . import core
@@ -282,10 +319,10 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
             core.warn_fallback()
         elif config is not None and (backend == "c" or core.supports_monitor(layout, config)):
             # The real-time path: monitor and estimator per sample in C.
-            est = core.Estimator(layout, uncertainty=uncertainty, monitor=config, _stacklevel=3)
+            est = core.Estimator(layout, uncertainty=uncertainty, monitor=config, _stacklevel=4)
             track = est.batch(log.counts, log.t, squal=log.squal)
-            warn_unresolved(track.flags, config, est.exclusion, stacklevel=3)
-            return track
+            warn_unresolved(track.flags, config, est.exclusion, stacklevel=4)
+            return track, est.exclusion
     if config is not None:
         mon = run_monitor(log.counts, layout, config, squal=log.squal)
         if not np.array_equal(mon.used, ~np.isnan(log.counts[:, :, 0])):
@@ -295,8 +332,9 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     if track is None:
         track = _estimate_numpy(log.t, counts, layout, uncertainty)
     if mon is None:
-        return track
-    return replace(track, flags=track.flags | mon.flags, chi2=mon.chi2, chi2_dof=mon.dof, excluded=mon.excluded)
+        return track, False
+    track = replace(track, flags=track.flags | mon.flags, chi2=mon.chi2, chi2_dof=mon.dof, excluded=mon.excluded)
+    return track, redundancy(layout).can_isolate and config.max_excluded > 0
 
 
 def _estimate_numpy(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool) -> Track:
