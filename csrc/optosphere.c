@@ -308,6 +308,7 @@ void osp_estimator_reset(osp_estimator *est, const double quat[4], const double 
     for (j = 0; j < 3; j++)
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
+    est->n_unsolved = 0;
 }
 
 static int popcount32(uint32_t m)
@@ -342,7 +343,6 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
     }
 
     if (g->solved) {
-        double dq[4], n;
         /* phi = L c over the sensors with a reading (paper eq. 7). */
         phi[0] = phi[1] = phi[2] = 0.0;
         for (i = 0; i < lay->n_sensors; i++) {
@@ -350,6 +350,12 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (k = 0; k < 3; k++)
                 phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
         }
+    }
+    /* A corrupted count (finite but absurd) must not enter the state (the test is false
+     * for NaN too). */
+    if (g->solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
+                         OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
+        double dq[4], n;
         osp_quat_from_rotvec(phi, dq); /* eq. 8 */
         osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
         n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
@@ -373,6 +379,8 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
         flags |= OSP_FLAG_UNSOLVED;
         phi[0] = phi[1] = phi[2] = NAN;
     }
+    if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
+    if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
 
     /* Output: w >= 0 (SPEC §1). */

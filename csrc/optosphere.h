@@ -64,6 +64,16 @@ extern "C" {
  *  chain carries on as if the shell had not turned (as `FLAG_UNSOLVED` in Python). */
 #define OSP_FLAG_UNSOLVED 1u
 
+/** Flag bit of a sample: an earlier sample was unsolved, so the attitude lacks that
+ *  interval's (unknown) rotation, and its 1-sigma covers only what was measured. Set on
+ *  every sample after the first unsolved one (as `FLAG_AFTER_GAP` in Python). */
+#define OSP_FLAG_AFTER_GAP 32u
+
+/** Largest plausible increment per sample, rad: half a turn. A larger (or non-finite)
+ *  solution cannot come from motion the sensors can follow; it comes from corrupted counts,
+ *  and the sample is treated as unsolved instead of entering the attitude. */
+#define OSP_MAX_INCREMENT_RAD 3.14159265358979323846
+
 /** A pattern of sensors is unobservable when the smallest eigenvalue of its information
  *  matrix is at most this fraction of the largest eigenvalue of the full layout's. */
 #define OSP_SINGULAR_REL 1e-10
@@ -126,6 +136,7 @@ typedef struct osp_estimator {
     double cov_c_rad2[3][3]; /**< attitude error covariance in C, rad^2 */
     int with_cov;            /**< propagate the covariance */
     uint64_t n_samples;      /**< samples processed since init/reset */
+    uint64_t n_unsolved;     /**< unsolved samples since init/reset (gaps in the chain) */
     osp_gain last;           /**< memo of the last pattern other than the full one */
 } osp_estimator;
 

@@ -173,6 +173,6 @@ def test_firmware_example_reads_counts_from_stdin(firmware_exe):
     assert rows[0][1:8] == [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     assert rows[1][9:11] == [1.0, 1.0]  # one sensor: unsolved, flagged, not an error
     assert all(v != v for v in rows[1][1:8])  # NaN attitude
-    assert rows[2][1] == 1.0 and rows[2][10] == 0.0  # and the next row carries on
+    assert rows[2][1] == 1.0 and rows[2][10] == 32.0  # and the next row carries on, flagged: after a gap
     bad = _run(firmware_exe, "-", stdin="1 2 3\n")
     assert bad.returncode == 2 and "expected 16 numbers" in bad.stderr

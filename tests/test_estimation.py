@@ -5,7 +5,7 @@ import pytest
 from scipy import stats
 
 import optosphere as osp
-from optosphere.estimation import FLAG_UNSOLVED
+from optosphere.estimation import FLAG_AFTER_GAP, FLAG_UNSOLVED
 from optosphere.rotation import quat_as_rotvec, quat_conjugate, quat_multiply
 
 from test_layout import irregular_layout
@@ -115,8 +115,10 @@ def test_unsolvable_rows_are_flagged_not_guessed():
     counts[10] = np.nan           # nobody read
     counts[20, 1:] = np.nan       # one sensor cannot see three axes
     track = osp.estimate(osp.Log(sim.t, counts), layout)
-    assert track.flags[10] == FLAG_UNSOLVED and track.flags[20] == FLAG_UNSOLVED
-    assert (track.flags != 0).sum() == 2
+    assert track.flags[10] == FLAG_UNSOLVED and track.flags[20] & FLAG_UNSOLVED
+    assert ((track.flags & FLAG_UNSOLVED) != 0).sum() == 2
+    # Every row after the first gap says that its attitude lacks the lost rotation.
+    np.testing.assert_array_equal((track.flags & FLAG_AFTER_GAP) != 0, np.arange(len(track)) > 10)
     assert np.isnan(track.quat[[10, 20]]).all() and np.isnan(track.phi_c[[10, 20]]).all()
     np.testing.assert_array_equal(track.gaps[[9, 10, 19, 20, -1]], [0, 1, 1, 2, 2])
     # Until the gap the attitude is exact; after it, the lost increments are missing.

@@ -20,7 +20,8 @@
  *
  * Output columns: sample, qw qx qy qz, psi_z psi_y psi_x (deg), 1-sigma of the total
  * attitude error (deg), sensors used, flags (1 unsolved: too few sensors; 2 alarm: a fault
- * was detected; 4 unresolved; 8 unmonitored; 16 found by the window test), excluded sensors
+ * was detected; 4 unresolved; 8 unmonitored; 16 found by the window test; 32 after an
+ * unsolved sample: the attitude lacks that rotation), excluded sensors
  * (bit mask, s1 = 1, s2 = 2, s3 = 4, ...), chi2 and its degrees of freedom, and psi_z (deg)
  * of a second estimator that uses every reading (no monitoring).
  */

@@ -33,8 +33,12 @@ __all__ = ["Track", "IncrementSolver", "estimate", "attitude_covariance"]
 #: Flag bit: this row's increment could not be solved (too few sensors to see all axes);
 #: its attitude is NaN and the chain carries on as if the shell had not turned.
 FLAG_UNSOLVED = 1
+#: Flag bit: an earlier row was unsolved, so this attitude lacks that interval's unknown
+#: rotation and its 1-sigma covers only what was measured (set on every later row).
+FLAG_AFTER_GAP = 32
 
-_SINGULAR = 1e-10  # smallest/largest eigenvalue below which a row's increment is unobservable
+_SINGULAR = 1e-10
+MAX_INCREMENT_RAD = np.pi  # largest plausible increment per sample (csrc: OSP_MAX_INCREMENT_RAD)  # smallest/largest eigenvalue below which a row's increment is unobservable
 
 
 class IncrementSolver:
@@ -120,6 +124,13 @@ class IncrementSolver:
             phi[rows] = flat[rows] @ L.T
             pattern[rows] = len(covs)
             covs.append(P)
+        # More than half a turn per sample cannot come from motion the sensors follow: it
+        # comes from corrupted counts, and is unsolved rather than let into the attitude
+        # (the C core's OSP_MAX_INCREMENT_RAD).
+        absurd = ~(np.einsum("ni,ni->n", phi, phi) <= MAX_INCREMENT_RAD**2) & (pattern >= 0)
+        if absurd.any():
+            phi[absurd] = np.nan
+            pattern[absurd] = -1
         covariances = np.array(covs) if covs else np.zeros((0, 3, 3))
         return phi, pattern, covariances, n_used
 
@@ -162,7 +173,9 @@ class Track:
     n_used : (n,) int
         Sensors that contributed to the row.
     flags : (n,) int
-        Bit 0 (``FLAG_UNSOLVED``): the increment could not be solved; the monitor's bits
+        Bit 0 (``FLAG_UNSOLVED``): the increment could not be solved; 32
+        (``FLAG_AFTER_GAP``): an earlier row was unsolved, the attitude lacks its rotation
+        and ``cov_c`` does not cover it; the monitor's bits
         (:mod:`optosphere.monitor`): 2 ``FLAG_ALARM`` (residual test failed, a fault was
         detected), 4 ``FLAG_UNRESOLVED`` (still failing after exclusion: attitude suspect),
         8 ``FLAG_UNMONITORED`` (too few sensors for a test).
@@ -282,7 +295,7 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
         # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
         # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
-        # uncalibrated octant: 0.44 deg of error with exclusion, 0.09 deg without), so the
+        # uncalibrated octant: 0.54 deg of error with exclusion, 0.09 deg without), so the
         # log is monitored again without exclusion: detect and flag only.
         warnings.warn(
             f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
@@ -350,6 +363,7 @@ def _estimate_numpy(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertain
         cov = attitude_covariance(quat, pattern, covs)
         sig = euler_sigma_deg(euler, cov)
     flags = np.where(unsolved, FLAG_UNSOLVED, 0).astype(np.int64)
+    flags |= np.where(np.cumsum(unsolved) - unsolved > 0, FLAG_AFTER_GAP, 0)
     if unsolved.any():
         quat = quat.copy()
         quat[unsolved] = np.nan

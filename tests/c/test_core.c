@@ -424,11 +424,13 @@ static void test_unsolved(void)
     CHECK(memcmp(before, est.quat, sizeof before) == 0);
     CHECK(memcmp(cov_before, est.cov_c_rad2, sizeof cov_before) == 0);
     CHECK(isfinite(b.sigma_euler_deg[0])); /* the chain's uncertainty is still known */
-    /* No sensor at all: the same. Then a full row carries on from the same state. */
+    /* No sensor at all: the same. Then a full row carries on from the same state, and says
+     * that the chain now lacks the unsolved intervals' rotation. */
     for (k = 0; k < 16; k++) c[k] = NAN;
-    CHECK(osp_update(&est, c, &b) == OSP_FLAG_UNSOLVED && b.n_used == 0);
+    CHECK(osp_update(&est, c, &b) == (OSP_FLAG_UNSOLVED | OSP_FLAG_AFTER_GAP) && b.n_used == 0);
+    CHECK(est.n_unsolved == 2);
     spec_counts(s, 8, phi, c);
-    CHECK(osp_update(&est, c, &b) == 0);
+    CHECK(osp_update(&est, c, &b) == OSP_FLAG_AFTER_GAP);
     {
         double dq[4], q2[4];
         osp_quat_from_rotvec(phi, dq);
@@ -436,7 +438,16 @@ static void test_unsolved(void)
         for (k = 0; k < 4; k++) CHECK_CLOSE(b.quat[k], q2[k], 1e-15);
     }
     /* Masked update: bits beyond N are ignored. */
-    CHECK(osp_update_masked(&est, c, 0xFFFFFF00u, &b) == OSP_FLAG_UNSOLVED && b.n_used == 0);
+    CHECK(osp_update_masked(&est, c, 0xFFFFFF00u, &b) == (OSP_FLAG_UNSOLVED | OSP_FLAG_AFTER_GAP) && b.n_used == 0);
+    /* A corrupted, absurd count overflows the increment: unsolved, the state untouched. */
+    memcpy(before, est.quat, sizeof before);
+    spec_counts(s, 8, phi, c);
+    c[0] = 1e308;
+    c[1] = -1e308;
+    CHECK(osp_update(&est, c, &b) & OSP_FLAG_UNSOLVED);
+    CHECK(memcmp(before, est.quat, sizeof before) == 0);
+    osp_estimator_reset(&est, NULL, NULL);
+    CHECK(est.n_unsolved == 0);
 }
 
 /* osp_run == osp_update, bit for bit, whatever pattern sequence (the memo of the last
