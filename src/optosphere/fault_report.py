@@ -40,6 +40,8 @@ class Scenario:
     motion_kind: str = "paper"
     rate_dps: float = 10.0
     note: str = ""
+    dt_s: float = 0.02
+    duration_s: float = 100.0
 
 
 def _spikes(sensor: str, amplitude: float) -> tuple:
@@ -63,6 +65,11 @@ SCENARIOS = (
     Scenario("spike+stuck", _spikes("s4", 50.0) + (Fault("stuck", "s7", 20, 60),), note="two at once"),
     Scenario("zero, slow spin", (Fault("zero", "s3", 20, 60),), motion_kind="spin", rate_dps=0.1,
              note="0.1 deg/s spin: readings of 1.4 counts at most, for the window test"),
+    # The real limits, where they are reached: a register read too rarely, a motor spinning fast.
+    Scenario("wrap16, 1 s reads", (Fault("wrap", "s3", 20, 30, 16),), motion_kind="spin", rate_dps=70.0,
+             dt_s=1.0, duration_s=60.0, note="16-bit register read once a second during a 70 deg/s turn"),
+    Scenario("saturate 250 ips", (Fault("saturate", "s3", 2, 3, 250.0),), motion_kind="spin", rate_dps=6000.0,
+             dt_s=0.001, duration_s=6.0, note="PMW3360's 250 inch/s during a 6000 deg/s spin at 1 kHz"),
 )
 
 
@@ -97,7 +104,7 @@ def run_scenario(sc: Scenario, seed: int, layout: Layout | None = None, config=N
     ``config`` (a :class:`~optosphere.monitor.MonitorConfig`) replaces the default monitor.
     """
     layout = Layout.octant() if layout is None else layout
-    kw = dict(seed=seed, motion_kind=sc.motion_kind, rate_dps=sc.rate_dps)
+    kw = dict(seed=seed, motion_kind=sc.motion_kind, rate_dps=sc.rate_dps, dt_s=sc.dt_s, duration_s=sc.duration_s)
     sim0 = simulate(layout, **kw)
     sim = simulate(layout, faults=sc.faults, **kw)
     free, e_free = _max_err(estimate(sim0.log, layout, uncertainty=False), sim0)
@@ -212,7 +219,7 @@ def fault_section(out: Path, seed: int = 0, *, seeds: int = 10, fa_seeds: int = 
                          on_med=float(np.median(on)), on_max=float(np.max(on)), delays=delays))
     fa = false_alarm_rate(fa_seeds, layout=layout)
     # What the window test buys: the slow-spin scenario with per-sample tests only.
-    slow = SCENARIOS[-1]
+    slow = next(sc for sc in SCENARIOS if sc.name == "zero, slow spin")  # the window test's case
     no_window = [run_scenario(slow, seed + k, layout, MonitorConfig(window=0)) for k in range(seeds)]
     nw = [r["on"] / r["free"] for r in no_window]
 
