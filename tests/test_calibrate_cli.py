@@ -127,3 +127,19 @@ def test_reproduce_section_42(tmp_path):
     assert (tmp_path / "fig6.png").stat().st_size > 10_000
     assert "Table 2" in sec.markdown and "Settling time" in sec.markdown
     assert sec.metrics["reference"]["worst_deg"] < 0.005 and sec.metrics["self"]["worst_deg"] < 0.008
+
+
+def test_a_log_without_motion_calibrates_nothing(tmp_path, capsys):
+    # Only noise: nothing is determined, and the command says so instead of writing a
+    # "calibrated" layout that is the input.
+    layout = osp.Layout.octant()
+    sim = osp.simulate(layout, duration_s=10.0, seed=1)
+    still = osp.Log(sim.t, np.random.default_rng(0).standard_normal(sim.log.counts.shape) * 0.35, names=layout.names)
+    still.write_csv(tmp_path / "still.csv")
+    layout.to_toml(tmp_path / "l.toml")
+    rc = main(["calibrate", str(tmp_path / "still.csv"), "--layout", str(tmp_path / "l.toml"),
+               "--out", str(tmp_path / "c.toml"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "determines none of the installation errors" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "c.toml").exists()
+    assert not osp.calibrate_report(still, layout).identified.any()

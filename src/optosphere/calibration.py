@@ -131,6 +131,9 @@ class CalibrationResult:
     forgetting : float
     phi : (n, 3) or None
         Without a reference: the increments estimated with the calibration, rad.
+    identified : (N,) bool
+        The sensor's parameters are determined by the log (every 1σ within ``max_sigma``);
+        the others were kept at the layout's values.
     """
 
     layout: Layout
@@ -158,6 +161,7 @@ class CalibrationResult:
     chi2_dof: float = float("nan")
     forgetting: float = 1.0
     phi: np.ndarray | None = None
+    identified: np.ndarray | None = None
 
     def table(self) -> str:
         """Plain-text table of the identified parameters with their 1-sigma."""
@@ -516,8 +520,15 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         sigma_scale=np.array(s_scale), cov=cov, param_names=[f"{s}.{k}" for s in names for k in kinds],
         history=history, settle_time_s=settle, settle_band_deg=band, unobservable=unobservable,
         warnings=warnings, iterations=iterations, converged=converged, chi2_dof=chi2, forgetting=forgetting,
-        phi=phi, **extra,
+        phi=phi, identified=_identified(s_th, s_scale, model, max_sigma), **extra,
     )
+
+
+def _identified(sigma_theta_rad, sigma_scale, model: str, max_sigma: float) -> np.ndarray:
+    ok = np.asarray(sigma_theta_rad) <= max_sigma
+    if model == "full":
+        ok &= (np.asarray(sigma_scale) <= max_sigma).all(axis=1)
+    return ok
 
 
 def calibrate(log: Log, layout: Layout, reference=None, *, model: str = "misalignment",

@@ -303,6 +303,10 @@ def cmd_calibrate(a) -> int:
     with prog.stage(f"calibrating {len(log)} rows {how} ({a.model} model)"):
         res = calibrate_report(log, layout, a.reference, model=a.model, forgetting=a.forgetting,
                                self_history=200 if a.report else 0)
+    if not res.identified.any():
+        raise InputError(f"{a.log}: the log determines none of the installation errors (1σ of the angles "
+                         f"{res.sigma_misalignment_deg.min():.2g} deg or worse): it needs turns of the shell "
+                         "about several axes; nothing was written")
     res.layout.to_toml(a.out)
     if a.report:
         out = Path(a.report)
@@ -323,7 +327,9 @@ def cmd_calibrate(a) -> int:
         prog.say(f"not identifiable: {msg}")
     for msg in res.warnings:
         prog.say(f"warning: {msg}")
-    prog.say(f"{res.layout.n_sensors} sensors calibrated -> {a.out}")
+    k, n = int(res.identified.sum()), res.layout.n_sensors
+    prog.say(f"{n} sensors calibrated -> {a.out}" if k == n else
+             f"{k} of {n} sensors calibrated, the others kept at the layout's values -> {a.out}")
     return EXIT_OK
 
 
