@@ -3,7 +3,7 @@
 The arithmetic lives in ``csrc/optosphere.c`` (the library firmware links as is), compiled
 into :mod:`optosphere._core`.  This module gives it a NumPy face: it turns a
 :class:`~optosphere.Layout` into the C layout, allocates output arrays and checks shapes.
-The NumPy implementation in :mod:`optosphere.estimate` stays the readable reference; both
+The NumPy implementation in :mod:`optosphere.estimation` stays the readable reference; both
 agree to 1e-12 (``tests/test_core.py``).
 
 >>> import numpy as np, optosphere as osp
@@ -37,7 +37,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without a build
 else:
     _IMPORT_ERROR = None
 
-__all__ = ["Estimator", "available", "supports", "supports_monitor", "estimate", "rls_update_batch", "MAX_SENSORS",
+__all__ = ["Estimator", "available", "supports", "supports_monitor", "rls_update_batch", "MAX_SENSORS",
            "MONITOR_MAX_WINDOW"]
 
 #: Most sensors the compiled core takes (its sensor pattern is a 32-bit mask).
