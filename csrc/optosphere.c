@@ -294,21 +294,49 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     est->last.mask = lay->full_mask;
 }
 
-void osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3])
+int osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3])
 {
-    double n;
+    double q[4] = {1.0, 0.0, 0.0, 0.0}, n = 0.0, big = 0.0;
     int j, k;
     if (quat != NULL) {
-        n = sqrt(quat[0] * quat[0] + quat[1] * quat[1] + quat[2] * quat[2] + quat[3] * quat[3]);
-        for (j = 0; j < 4; j++) est->quat[j] = quat[j] / n;
-    } else {
-        est->quat[0] = 1.0;
-        est->quat[1] = est->quat[2] = est->quat[3] = 0.0;
+        for (j = 0; j < 4; j++) {
+            if (!isfinite(quat[j])) return OSP_EINVAL;
+            if (fabs(quat[j]) > big) big = fabs(quat[j]);
+        }
+        if (!(big > 0.0)) return OSP_EINVAL;
+        for (j = 0; j < 4; j++) {
+            q[j] = quat[j] / big; /* scaled first: no overflow or underflow in the norm */
+            n += q[j] * q[j];
+        }
+        n = sqrt(n);
+        for (j = 0; j < 4; j++) q[j] /= n;
     }
+    if (cov_c_rad2 != NULL) {
+        const double(*P)[3] = cov_c_rad2;
+        double m2;
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) {
+                if (!isfinite(P[j][k])) return OSP_EINVAL;
+                if (fabs(P[j][k] - P[k][j]) > 1e-12 * (fabs(P[j][k]) + fabs(P[k][j])) + 1e-300) return OSP_EINVAL;
+            }
+        /* Positive semi-definite: non-negative principal minors (to rounding). */
+        for (j = 0; j < 3; j++)
+            if (P[j][j] < 0.0) return OSP_EINVAL;
+        for (j = 0; j < 3; j++) {
+            k = (j + 1) % 3;
+            m2 = P[j][j] * P[k][k] - P[j][k] * P[k][j];
+            if (m2 < -1e-12 * P[j][j] * P[k][k]) return OSP_EINVAL;
+        }
+        m2 = P[0][0] * (P[1][1] * P[2][2] - P[1][2] * P[2][1]) - P[0][1] * (P[1][0] * P[2][2] - P[1][2] * P[2][0]) +
+             P[0][2] * (P[1][0] * P[2][1] - P[1][1] * P[2][0]);
+        if (m2 < -1e-12 * P[0][0] * P[1][1] * P[2][2]) return OSP_EINVAL;
+    }
+    for (j = 0; j < 4; j++) est->quat[j] = q[j];
     for (j = 0; j < 3; j++)
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
     est->n_unsolved = 0;
+    return OSP_OK;
 }
 
 static int popcount32(uint32_t m)
@@ -428,7 +456,8 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
                 }
                 for (j = 0; j < 3; j++)
                     for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
-                sigma[i] = sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
+                /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
+                sigma[i] = isnan(v) ? INFINITY : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
             }
         }
     }
@@ -444,7 +473,8 @@ static uint32_t reading_mask(const osp_layout *lay, const double counts[])
     uint32_t mask = 0;
     int i;
     for (i = 0; i < lay->n_sensors; i++)
-        if (isfinite(counts[2 * i]) && isfinite(counts[2 * i + 1])) mask |= (uint32_t)1 << i;
+        if (fabs(counts[2 * i]) <= OSP_MAX_COUNT && fabs(counts[2 * i + 1]) <= OSP_MAX_COUNT) /* false for NaN */
+            mask |= (uint32_t)1 << i;
     return mask;
 }
 

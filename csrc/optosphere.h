@@ -56,6 +56,13 @@ extern "C" {
 #error "OSP_MAX_SENSORS must be between 1 and 32"
 #endif
 
+/* "NaN = no reading" is the contract of every input row: a build that assumes there are no
+ * NaNs would silently use missing readings.  The core needs IEEE 754 double precision
+ * (a double-precision FPU or its emulation; float is not enough for the attitude chain). */
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "optosphere needs NaN and inf: do not build it with -ffast-math or -ffinite-math-only"
+#endif
+
 /** Largest parameter count of the recursive least-squares step, osp_rls_update(). */
 #define OSP_RLS_MAX_PARAMS 8
 
@@ -68,6 +75,12 @@ extern "C" {
  *  interval's (unknown) rotation, and its 1-sigma covers only what was measured. Set on
  *  every sample after the first unsolved one (as `FLAG_AFTER_GAP` in Python). */
 #define OSP_FLAG_AFTER_GAP 32u
+
+/** Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register.
+ *  A larger value (or NaN, inf) is not a reading: the sensor is treated as giving none,
+ *  so one corrupted value can neither overflow the arithmetic nor spoil the monitor's
+ *  running window sums (as `files.MAX_COUNT` in Python, which refuses such logs). */
+#define OSP_MAX_COUNT 2147483648.0
 
 /** Largest plausible increment per sample, rad: half a turn. A larger (or non-finite)
  *  solution cannot come from motion the sensors can follow; it comes from corrupted counts,
@@ -210,9 +223,11 @@ void osp_layout_predict(const osp_layout *lay, const double phi_rad[3], double c
  */
 void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov);
 
-/** Set the attitude (normalised; need not have w >= 0) and covariance (may be NULL: zero),
- *  and restart the sample count. */
-void osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3]);
+/** Set the attitude (normalised; need not have w >= 0; NULL: identity) and covariance
+ *  (rad^2, symmetric positive semi-definite; NULL: zero), and restart the sample count.
+ *  @return OSP_OK, or OSP_EINVAL (non-finite or zero quaternion, covariance not finite,
+ *          not symmetric or not positive semi-definite) with the estimator unchanged. */
+int osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3]);
 
 /**
  * Process one sample whose sensors with a reading are given by a mask.

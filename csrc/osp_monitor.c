@@ -302,7 +302,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
     for (j = 0; j < N; j++) {
-        int ok = isfinite(counts[2 * j]) && isfinite(counts[2 * j + 1]);
+        int ok = fabs(counts[2 * j]) <= OSP_MAX_COUNT && fabs(counts[2 * j + 1]) <= OSP_MAX_COUNT; /* no NaN */
         if (ok && squal != NULL && squal[j] < cfg->min_squal) ok = 0; /* NaN squal: not gated */
         c[2 * j] = ok ? counts[2 * j] : 0.0;
         c[2 * j + 1] = ok ? counts[2 * j + 1] : 0.0;

@@ -102,7 +102,7 @@ typedef struct osp_monitor_pattern {
     int dof;           /**< 2k - 3 */
     int isolable_done; /**< isolable computed */
     uint32_t isolable; /**< used sensors whose exclusion leaves an observable set with dof >= 1 */
-    unsigned stamp;    /**< last use (cache replacement) */
+    uint64_t stamp;    /**< last use (cache replacement); 64 bits: never wraps */
     double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
     /** C_j^-1 (pseudo-inverse, rcond 1e-9), 1/count^2, upper triangle {00, 01, 11} */
     double cinv_per_count2[OSP_MAX_SENSORS][3];
@@ -131,7 +131,7 @@ typedef struct osp_monitor {
     /** cum_counts after each of the last `window` rows (the window sum is the difference;
      *  exact for whole counts up to 2^53). */
     double ring[OSP_MONITOR_MAX_WINDOW][2 * OSP_MAX_SENSORS];
-    unsigned clock;
+    uint64_t clock;
     osp_monitor_pattern full; /**< the pattern of all sensors */
     osp_monitor_pattern cache[OSP_MONITOR_CACHE];
 } osp_monitor;

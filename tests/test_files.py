@@ -181,9 +181,9 @@ def test_more_logger_habits(tmp_path):
     "text, words",
     [
         ("t;a_dx;a_dy;b_dx;b_dy\n0.1;1;2;3;4\n", ["semicolons", "comma-separated"]),
-        (HEADER + "\n0.1,1,2,3," + "9" * 80 + "\n", ["line 2", "b_dy", "beyond any sensor's range"]),
+        (HEADER + "\n0.1,1,2,3," + "9" * 80 + "\n", ["line 2", "b_dy", "beyond any sensor's 32-bit register"]),
         (HEADER + "\n0.1,1,2,3," + "9" * 600 + "\n", ["line 2", "b_dy"]),  # C: too long; NumPy: inf
-        (HEADER + "\n0.1,1e300,2,3,4\n", ["line 2", "a_dx", "beyond any sensor's range"]),
+        (HEADER + "\n0.1,1e300,2,3,4\n", ["line 2", "a_dx", "beyond any sensor's 32-bit register"]),
         (HEADER + "\n0.1,1,2,3,4\n0.05,1,2,3,4\n", ["t goes back (0.05 after 0.1)"]),
     ],
 )

@@ -189,3 +189,43 @@ def test_c_chi_square_quantiles_match_scipy():
             ref = stats.chi2.isf(p, dof)
             assert core._core.chi2_isf(p, dof) == pytest.approx(ref, rel=1e-12), (p, dof)
     assert np.isnan(core._core.chi2_isf(0.0, 3)) and np.isnan(core._core.chi2_isf(0.5, 0))
+
+
+def test_a_corrupted_count_is_no_reading_and_does_not_spoil_the_monitor():
+    # Review: one 1e20 (or 1e308) count in firmware used to poison the window's running sums
+    # and keep healthy sensors excluded for the rest of the run.
+    sim = osp.simulate(OCTANT, duration_s=40.0, seed=4)
+    counts = sim.log.counts.copy()
+    counts[100, 0, 0] = 1e20
+    counts[200, 0, 0] = 1e308
+    est = osp.Estimator(OCTANT, monitor=True)
+    track = est.batch(counts, sim.t)
+    assert track.n_used[100] == 7 and track.n_used[200] == 7  # s1 gave no reading there
+    clean = osp.Estimator(OCTANT, monitor=True).batch(sim.log.counts, sim.t)
+    # Apart from the two rows, the monitor decides as on the clean log.
+    assert np.count_nonzero(track.excluded != clean.excluded) <= 2
+    assert np.all(np.isfinite(track.quat[-1]))
+
+
+def test_reset_takes_lists_and_refuses_what_is_not_an_attitude():
+    est = osp.Estimator(OCTANT)
+    est.update(np.zeros((8, 2)))
+    est.reset(quat=list(est.quat))
+    est.reset(quat=[0, 0, 0, 1e-200])
+    assert est.quat == (0.0, 0.0, 0.0, 1.0)
+    for bad in (dict(quat=[np.inf, 0, 0, 0]), dict(quat=[0, 0, 0, 0]), dict(cov_c=np.full((3, 3), np.nan)),
+                dict(cov_c=-np.eye(3))):
+        with pytest.raises(ValueError, match="reset"):
+            est.reset(**bad)
+    est.reset(cov_c=np.eye(3) * 1e-6)
+    est.update(np.zeros((8, 2)))
+    assert np.all(np.isfinite(est.sigma_euler_deg))
+
+
+def test_a_failed_reinit_leaves_no_half_built_estimator():
+    est = osp.Estimator(OCTANT, monitor=True)
+    with pytest.raises(ValueError):
+        core._core.Estimator.__init__(est, np.zeros((8, 3)), OCTANT.x_axis, OCTANT.y_axis, OCTANT.counts_per_mm,
+                                      OCTANT.noise_mm, OCTANT.misalignment_deg, OCTANT.scale, True)
+    with pytest.raises(RuntimeError):
+        est.update(np.zeros((8, 2)))

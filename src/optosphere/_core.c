@@ -124,6 +124,11 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         s->scale[1] = ((const double *)v[6].buf)[2 * i + 1];
     }
     for (k = 0; k < 7; k++) PyBuffer_Release(&v[k]);
+    /* __init__ may run again on a live object: until it succeeds, the object is unusable
+     * (osp_layout_init clears the layout first, and the old monitor points at it). */
+    self->initialised = 0;
+    PyMem_Free(self->mon);
+    self->mon = NULL;
     st = osp_layout_init(&self->layout, n, sensors);
     if (st == OSP_EINVAL) {
         PyErr_SetString(PyExc_ValueError, "invalid layout (non-finite values, non-positive resolution or noise, "
@@ -364,10 +369,6 @@ static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject
         if (get_f64(qo, &qv, 4, 0, "quat") < 0) return NULL;
         memcpy(q, qv.buf, sizeof q);
         PyBuffer_Release(&qv);
-        if (!(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] > 0.0)) {
-            PyErr_SetString(PyExc_ValueError, "quat must be a non-zero quaternion");
-            return NULL;
-        }
     }
     if (co != Py_None) {
         if (get_f64(co, &cv, 9, 0, "cov_c") < 0) return NULL;
@@ -375,7 +376,11 @@ static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject
         PyBuffer_Release(&cv);
         have_c = 1;
     }
-    osp_estimator_reset(&self->est, q, have_c ? (const double(*)[3])c : NULL);
+    if (osp_estimator_reset(&self->est, q, have_c ? (const double(*)[3])c : NULL) != OSP_OK) {
+        PyErr_SetString(PyExc_ValueError, "reset: quat must be finite and non-zero, cov_c finite, symmetric "
+                                          "and positive semi-definite");
+        return NULL;
+    }
     if (self->mon != NULL) osp_monitor_reset(self->mon);
     memset(&self->dec, 0, sizeof self->dec);
     memset(&self->out, 0, sizeof self->out);

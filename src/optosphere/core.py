@@ -158,6 +158,16 @@ class Estimator(_Base):
             self.exclusion = bool(exclusion)
             self.monitor_config = cfg
 
+    def reset(self, quat: ArrayLike | None = None, cov_c: ArrayLike | None = None) -> None:
+        """Restart at attitude ``quat`` (4,) w first (default identity) with covariance
+        ``cov_c`` (3, 3) rad^2 (default zero); the monitor restarts too.
+
+        Raises ValueError for a non-finite or zero quaternion, or a covariance that is not
+        finite, symmetric and positive semi-definite (the state is then unchanged).
+        """
+        f = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        super().reset(f(quat), f(cov_c))
+
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
               squal: ArrayLike | None = None) -> "Track":
         """Process many samples, continuing from the current state.

@@ -28,9 +28,10 @@ __all__ = ["Log", "read_log", "read_attitude", "write_attitude", "write_csv", "a
 ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
 # Decimals per column: quaternions to 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
 ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
-#: Largest plausible |count|: 2^53, beyond which float64 cannot even hold whole counts.
-#: Anything larger is a corrupted value, refused before it can overflow the arithmetic.
-MAX_COUNT = 2.0**53
+#: Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register
+#: (the C core's OSP_MAX_COUNT).  Anything larger is a corrupted value, refused before it
+#: can overflow the arithmetic or spoil the monitor's running window sums.
+MAX_COUNT = 2.0**31
 #: ``decimals`` value of :func:`write_csv` for 17 significant digits (exact round trip).
 EXACT = -1
 
@@ -82,7 +83,8 @@ class Log:
         huge = np.abs(c) > MAX_COUNT  # False for NaN
         if huge.any():
             k = int(np.argwhere(huge)[0][0])
-            raise InputError(f"counts beyond any sensor's range (|c| > 2^53) or infinite at row {k}", path=self.source)
+            raise InputError(f"counts beyond any sensor's 32-bit register (|c| > 2^31) or infinite at row {k}",
+                             path=self.source)
         # A reading is a pair: one axis missing means the sensor gave no valid reading.
         nan = np.isnan(c)
         half = nan[:, :, 0] != nan[:, :, 1]
@@ -450,7 +452,7 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     if huge.any():
         k, i, a = np.argwhere(huge)[0]
         v = counts[k, i, a]
-        what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's range (|c| > 2^53)"
+        what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's 32-bit register (|c| > 2^31)"
         raise InputError(what, path=path, row=table.line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
     squal = None
     if squal_cols:

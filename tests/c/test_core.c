@@ -439,14 +439,29 @@ static void test_unsolved(void)
     }
     /* Masked update: bits beyond N are ignored. */
     CHECK(osp_update_masked(&est, c, 0xFFFFFF00u, &b) == (OSP_FLAG_UNSOLVED | OSP_FLAG_AFTER_GAP) && b.n_used == 0);
-    /* A corrupted, absurd count overflows the increment: unsolved, the state untouched. */
-    memcpy(before, est.quat, sizeof before);
+    /* A count beyond a 32-bit register is no reading; the others solve the row. */
     spec_counts(s, 8, phi, c);
     c[0] = 1e308;
     c[1] = -1e308;
+    CHECK(!(osp_update(&est, c, &b) & OSP_FLAG_UNSOLVED) && b.n_used == 7);
+    /* Plausible counts, implausible motion (2e9 counts: thousands of radians in one sample):
+     * unsolved, the state untouched. */
+    memcpy(before, est.quat, sizeof before);
+    for (k = 0; k < 16; k++) c[k] = (k % 3 ? 2e9 : -2e9);
     CHECK(osp_update(&est, c, &b) & OSP_FLAG_UNSOLVED);
     CHECK(memcmp(before, est.quat, sizeof before) == 0);
-    osp_estimator_reset(&est, NULL, NULL);
+    /* reset refuses what is not an attitude or a covariance, and changes nothing then. */
+    {
+        const double bad_q[4] = {INFINITY, 0.0, 0.0, 0.0}, tiny_q[4] = {1e-200, 0.0, 0.0, 0.0};
+        const double bad_P[3][3] = {{1.0, 2.0, 0.0}, {2.0, 1.0, 0.0}, {0.0, 0.0, 1.0}}; /* indefinite */
+        const double asym_P[3][3] = {{1.0, 0.5, 0.0}, {0.0, 1.0, 0.0}, {0.0, 0.0, 1.0}};
+        CHECK(osp_estimator_reset(&est, bad_q, NULL) == OSP_EINVAL);
+        CHECK(memcmp(before, est.quat, sizeof before) == 0);
+        CHECK(osp_estimator_reset(&est, NULL, bad_P) == OSP_EINVAL);
+        CHECK(osp_estimator_reset(&est, NULL, asym_P) == OSP_EINVAL);
+        CHECK(osp_estimator_reset(&est, tiny_q, NULL) == OSP_OK && est.quat[0] == 1.0);
+    }
+    CHECK(osp_estimator_reset(&est, NULL, NULL) == OSP_OK);
     CHECK(est.n_unsolved == 0);
 }
 
