@@ -147,7 +147,7 @@ typedef struct osp_decision {
 
 /**
  * Upper quantile of the chi-square law: x with P(X > x) = p for `dof` degrees of freedom
- * (scipy.stats.chi2.isf(p, dof)), to about 1e-13 relative. For thresholds on the target;
+ * (scipy.stats.chi2.isf(p, dof)), to about 1e-12 relative for p <= 0.5 (the thresholds) and 1e-10 up to p = 1 - 1e-6. For thresholds on the target;
  * costs ~100 us, not for the per-sample path.
  * @return NaN for p outside (0, 1) or dof < 1.
  */
