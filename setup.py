@@ -21,7 +21,7 @@ setup(
             "optosphere._core",
             sources=["src/optosphere/_core.c", "csrc/optosphere.c", "csrc/osp_monitor.c"],
             include_dirs=["csrc"],
-            depends=["csrc/optosphere.h", "csrc/osp_monitor.h"],
+            depends=["csrc/optosphere.h", "csrc/osp_monitor.h", "csrc/osp_internal.h"],
             # 32 sensors: the most the 32-bit pattern mask takes (firmware builds default to 16);
             # window tests of up to 256 rows (firmware default 64).
             define_macros=[("OSP_MAX_SENSORS", "32"), ("OSP_MONITOR_MAX_WINDOW", "256"), LIMITED_API],

@@ -4,6 +4,7 @@
  * it step by step so both agree to rounding (tests/test_core.py checks 1e-12).
  */
 #include "optosphere.h"
+#include "osp_internal.h"
 
 #include <math.h>
 #include <string.h>
@@ -339,15 +340,6 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
     return OSP_OK;
 }
 
-static int popcount32(uint32_t m)
-{
-    int n = 0;
-    while (m) {
-        m &= m - 1u;
-        n++;
-    }
-    return n;
-}
 
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
@@ -489,7 +481,7 @@ unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t m
         memset(o->cov_c_rad2, 0, sizeof o->cov_c_rad2);
         memset(o->sigma_euler_deg, 0, sizeof o->sigma_euler_deg);
     }
-    o->n_used = popcount32(mask & est->layout->full_mask);
+    o->n_used = osp_popcount32(mask & est->layout->full_mask);
     return o->flags;
 }
 
@@ -512,7 +504,7 @@ size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat,
         const unsigned f = step(est, c, mask, want_euler, quat ? quat + 4 * r : q_s, euler_deg ? euler_deg + 3 * r : e_s,
                                 phi_rad ? phi_rad + 3 * r : p_s, cov_c_rad2 ? cov_c_rad2 + 9 * r : NULL,
                                 sigma_euler_deg ? sigma_euler_deg + 3 * r : NULL);
-        if (n_used) n_used[r] = popcount32(mask);
+        if (n_used) n_used[r] = osp_popcount32(mask);
         if (flags) flags[r] = (int64_t)f;
         unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
     }

@@ -4,6 +4,7 @@
  * tests/test_monitor_c.py checks that both make the same decisions.
  */
 #include "osp_monitor.h"
+#include "osp_internal.h"
 
 #include <math.h>
 #include <string.h>
@@ -95,15 +96,6 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
 
 /* ------------------------------------------------------------------ patterns */
 
-static int popcount32(uint32_t m)
-{
-    int n = 0;
-    while (m) {
-        m &= m - 1u;
-        n++;
-    }
-    return n;
-}
 
 /* Pseudo-inverse of the symmetric [[a, b], [b, c]] as numpy's pinv(hermitian=True):
  * eigenvalues with |lambda| <= rcond * max|lambda| count as zero. out = {00, 01, 11}. */
@@ -145,7 +137,7 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pat
     memset(pat, 0, sizeof *pat);
     pat->mask = mask;
     pat->solved = g.solved;
-    pat->dof = 2 * popcount32(mask) - 3;
+    pat->dof = 2 * osp_popcount32(mask) - 3;
     if (!g.solved) return;
     memcpy(pat->cov_rad2, g.cov_rad2, sizeof pat->cov_rad2);
     for (j = 0; j < lay->n_sensors; j++) {
@@ -171,7 +163,7 @@ static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pa
         pat->isolable = 0;
         for (j = 0; j < mon->layout->n_sensors; j++) {
             const uint32_t bit = (uint32_t)1 << j, m2 = pat->mask & ~bit;
-            if (!(pat->mask & bit) || 2 * popcount32(m2) - 3 < 1) continue;
+            if (!(pat->mask & bit) || 2 * osp_popcount32(m2) - 3 < 1) continue;
             osp_layout_gain(mon->layout, m2, &g);
             if (g.solved) pat->isolable |= bit;
         }
@@ -376,7 +368,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
                     jbest = j;
                 }
             stuck_here = fail_row ? OSP_FLAG_UNRESOLVED : 0u;
-            if (jbest < 0 || !isfinite(best) || popcount32(mon->excluded) >= cfg->max_excluded) {
+            if (jbest < 0 || !isfinite(best) || osp_popcount32(mon->excluded) >= cfg->max_excluded) {
                 flags |= stuck_here;
                 break;
             }

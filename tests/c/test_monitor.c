@@ -12,38 +12,7 @@
 
 #include "osp_monitor.h"
 
-static int failures = 0, checks = 0;
-
-#define CHECK(cond)                                                            \
-    do {                                                                       \
-        checks++;                                                              \
-        if (!(cond)) {                                                         \
-            failures++;                                                        \
-            fprintf(stderr, "%s:%d: CHECK failed: %s\n", __FILE__, __LINE__, #cond); \
-        }                                                                      \
-    } while (0)
-
-#define CHECK_CLOSE(a, b, tol)                                                 \
-    do {                                                                       \
-        double a_ = (a), b_ = (b);                                             \
-        checks++;                                                              \
-        if (!(fabs(a_ - b_) <= (tol))) {                                       \
-            failures++;                                                        \
-            fprintf(stderr, "%s:%d: %s = %.17g, expected %s = %.17g (tol %g)\n", __FILE__, __LINE__, #a, a_, #b, \
-                    b_, (double)(tol));                                        \
-        }                                                                      \
-    } while (0)
-
-#define PI 3.14159265358979323846
-
-static unsigned long long rng_state = 88172645463325252ULL;
-static double urand(void) /* uniform in [-1, 1) */
-{
-    rng_state ^= rng_state >> 12;
-    rng_state ^= rng_state << 25;
-    rng_state ^= rng_state >> 27;
-    return (double)((rng_state * 2685821657736338717ULL) >> 11) / 4503599627370496.0 - 1.0;
-}
+#include "check.h"
 
 /* The paper's octant layout with SPEC §2's axes (as tests/c/test_core.c). */
 static void octant(osp_sensor s[8])
