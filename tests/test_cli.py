@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,3 +144,23 @@ def test_more_bad_input(tmp_path, capsys, args, words):
     for w in words:
         assert w in err, err
     assert sorted(p.name for p in d.iterdir()) == before
+
+
+def test_the_shipped_example_log(tmp_path, capsys):
+    # examples/logs/: a logger's file (CRLF, a comment, whole counts, squal, lost tracking).
+    ex = Path(__file__).resolve().parent.parent / "examples" / "logs"
+    truth_deg = np.array([1.5, -2.0, 0.7, 3.0])  # examples/logs/README.md
+    status, _, err = run(["calibrate", ex / "trackball.csv", "--layout", ex / "trackball-layout.toml",
+                          "--out", tmp_path / "cal.toml", "--quiet"], capsys)
+    assert status == 0, err
+    rep = osp.calibrate_report(osp.read_log(ex / "trackball.csv", osp.Layout.from_toml(ex / "trackball-layout.toml")),
+                               osp.Layout.from_toml(ex / "trackball-layout.toml"))
+    cal = osp.Layout.from_toml(tmp_path / "cal.toml")
+    np.testing.assert_allclose(cal.misalignment_deg, rep.misalignment_deg)
+    assert np.all(np.abs(cal.misalignment_deg - truth_deg) < 4 * rep.sigma_misalignment_deg)
+    status, _, err = run(["estimate", ex / "trackball.csv", "--layout", tmp_path / "cal.toml",
+                          "--out", tmp_path / "att.csv", "--quiet"], capsys)
+    assert status == 0, err
+    t = np.loadtxt(tmp_path / "att.csv", delimiter=",", skiprows=1, usecols=(0, 16))
+    lost = (t[:, 0] > 3.02) & (t[:, 0] < 3.5)
+    assert np.all(t[lost, 1].astype(int) & 4)  # sw excluded while it reports zeros
