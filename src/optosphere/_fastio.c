@@ -141,6 +141,11 @@ done:
 
 /* ---------------------------------------------------------------- formatting */
 
+static const char DIGITS2[201] =
+    "00010203040506070809101112131415161718192021222324252627282930313233343536373839"
+    "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
+    "8081828384858687888990919293949596979899";
+
 static const double POW10[19] = {1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9,
                                  1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18};
 
@@ -160,6 +165,12 @@ static char *put_fixed(char *p, double v, int dec)
     uint64_t u = (uint64_t)llrint(a);
     char tmp[24];
     int n = 0;
+    while (u >= 100) { /* two digits per division: the writer's hot loop */
+        const unsigned r = (unsigned)(u % 100);
+        u /= 100;
+        tmp[n++] = DIGITS2[2 * r + 1];
+        tmp[n++] = DIGITS2[2 * r];
+    }
     do { tmp[n++] = (char)('0' + u % 10); u /= 10; } while (u);
     while (n <= dec) tmp[n++] = '0'; /* at least one integer digit */
     int negative = v < 0;
