@@ -154,34 +154,6 @@ static void test_euler(void)
 
 /* ------------------------------------------------------------------ layouts */
 
-/* The paper's octant layout with SPEC §2's axes: z = -r/|r|, y = e_z x r / |.|, x = y x z. */
-static void octant(osp_sensor s[8], double radius_mm)
-{
-    static const double sg[8][3] = {{1, 1, 1},  {-1, 1, 1},  {-1, -1, 1}, {1, -1, 1},
-                                    {1, 1, -1}, {-1, 1, -1}, {-1, -1, -1}, {1, -1, -1}};
-    int i, k;
-    for (i = 0; i < 8; i++) {
-        double r[3], u[3], y[3], n;
-        for (k = 0; k < 3; k++) r[k] = sg[i][k] * radius_mm / sqrt(3.0);
-        n = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-        for (k = 0; k < 3; k++) u[k] = -r[k] / n;
-        y[0] = -r[1]; /* e_z x r */
-        y[1] = r[0];
-        y[2] = 0;
-        n = sqrt(y[0] * y[0] + y[1] * y[1]);
-        y[0] /= n;
-        y[1] /= n;
-        memcpy(s[i].position_mm, r, sizeof r);
-        memcpy(s[i].y_axis, y, sizeof y);
-        s[i].x_axis[0] = y[1] * u[2] - y[2] * u[1];
-        s[i].x_axis[1] = y[2] * u[0] - y[0] * u[2];
-        s[i].x_axis[2] = y[0] * u[1] - y[1] * u[0];
-        s[i].counts_per_mm = 10000.0 / 25.4;
-        s[i].noise_mm = 0.0009;
-        s[i].misalignment_deg = 0.0;
-        s[i].scale[0] = s[i].scale[1] = 1.0;
-    }
-}
 
 /* Counts by SPEC §2, written out: d = phi x r, m = -[x.d, y.d],
  * m' = diag(kx, ky) [[cos, sin], [-sin, cos]] m, c = counts_per_mm m'. */

@@ -14,34 +14,6 @@
 
 #include "check.h"
 
-/* The paper's octant layout with SPEC §2's axes (as tests/c/test_core.c). */
-static void octant(osp_sensor s[8])
-{
-    static const double sg[8][3] = {{1, 1, 1},  {-1, 1, 1},  {-1, -1, 1}, {1, -1, 1},
-                                    {1, 1, -1}, {-1, 1, -1}, {-1, -1, -1}, {1, -1, -1}};
-    int i, k;
-    for (i = 0; i < 8; i++) {
-        double r[3], u[3], y[3], n;
-        for (k = 0; k < 3; k++) r[k] = sg[i][k] * 100.0 / sqrt(3.0);
-        n = sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-        for (k = 0; k < 3; k++) u[k] = -r[k] / n;
-        y[0] = -r[1];
-        y[1] = r[0];
-        y[2] = 0;
-        n = sqrt(y[0] * y[0] + y[1] * y[1]);
-        y[0] /= n;
-        y[1] /= n;
-        memcpy(s[i].position_mm, r, sizeof r);
-        memcpy(s[i].y_axis, y, sizeof y);
-        s[i].x_axis[0] = y[1] * u[2] - y[2] * u[1];
-        s[i].x_axis[1] = y[2] * u[0] - y[0] * u[2];
-        s[i].x_axis[2] = y[0] * u[1] - y[1] * u[0];
-        s[i].counts_per_mm = 10000.0 / 25.4;
-        s[i].noise_mm = 0.0009;
-        s[i].misalignment_deg = 0.0;
-        s[i].scale[0] = s[i].scale[1] = 1.0;
-    }
-}
 
 static osp_layout lay;
 static osp_monitor mon;
@@ -376,7 +348,7 @@ static void test_bad_settings(void)
 int main(void)
 {
     osp_sensor s[8];
-    octant(s);
+    octant(s, 100.0);
     CHECK(osp_layout_init(&lay, 8, s) == OSP_OK);
     test_quantiles();
     test_statistic_over_many_patterns();
