@@ -3,7 +3,7 @@
 - ``optosphere._core`` compiles the firmware library's own sources, csrc/optosphere.c,
   together with the CPython glue src/optosphere/_core.c: one implementation for the
   instrument and for Python.
-- ``optosphere._fastio`` parses and formats numeric CSV (the package's file path, not
+- ``optosphere.io._fastio`` parses and formats numeric CSV (the package's file path, not
   firmware).
 
 Both use only CPython's stable ABI and the buffer protocol, so the build needs nothing but
@@ -28,8 +28,8 @@ setup(
             py_limited_api=True,
         ),
         Extension(
-            "optosphere._fastio",
-            sources=["src/optosphere/_fastio.c"],
+            "optosphere.io._fastio",
+            sources=["src/optosphere/io/_fastio.c"],
             define_macros=[LIMITED_API],
             extra_compile_args=["-std=c99"],
             py_limited_api=True,

@@ -29,10 +29,10 @@ from pathlib import Path
 import numpy as np
 
 import optosphere as osp
-from optosphere import core
+from optosphere.estimation import _engine_c as core
 from optosphere.estimation import IncrementSolver
-from optosphere.rotation import euler_zyx_jacobian_inv
-from optosphere.simulation import motion, readings_counts
+from optosphere.geometry.rotation import euler_zyx_jacobian_inv
+from optosphere.simulation.simulator import motion, readings_counts
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -21,7 +21,7 @@ def random_layout(rng: np.random.Generator, n_sensors: int) -> osp.Layout:
         u = rng.standard_normal((n_sensors, 3))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         r = u * rng.uniform(60.0, 150.0, (n_sensors, 1))
-        x, y = osp.layout.default_axes(r)
+        x, y = osp.geometry.layout.default_axes(r)
         z = np.cross(x, y)
         a = rng.uniform(-np.pi, np.pi, (n_sensors, 1))
         x2 = np.cos(a) * x + np.sin(a) * y

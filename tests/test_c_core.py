@@ -41,9 +41,9 @@ def _run(exe: Path, *args, stdin: str | None = None, env=None) -> subprocess.Com
 
 def test_extension_is_built():
     """The package's C core is compiled and importable (a missing build fails here, once)."""
-    from optosphere import core
+    from optosphere.estimation import _engine_c as core
 
-    assert core.available(), f"optosphere._core is not built ({core._IMPORT_ERROR}): run `pip install -e .`"
+    assert core.available(), f"optosphere._core is not built ({core._native.IMPORT_ERROR}): run `pip install -e .`"
     assert core.MAX_SENSORS == 32
 
 

@@ -8,8 +8,8 @@ import pytest
 
 import optosphere as osp
 from optosphere.cli import main
-from optosphere.files import write_attitude
-from optosphere.reproduce import TABLE2_COLUMNS, section_42
+from optosphere.io.attitude import write_attitude
+from optosphere.reports.reproduce import TABLE2_COLUMNS, section_42
 
 from _calib_helpers import PAPER_THETA_DEG, z_limit
 
@@ -90,7 +90,7 @@ def test_bad_input(run, capsys, tmp_path):
     assert rc == 2 and len(err) == 1 and "missing.csv" in err[0] and "no such file" in err[0]
     # a reference that ends before the log
     t, q = osp.read_attitude(d / "truth.csv")
-    write_attitude(tmp_path / "short.csv", t[:100], q[:100], osp.rotation.quat_as_euler_zyx_deg(q[:100]))
+    write_attitude(tmp_path / "short.csv", t[:100], q[:100], osp.geometry.rotation.quat_as_euler_zyx_deg(q[:100]))
     rc, err = _bad(base + ["--reference", str(tmp_path / "short.csv")], capsys)
     assert rc == 2 and len(err) == 1 and "short.csv" in err[0] and "field t" in err[0] and "covers" in err[0]
     # a damaged cell

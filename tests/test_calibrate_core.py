@@ -4,17 +4,17 @@ import numpy as np
 import pytest
 
 import optosphere as osp
-from optosphere.calibration import reference_regression, settle_time
-from optosphere.reference import reference_increments, slerp
-from optosphere.rls import batch_wls, rls_run, rls_step
-from optosphere.rotation import quat_as_rotvec, quat_conjugate, quat_from_rotvec, quat_multiply
-from optosphere.sensor_model import (
+from optosphere.calibration.calibrate import reference_regression, settle_time
+from optosphere.calibration.reference import reference_increments, slerp
+from optosphere.calibration.rls import batch_wls, rls_run, rls_step
+from optosphere.geometry.rotation import quat_as_rotvec, quat_conjugate, quat_from_rotvec, quat_multiply
+from optosphere.calibration.weights import reading_weights
+from optosphere.geometry.sensor_model import (
     decompose_installation,
     full_regressor,
     installation_jacobian,
     installation_matrix,
     paper_regressor,
-    reading_weights,
 )
 
 from _calib_helpers import PAPER_THETA_DEG
@@ -143,7 +143,7 @@ def test_reference_increments_exact_offset_free_and_interpolated():
         two = quat_multiply(quat_from_rotvec(phi_i[2 * k - 1]), quat_from_rotvec(phi_i[2 * k - 2]))
         ref_step = quat_multiply(qr[k], quat_conjugate(qr[k - 1]))
         np.testing.assert_allclose(quat_as_rotvec(quat_multiply(two, quat_conjugate(ref_step))), 0.0, atol=1e-12)
-    np.testing.assert_allclose(slerp(tr, qr, tr), osp.rotation.quat_canonical(qr), atol=1e-14)
+    np.testing.assert_allclose(slerp(tr, qr, tr), osp.geometry.rotation.quat_canonical(qr), atol=1e-14)
 
 
 def test_reference_must_cover_the_log():
@@ -184,7 +184,7 @@ def test_surface_quality_weights():
 def test_c_rls_equals_numpy_rls(lam):
     # The calibration's recursion runs on the C core (the firmware's osp_rls_run) by default;
     # the NumPy loop is the reference.  Same skipped samples, same forgetting, same history.
-    from optosphere import core
+    from optosphere.estimation import _engine_c as core
 
     if not core.available():
         pytest.fail("the C extension optosphere._core is not built")

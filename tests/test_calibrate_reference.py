@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import optosphere as osp
-from optosphere.simulation import readings_counts
+from optosphere.simulation.simulator import readings_counts
 
 from _calib_helpers import PAPER_THETA_DEG, built, random_layout, z_limit
 
@@ -78,7 +78,7 @@ def test_forgetting_factor_tracks_a_drifting_mount():
     rate = 1.0 / 100.0  # deg/s: the mount turns by 1 deg over the run
     theta_t = 3.0 + rate * sim.t
     # the true installation at every sample
-    E_t = osp.sensor_model.installation_matrix(np.radians(theta_t)[:, None] * np.ones(8), np.ones((n, 8, 2)))
+    E_t = osp.geometry.sensor_model.installation_matrix(np.radians(theta_t)[:, None] * np.ones(8), np.ones((n, 8, 2)))
     B = np.einsum("niab,ibk->niak", E_t, design.sensitivity_mm()) * design.counts_per_mm[None, :, None, None]
     counts = np.einsum("niak,nk->nia", B, sim.phi_c)
     counts += rng.standard_normal(counts.shape) * (design.noise_mm * design.counts_per_mm)[None, :, None]
@@ -135,7 +135,7 @@ def test_sensor_that_sees_no_motion_is_reported_not_guessed():
     phi = axis[None, :] * rng.uniform(-0.01, 0.01, (n, 1))
     t = dt * np.arange(1, n + 1)
     log = _log_from(truth, phi, t, rng, design.names)
-    quat = osp.rotation.quat_chain(osp.rotation.quat_from_rotvec(phi))
+    quat = osp.geometry.rotation.quat_chain(osp.geometry.rotation.quat_from_rotvec(phi))
     res = osp.calibrate_report(log, design, reference=(t, quat))
     blind = [0, 6]
     assert sum("s1" in u for u in res.unobservable) == 1 and sum("s7" in u for u in res.unobservable) == 1

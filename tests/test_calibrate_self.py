@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import optosphere as osp
-from optosphere.selfcal import self_calibrate
+from optosphere.calibration.selfcal import self_calibrate
 
 from _calib_helpers import PAPER_THETA_DEG, built, random_layout, z_limit
 

@@ -9,7 +9,7 @@ import pytest
 
 import optosphere as osp
 from optosphere.cli import main
-from optosphere.rotation import quat_as_rotvec, quat_conjugate, quat_multiply
+from optosphere.geometry.rotation import quat_as_rotvec, quat_conjugate, quat_multiply
 
 
 def run(args, capsys):

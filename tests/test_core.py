@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import optosphere as osp
-from optosphere import core
-from optosphere.estimation import FLAG_UNSOLVED
-from optosphere.simulation import readings_counts, rounded_noise_mm
+from optosphere.estimation import _engine_c as core
+from optosphere.estimation.track import FLAG_UNSOLVED
+from optosphere.simulation.simulator import readings_counts, rounded_noise_mm
 
 TOL = 1e-12
 
@@ -216,7 +216,7 @@ def test_estimator_reset_and_properties():
     layout = osp.Layout.octant(noise_mm=0.001)
     est = osp.Estimator(layout)
     assert est.n_sensors == 8 and est.uncertainty and est.layout is layout
-    q0 = osp.rotation.quat_from_euler_zyx_deg([10.0, 20.0, 30.0])
+    q0 = osp.geometry.rotation.quat_from_euler_zyx_deg([10.0, 20.0, 30.0])
     est.reset(q0)
     assert est.quat == pytest.approx(tuple(q0), abs=1e-15)
     est.update(np.zeros((8, 2)))

@@ -8,8 +8,11 @@ import pytest
 
 import optosphere
 
-MODULES = ["optosphere"] + [f"optosphere.{m.name}" for m in pkgutil.iter_modules(optosphere.__path__)
-                            if not m.name.startswith("_")]
+# Every Python module of the package, subpackages and private modules included (``__main__``
+# modules run the command when imported).
+MODULES = ["optosphere"] + sorted(
+    m.name for m in pkgutil.walk_packages(optosphere.__path__, "optosphere.")
+    if not m.name.endswith("__main__") and importlib.util.find_spec(m.name).origin.endswith(".py"))
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -5,8 +5,8 @@ import pytest
 from scipy import stats
 
 import optosphere as osp
-from optosphere.estimation import FLAG_AFTER_GAP, FLAG_UNSOLVED
-from optosphere.rotation import quat_as_rotvec, quat_conjugate, quat_multiply
+from optosphere.estimation.track import FLAG_AFTER_GAP, FLAG_UNSOLVED
+from optosphere.geometry.rotation import quat_as_rotvec, quat_conjugate, quat_multiply
 
 from test_layout import irregular_layout
 
@@ -42,7 +42,7 @@ def test_uncalibrated_estimator_is_biased_by_misalignment():
     design = osp.Layout.octant()
     truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
     sim = osp.simulate(design, truth_layout=truth, noise=False, seed=2)
-    with pytest.warns(osp.monitor.RedundancyWarning, match="calibration does not fit the sensors"):
+    with pytest.warns(osp.estimation.monitor.RedundancyWarning, match="calibration does not fit the sensors"):
         # ... and the monitor notices that the sensors disagree with the layout ...
         uncalibrated = osp.estimate(sim.log, design)
     plain = float(angle_deg(osp.estimate(sim.log, design, monitor=False).quat, sim.quat).max())
@@ -123,7 +123,7 @@ def test_unsolvable_rows_are_flagged_not_guessed():
     np.testing.assert_array_equal(track.gaps[[9, 10, 19, 20, -1]], [0, 1, 1, 2, 2])
     # Until the gap the attitude is exact; after it, the lost increments are missing.
     assert angle_deg(track.quat[:10], sim.quat[:10]).max() < 1e-9
-    lost = osp.rotation.quat_chain(osp.rotation.quat_from_rotvec(sim.phi_c[[10, 20]]))[-1]
+    lost = osp.geometry.rotation.quat_chain(osp.geometry.rotation.quat_from_rotvec(sim.phi_c[[10, 20]]))[-1]
     assert angle_deg(track.quat[-1], sim.quat[-1]) == pytest.approx(angle_deg(lost, np.array([1.0, 0, 0, 0])), rel=0.05)
 
 

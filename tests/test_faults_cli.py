@@ -3,7 +3,7 @@
 import numpy as np
 
 import optosphere as osp
-from optosphere.fault_report import SCENARIOS, fault_section
+from optosphere.reports.faults import SCENARIOS, fault_section
 
 from test_cli import run
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import optosphere as osp
-from optosphere.faults import LOST_SQUAL, NOMINAL_SQUAL, Fault, apply_faults, parse_fault
+from optosphere.simulation.faults import LOST_SQUAL, NOMINAL_SQUAL, Fault, apply_faults, parse_fault
 
 LAYOUT = osp.Layout.octant()
 

@@ -8,10 +8,10 @@ import pytest
 from scipy import stats
 
 import optosphere as osp
-from optosphere.faults import Fault
-from optosphere.monitor import (FLAG_ALARM, FLAG_SLOW, FLAG_UNRESOLVED, Monitor, MonitorConfig, RedundancyWarning,
+from optosphere.simulation.faults import Fault
+from optosphere.estimation.monitor import (FLAG_ALARM, FLAG_SLOW, FLAG_UNRESOLVED, Monitor, MonitorConfig, RedundancyWarning,
                                 redundancy)
-from optosphere.reproduce import euler_error_deg
+from optosphere.reports.reproduce import euler_error_deg
 
 LAYOUT = osp.Layout.octant()
 

@@ -7,7 +7,7 @@ import pytest
 
 import optosphere as osp
 
-from optosphere import files
+from optosphere.io import _csv as files
 
 
 @pytest.fixture(autouse=True, params=["c", "numpy"])

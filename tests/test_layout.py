@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import optosphere as osp
-from optosphere.layout import OCTANT_SIGNS, default_axes
+from optosphere.geometry.layout import OCTANT_SIGNS, default_axes
 
 
 def test_octant_matches_spec_example():

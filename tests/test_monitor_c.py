@@ -17,9 +17,9 @@ import pytest
 from scipy import stats
 
 import optosphere as osp
-from optosphere import core
-from optosphere.faults import Fault
-from optosphere.monitor import FLAG_ALARM, FLAG_UNRESOLVED, MonitorConfig, RedundancyWarning, redundancy
+from optosphere.estimation import _engine_c as core
+from optosphere.simulation.faults import Fault
+from optosphere.estimation.monitor import FLAG_ALARM, FLAG_UNRESOLVED, MonitorConfig, RedundancyWarning, redundancy
 
 pytestmark = pytest.mark.skipif(not core.available(), reason="optosphere._core not built (see test_extension_is_built)")
 

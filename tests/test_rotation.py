@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from optosphere.rotation import (
+from optosphere.geometry.rotation import (
     euler_zyx_jacobian_inv,
     quat_as_euler_zyx_deg,
     quat_as_matrix,

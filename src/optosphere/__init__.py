@@ -1,7 +1,10 @@
 """optosphere: attitude of a sphere's shell from optical displacement sensors.
 
 Raw counts from N optical (mouse-type) sensors on a sphere -> the shell's attitude, its
-uncertainty, and the sensors' installation errors.  Conventions: ``SPEC.md``; method:
+uncertainty, and the sensors' installation errors.  The subpackages follow the data flow:
+:mod:`.io` (files) -> :mod:`.geometry` (layouts) -> :mod:`.estimation` / :mod:`.calibration`
+-> :mod:`.reports`, with :mod:`.simulation` as the instrument's stand-in and :mod:`.cli` on top
+(``docs/architecture.md``).  Conventions: ``SPEC.md``; method:
 Liu, Cai, Bai, "Misalignment Angle Identification Method of Photoelectric Sensor for
 Floated Inertial Platform".
 
@@ -13,15 +16,12 @@ Floated Inertial Platform".
 (50, 4)
 """
 
-from .calibration import CalibrationResult, calibrate, calibrate_report
-from .core import Estimator, rls_update_batch
+from .calibration import CalibrationResult, calibrate, calibrate_report, rls_update_batch
 from .errors import InputError
-from .estimation import IncrementSolver, Track, estimate
-from .faults import Fault
-from .files import Log, read_attitude, read_log
-from .layout import Layout
-from .monitor import MonitorConfig
-from .simulation import Simulation, simulate
+from .estimation import Estimator, IncrementSolver, MonitorConfig, Track, estimate
+from .geometry import Layout
+from .io import Log, read_attitude, read_log
+from .simulation import Fault, Simulation, simulate
 
 __version__ = "0.1.0"
 

@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from .files import _atomic_write
+from ..io._csv import _atomic_write
 
 __all__ = ["plot_attitude", "plot_attitude_error", "plot_identification", "plot_identification_grid", "save_png"]
 

@@ -12,10 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
+from ..geometry.layout import Layout
+from ..geometry.rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rotvec
+from ..io.log import Log
 from .faults import Fault, apply_faults
-from .files import Log
-from .layout import Layout
-from .rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rotvec
 
 __all__ = ["Simulation", "simulate", "motion", "readings_counts", "MOTIONS"]
 
@@ -154,7 +154,7 @@ def simulate(
         ``sqrt(noise_mm^2 + 1/(6 counts_per_mm^2))``: the weights and the fault
         monitor's test then see the per-sample noise the readings really have.
     faults : sequence of Fault
-        Sensor faults injected after noise and rounding (:mod:`optosphere.faults`).  With
+        Sensor faults injected after noise and rounding (:mod:`optosphere.simulation.faults`).  With
         faults the log also has a surface-quality column (``squal``): nominal where the
         sensor tracks, low where it lost tracking, empty where it gave no reading.  The
         random motion and noise do not depend on the faults: the same seed with and

@@ -1,4 +1,4 @@
-"""Sensor logs and attitude files (SPEC §3): reading with exact error locations, atomic writing.
+"""Numeric CSV tables: reading with exact error locations, atomic writing (the C fast path and its NumPy reference).
 
 Real logs come from microcontrollers: CRLF line ends, a byte-order mark, comment lines,
 empty cells where a sensor gave no reading, a last line cut short by a power loss, a header
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gzip
 import io
-import math
 import os
 import re
 import tempfile
@@ -21,13 +20,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
-__all__ = ["Log", "read_log", "read_attitude", "write_attitude", "write_csv", "atomic_write_text", "ATTITUDE_COLUMNS"]
+__all__ = ["write_csv", "atomic_write_text", "EXACT", "MAX_COUNT"]
 
-ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
-# Decimals per column: quaternions to 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
-ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
 #: Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register
 #: (the C core's OSP_MAX_COUNT).  Anything larger is a corrupted value, refused before it
 #: can overflow the arithmetic or spoil the monitor's running window sums.
@@ -39,114 +35,6 @@ try:  # the C file path (built by pip install); the NumPy path below is the refe
     from . import _fastio
 except ImportError:  # pragma: no cover - a source checkout without a build
     _fastio = None
-
-
-@dataclass(frozen=True, eq=False)
-class Log:
-    """Raw sensor counts, one row per sample interval.
-
-    Parameters
-    ----------
-    t : array_like, shape (n,)
-        End of each interval, seconds, strictly increasing.
-    counts : array_like, shape (n, N, 2)
-        ``[dx, dy]`` counts each sensor reported over the interval; NaN where a
-        sensor gave no valid reading.
-    squal : array_like, shape (n, N), optional
-        Surface quality (0-255) where the log has it, NaN elsewhere.
-    names : sequence of str, optional
-        Sensor names in the order of ``counts``' second axis.
-    source : str, optional
-        File the log came from (for messages).
-    """
-
-    t: np.ndarray
-    counts: np.ndarray
-    squal: np.ndarray | None = None
-    names: tuple[str, ...] | None = None
-    source: str | None = None
-
-    def __post_init__(self):
-        t = np.ascontiguousarray(self.t, dtype=float).reshape(-1)
-        # A view: flags set below must not change the caller's array.
-        c = np.asarray(self.counts, dtype=float).view()
-        if c.ndim != 3 or c.shape[2] != 2 or c.shape[0] != len(t):
-            raise InputError(f"counts must have shape (n, N, 2) with n = len(t) = {len(t)}, got {c.shape}", path=self.source)
-        if not np.all(np.isfinite(t)):
-            raise InputError(f"t is not finite at row {int(np.argmin(np.isfinite(t)))}", path=self.source, field="t")
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            k = int(np.argmax(dt <= 0)) + 1
-            raise InputError(
-                f"t must increase strictly: row {k} has t = {t[k]:.9g} after {t[k - 1]:.9g}", path=self.source, field="t"
-            )
-        huge = np.abs(c) > MAX_COUNT  # False for NaN
-        if huge.any():
-            k = int(np.argwhere(huge)[0][0])
-            raise InputError(f"counts beyond any sensor's 32-bit register (|c| > 2^31) or infinite at row {k}",
-                             path=self.source)
-        # A reading is a pair: one axis missing means the sensor gave no valid reading.
-        nan = np.isnan(c)
-        half = nan[:, :, 0] != nan[:, :, 1]
-        if half.any():
-            c = c.copy()
-            c[half] = np.nan
-        c.setflags(write=False)
-        object.__setattr__(self, "t", t)
-        object.__setattr__(self, "counts", c)
-        if self.squal is not None:
-            q = np.asarray(self.squal, dtype=float)
-            if q.shape != c.shape[:2]:
-                raise InputError(f"squal must have shape {c.shape[:2]}, got {q.shape}", path=self.source)
-            object.__setattr__(self, "squal", q)
-        if self.names is not None:
-            names = tuple(self.names)
-            if len(names) != c.shape[1]:
-                raise InputError(f"{len(names)} names for {c.shape[1]} sensors", path=self.source)
-            object.__setattr__(self, "names", names)
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    @property
-    def n_sensors(self) -> int:
-        return self.counts.shape[1]
-
-    @property
-    def valid(self) -> np.ndarray:
-        """(n, N) bool: the sensor gave a reading in that row."""
-        return ~np.isnan(self.counts[:, :, 0])
-
-    @property
-    def dt(self) -> np.ndarray:
-        """Length of each interval, s (the first interval is taken equal to the second)."""
-        if len(self.t) < 2:
-            return np.ones_like(self.t)
-        d = np.diff(self.t)
-        return np.concatenate([d[:1], d])
-
-    def slice(self, start: int | None = None, stop: int | None = None) -> "Log":
-        """Rows ``start:stop`` as a new log."""
-        s = slice(start, stop)
-        return Log(self.t[s], self.counts[s], None if self.squal is None else self.squal[s], self.names, self.source)
-
-    def write_csv(self, path: str | os.PathLike) -> None:
-        """Write the log in the format of SPEC §3 (``.gz`` compresses)."""
-        names = self.names or tuple(f"s{i + 1}" for i in range(self.n_sensors))
-        cols = ["t"]
-        data = [self.t[:, None]]
-        decimals = [9]
-        for i, s in enumerate(names):
-            cols += [f"{s}_dx", f"{s}_dy"]
-            data.append(self.counts[:, i, :])
-            integral = np.all(np.isnan(self.counts[:, i]) | (self.counts[:, i] == np.round(self.counts[:, i])))
-            decimals += [0 if integral else EXACT] * 2  # exact round trip of simulated counts
-        if self.squal is not None:
-            for i, s in enumerate(names):
-                cols.append(f"{s}_squal")
-                data.append(self.squal[:, i : i + 1])
-                decimals.append(0)
-        write_csv(path, cols, np.hstack(data), decimals)
 
 
 # ---------------------------------------------------------------------- writing
@@ -222,15 +110,6 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray,
                 progress(min(start + chunk_rows, n), n)
 
     _atomic_write(path, fill)
-
-
-def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_decimals=(), progress=None) -> None:
-    """Write an attitude file (SPEC §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` + extras."""
-    parts = [np.asarray(t, float)[:, None], quat, euler_deg]
-    if extra_data is not None:
-        parts.append(np.asarray(extra_data, float).reshape(len(parts[0]), -1))
-    write_csv(path, list(ATTITUDE_COLUMNS) + list(extra_columns), np.hstack(parts),
-              list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress)
 
 
 # ---------------------------------------------------------------------- reading
@@ -408,77 +287,3 @@ def _check_finite_time(path, t: np.ndarray, line_of_row) -> None:
         what = "repeats" if d[k - 1] == 0 else "goes back"
         raise InputError(f"t {what} ({t[k]:.9g} after {t[k - 1]:.9g}); time must increase strictly", path=path,
                          row=line_of_row(k), field="t")
-
-
-def read_log(path: str | os.PathLike, layout) -> Log:
-    """Read a sensor log (SPEC §3) for ``layout``'s sensors.
-
-    Parameters
-    ----------
-    path : path to ``.csv`` or ``.csv.gz``
-    layout : Layout
-        Its sensor names select the columns ``<name>_dx``, ``<name>_dy`` (and
-        ``<name>_squal`` where present); the log's counts follow the layout's order.
-
-    Returns
-    -------
-    Log
-
-    Raises
-    ------
-    InputError
-        With the line and column at fault, for anything that is not a valid log.
-    """
-    path = Path(path)
-    names = list(layout.names)
-    need = ["t"] + [f"{s}_{a}" for s in names for a in ("dx", "dy")]
-    squal_cols: list[str] = []
-
-    def pick(head: list[str]) -> list[str]:
-        squal_cols.extend(f"{s}_squal" for s in names if f"{s}_squal" in head)
-        known = set(need) | {f"{s}_squal" for s in names}
-        stray = sorted({c.rsplit("_", 1)[0] for c in head if re.fullmatch(r".+_(dx|dy)", c) and c not in known})
-        if stray:
-            warnings.warn(f"{path}: columns of sensor(s) {', '.join(stray)} are not in the layout and are ignored",
-                          stacklevel=3)
-        return need + squal_cols
-
-    table = _read_table(path, pick, need)
-    d = table.data
-    t = d[:, 0]
-    _check_finite_time(path, t, table.line_of_row)
-    counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
-    huge = np.abs(counts) > MAX_COUNT
-    if huge.any():
-        k, i, a = np.argwhere(huge)[0]
-        v = counts[k, i, a]
-        what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's 32-bit register (|c| > 2^31)"
-        raise InputError(what, path=path, row=table.line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
-    squal = None
-    if squal_cols:
-        squal = np.full((len(d), len(names)), np.nan)
-        for j, c in enumerate(squal_cols):
-            squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
-    return Log(t, counts, squal, tuple(names), str(path))
-
-
-def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read an attitude file (SPEC §3): returns ``t`` (n,) and ``quat`` (n, 4), w first.
-
-    Only ``t,qw,qx,qy,qz`` are required.  Quaternions must be unit length within 1e-6
-    (they are renormalised); the sign is made ``w >= 0``.
-    """
-    path = Path(path)
-    need = ["t", "qw", "qx", "qy", "qz"]
-    table = _read_table(path, need, need)
-    t, q = table.data[:, 0], table.data[:, 1:5]
-    _check_finite_time(path, t, table.line_of_row)
-    norm = np.linalg.norm(q, axis=1)
-    bad = ~(np.abs(norm - 1.0) <= 1e-6)
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise InputError(f"quaternion is not unit length (|q| = {norm[k]:.9g})", path=path,
-                         row=table.line_of_row(k), field="qw")
-    q = q / norm[:, None]
-    q = np.where(q[:, :1] < 0, -q, q)
-    return t, q

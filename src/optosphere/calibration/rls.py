@@ -25,8 +25,11 @@ Fisher information plus the prior's).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-__all__ = ["rls_step", "rls_run", "batch_wls", "RLSHistory"]
+from .. import _native
+
+__all__ = ["rls_step", "rls_run", "batch_wls", "rls_update_batch", "RLSHistory"]
 
 
 def rls_step(x, P, A, y, w, lam: float = 1.0):
@@ -115,9 +118,7 @@ def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1
     if backend not in ("auto", "c", "numpy"):
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
     if backend != "numpy":
-        from . import core
-
-        if backend == "c" or core.available():
+        if backend == "c" or _native.available():
             return _rls_run_c(A, y, w, valid, x, P, lam, keep)
     if keep is not None:
         hx = np.empty((len(keep),) + x.shape)
@@ -144,7 +145,6 @@ def rls_run(A, y, w, x0, P0, lam: float = 1.0, *, history_stride: int | None = 1
 
 def _rls_run_c(A, y, w, valid, x, P, lam, keep):
     """:func:`rls_run` on the C core: per problem, its valid rows in history segments."""
-    from .core import rls_update_batch
 
     n, B = A.shape[:2]
     ends = (keep + 1) if keep is not None else np.array([n])
@@ -187,3 +187,70 @@ def batch_wls(A, y, w, x0, P0, lam: float = 1.0):
     P = np.linalg.inv(info)
     x = np.linalg.solve(info, rhs[..., None])[..., 0]
     return x, 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def rls_update_batch(
+    x: ArrayLike, P: ArrayLike, A: ArrayLike, y: ArrayLike, w: ArrayLike, lam: float = 1.0, *, history: bool = False
+) -> tuple[np.ndarray, ...]:
+    """Weighted recursive least squares with forgetting over many 2-row measurements.
+
+    For every row k, with ``y_k = A_k x + e``, ``var(e) = 1/w_k`` per component::
+
+        S = A P A^T + (lam / w) I_2
+        K = P A^T S^-1
+        x <- x + K (y - A x)
+        P <- (P - K A P) / lam,  then P <- (P + P^T) / 2
+
+    A row with ``w = 0`` carries no information (only ``P <- P / lam``).
+
+    Parameters
+    ----------
+    x : array_like, shape (p,)
+        Initial parameters, 1 <= p <= 8.
+    P : array_like, shape (p, p)
+        Initial covariance (symmetric positive semi-definite).
+    A : array_like, shape (n, 2, p)
+        Regressors.
+    y : array_like, shape (n, 2)
+        Measurements.
+    w : array_like, shape (n,) or scalar
+        Weights, >= 0 (inverse noise variance).
+    lam : float
+        Forgetting factor in (0, 1]; 1 = ordinary (weighted) recursive least squares.
+    history : bool
+        Also return x after every row.
+
+    Returns
+    -------
+    x : ndarray, shape (p,)
+    P : ndarray, shape (p, p)
+    x_history : ndarray, shape (n, p)
+        Only if ``history``.
+
+    Raises
+    ------
+    ValueError
+        On bad shapes, ``lam`` outside (0, 1], negative or non-finite weights,
+        non-finite A or y, or a non-positive-definite ``S`` -- naming the row.
+        The inputs are not modified.
+    """
+    _native.require()
+    _core = _native.core
+    x = np.array(x, dtype=np.float64).reshape(-1)  # copies: the inputs stay as they were
+    p = len(x)
+    if not 1 <= p <= _core.RLS_MAX_PARAMS:
+        raise ValueError(f"x must have 1 to {_core.RLS_MAX_PARAMS} parameters, got {p}")
+    P = np.array(P, dtype=np.float64)
+    if P.shape != (p, p):
+        raise ValueError(f"P must have shape ({p}, {p}), got {P.shape}")
+    A = np.ascontiguousarray(A, dtype=np.float64)
+    if A.ndim != 3 or A.shape[1:] != (2, p):
+        raise ValueError(f"A must have shape (n, 2, {p}), got {A.shape}")
+    n = len(A)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    if y.shape != (n, 2):
+        raise ValueError(f"y must have shape ({n}, 2), got {y.shape}")
+    w = np.ascontiguousarray(np.broadcast_to(np.asarray(w, dtype=np.float64), (n,)))
+    hist = np.empty((n, p)) if history else None
+    _core.rls_run(x, P, A, y, w, float(lam), hist)
+    return (x, P, hist) if history else (x, P)

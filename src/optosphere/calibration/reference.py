@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InputError
-from .files import Log
-from .rotation import quat_as_rotvec, quat_canonical, quat_conjugate, quat_from_rotvec, quat_multiply
+from ..errors import InputError
+from ..geometry.rotation import quat_as_rotvec, quat_canonical, quat_conjugate, quat_from_rotvec, quat_multiply
+from ..io.log import Log
 
 __all__ = ["slerp", "reference_increments"]
 

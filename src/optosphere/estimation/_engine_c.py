@@ -1,10 +1,10 @@
-"""The C core from Python: streaming :class:`Estimator`, batch estimation, recursive least squares.
+"""The C engine: streaming :class:`Estimator` and batch estimation on the compiled core.
 
 The arithmetic lives in ``csrc/optosphere.c`` (the library firmware links as is), compiled
 into :mod:`optosphere._core`.  This module gives it a NumPy face: it turns a
 :class:`~optosphere.Layout` into the C layout, allocates output arrays and checks shapes.
-The NumPy implementation in :mod:`optosphere.estimation` stays the readable reference; both
-agree to 1e-12 (``tests/test_core.py``).
+The NumPy engine (:mod:`._engine_numpy`) stays the readable reference; both agree to 1e-12
+(``tests/test_core.py``).  The C recursive least squares is in :mod:`optosphere.calibration.rls`.
 
 >>> import numpy as np, optosphere as osp
 >>> est = osp.Estimator(osp.Layout.octant())
@@ -17,27 +17,19 @@ agree to 1e-12 (``tests/test_core.py``).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING
-
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .layout import Layout
+from .. import _native
+from .._native import available, warn_fallback
+from ..geometry.layout import Layout
+from ..io.log import Log
+from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
+from .track import Track
 
-if TYPE_CHECKING:
-    from .estimation import Track
-    from .monitor import MonitorConfig
+_core = _native.core
 
-try:
-    _core = importlib.import_module("._core", __package__)
-except ImportError as exc:  # pragma: no cover - exercised only without a build
-    _core = None
-    _IMPORT_ERROR = exc
-else:
-    _IMPORT_ERROR = None
-
-__all__ = ["Estimator", "available", "supports", "supports_monitor", "rls_update_batch", "MAX_SENSORS",
+__all__ = ["Estimator", "available", "supports", "supports_monitor", "warn_fallback", "run", "estimate_unmonitored", "MAX_SENSORS",
            "MONITOR_MAX_WINDOW"]
 
 #: Most sensors the compiled core takes (its sensor pattern is a 32-bit mask).
@@ -46,45 +38,14 @@ MAX_SENSORS = _core.MAX_SENSORS if _core is not None else 0
 MONITOR_MAX_WINDOW = _core.MONITOR_MAX_WINDOW if _core is not None else 0
 
 
-def available() -> bool:
-    """True if the compiled core :mod:`optosphere._core` could be imported."""
-    return _core is not None
-
-
 def supports(layout: Layout) -> bool:
     """True if the compiled core is available and takes ``layout`` (at most MAX_SENSORS)."""
     return _core is not None and layout.n_sensors <= MAX_SENSORS
 
 
-def supports_monitor(layout: Layout, config: "MonitorConfig") -> bool:
+def supports_monitor(layout: Layout, config: MonitorConfig) -> bool:
     """True if the compiled core can monitor ``layout`` with ``config`` (window short enough)."""
     return supports(layout) and config.window <= MONITOR_MAX_WINDOW
-
-
-_warned = False
-
-
-def warn_fallback() -> None:
-    """Warn once per process that the NumPy reference runs because the core is not built."""
-    global _warned
-    if _core is None and not _warned:
-        _warned = True
-        import warnings
-
-        warnings.warn(
-            f"optosphere._core is not built ({_IMPORT_ERROR}); using the NumPy reference, which is "
-            "correct but slower. `pip install .` compiles the C core.",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-
-
-def _require() -> None:
-    if _core is None:
-        raise ImportError(
-            "optosphere._core is not built; install the package with `pip install .` "
-            "(or `pip install -e .`), which compiles csrc/ with the system's C compiler"
-        ) from _IMPORT_ERROR
 
 
 _Base = _core.Estimator if _core is not None else object
@@ -103,7 +64,7 @@ class Estimator(_Base):
         1-sigma (``sigma_euler_deg``), as :func:`optosphere.estimate` does.
     monitor : bool or MonitorConfig
         Integrity monitoring in the C core (``csrc/osp_monitor.h``, the same decisions as
-        :mod:`optosphere.monitor`): every sample is tested, faulty sensors are excluded
+        :mod:`optosphere.estimation.monitor`): every sample is tested, faulty sensors are excluded
         before the increment is solved and re-admitted later.  False (default): off;
         True: the default :class:`~optosphere.MonitorConfig`.  Warns (or raises, with
         ``strict``) when the layout has too little redundancy to isolate faults.
@@ -129,7 +90,7 @@ class Estimator(_Base):
 
     def __init__(self, layout: Layout, uncertainty: bool = True, monitor: "bool | MonitorConfig" = False,
                  *, _stacklevel: int = 2):
-        _require()
+        _native.require()
         if layout.n_sensors > MAX_SENSORS:
             raise ValueError(f"the C core takes at most {MAX_SENSORS} sensors, the layout has {layout.n_sensors}")
         f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
@@ -141,8 +102,6 @@ class Estimator(_Base):
         self.monitor_config = None
         self.exclusion = False
         if monitor is not False:
-            from .monitor import MonitorConfig, check_redundancy, thresholds
-
             cfg = monitor if isinstance(monitor, MonitorConfig) else MonitorConfig()
             if cfg.window > MONITOR_MAX_WINDOW:
                 raise ValueError(f"the C monitor's window takes at most {MONITOR_MAX_WINDOW} rows, got {cfg.window} "
@@ -169,7 +128,7 @@ class Estimator(_Base):
         super().reset(f(quat), f(cov_c))
 
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
-              squal: ArrayLike | None = None) -> "Track":
+              squal: ArrayLike | None = None) -> Track:
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -193,8 +152,6 @@ class Estimator(_Base):
             uncertainty), ``n_used`` (n,), ``flags`` (n,); with monitoring ``chi2``,
             ``chi2_dof`` and ``excluded`` (n,) too.
         """
-        from .estimation import Track
-
         c = np.ascontiguousarray(counts, dtype=np.float64)
         N = self.n_sensors
         if c.ndim != 3 or c.shape[1:] != (N, 2):
@@ -230,67 +187,19 @@ class Estimator(_Base):
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
 
 
-def rls_update_batch(
-    x: ArrayLike, P: ArrayLike, A: ArrayLike, y: ArrayLike, w: ArrayLike, lam: float = 1.0, *, history: bool = False
-) -> tuple[np.ndarray, ...]:
-    """Weighted recursive least squares with forgetting over many 2-row measurements.
+def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool) -> Track:
+    """Every sensor with a reading, no monitor: the C counterpart of
+    :func:`._engine_numpy.estimate_unmonitored`."""
+    return Estimator(layout, uncertainty=uncertainty).batch(counts, t)
 
-    For every row k, with ``y_k = A_k x + e``, ``var(e) = 1/w_k`` per component::
 
-        S = A P A^T + (lam / w) I_2
-        K = P A^T S^-1
-        x <- x + K (y - A x)
-        P <- (P - K A P) / lam,  then P <- (P + P^T) / 2
-
-    A row with ``w = 0`` carries no information (only ``P <- P / lam``).
-
-    Parameters
-    ----------
-    x : array_like, shape (p,)
-        Initial parameters, 1 <= p <= 8.
-    P : array_like, shape (p, p)
-        Initial covariance (symmetric positive semi-definite).
-    A : array_like, shape (n, 2, p)
-        Regressors.
-    y : array_like, shape (n, 2)
-        Measurements.
-    w : array_like, shape (n,) or scalar
-        Weights, >= 0 (inverse noise variance).
-    lam : float
-        Forgetting factor in (0, 1]; 1 = ordinary (weighted) recursive least squares.
-    history : bool
-        Also return x after every row.
-
-    Returns
-    -------
-    x : ndarray, shape (p,)
-    P : ndarray, shape (p, p)
-    x_history : ndarray, shape (n, p)
-        Only if ``history``.
-
-    Raises
-    ------
-    ValueError
-        On bad shapes, ``lam`` outside (0, 1], negative or non-finite weights,
-        non-finite A or y, or a non-positive-definite ``S`` -- naming the row.
-        The inputs are not modified.
-    """
-    _require()
-    x = np.array(x, dtype=np.float64).reshape(-1)  # copies: the inputs stay as they were
-    p = len(x)
-    if not 1 <= p <= _core.RLS_MAX_PARAMS:
-        raise ValueError(f"x must have 1 to {_core.RLS_MAX_PARAMS} parameters, got {p}")
-    P = np.array(P, dtype=np.float64)
-    if P.shape != (p, p):
-        raise ValueError(f"P must have shape ({p}, {p}), got {P.shape}")
-    A = np.ascontiguousarray(A, dtype=np.float64)
-    if A.ndim != 3 or A.shape[1:] != (2, p):
-        raise ValueError(f"A must have shape (n, 2, {p}), got {A.shape}")
-    n = len(A)
-    y = np.ascontiguousarray(y, dtype=np.float64)
-    if y.shape != (n, 2):
-        raise ValueError(f"y must have shape ({n}, 2), got {y.shape}")
-    w = np.ascontiguousarray(np.broadcast_to(np.asarray(w, dtype=np.float64), (n,)))
-    hist = np.empty((n, p)) if history else None
-    _core.rls_run(x, P, A, y, w, float(lam), hist)
-    return (x, P, hist) if history else (x, P)
+def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool, *,
+        stacklevel: int = 2) -> tuple[Track, bool]:
+    """Estimate ``log`` on the C core (the real-time path: monitor and estimator per sample);
+    returns the track and whether the monitor could exclude."""
+    if config is None:
+        return estimate_unmonitored(log.t, log.counts, layout, uncertainty), False
+    est = Estimator(layout, uncertainty=uncertainty, monitor=config, _stacklevel=stacklevel)
+    track = est.batch(log.counts, log.t, squal=log.squal)
+    warn_unresolved(track.flags, config, est.exclusion, stacklevel=stacklevel)
+    return track, est.exclusion

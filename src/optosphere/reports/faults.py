@@ -1,8 +1,8 @@
 """Sensor faults side by side: fault-free, faulted, faulted with monitoring (``optosphere faults``).
 
-Every fault kind of :mod:`optosphere.faults` on the paper's set-up (octant layout, r = 100 mm,
+Every fault kind of :mod:`optosphere.simulation.faults` on the paper's set-up (octant layout, r = 100 mm,
 σ = 0.0009 mm, 20 ms for 100 s, the paper's random motion), with one faulty sensor and with
-two at once, estimated with and without :mod:`optosphere.monitor`.
+two at once, estimated with and without :mod:`optosphere.estimation.monitor`.
 
 **Metric.**  For a run, the largest |error| of the three Euler angles over the 100 s, in
 degrees (the paper's Fig. 5 quantity); a scenario's *ratio* is that of the faulted run over
@@ -19,14 +19,12 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import beta
 
-from .estimation import estimate
-from .faults import Fault
+from ..estimation import FLAG_ALARM, MonitorConfig, estimate
+from ..geometry.layout import Layout
+from ..io._csv import atomic_write_text
+from ..simulation import Fault, simulate
 from .figures import _pyplot, save_png
-from .files import atomic_write_text
-from .layout import Layout
-from .monitor import FLAG_ALARM, MonitorConfig
 from .reproduce import Section, euler_error_deg
-from .simulation import simulate
 
 __all__ = ["Scenario", "SCENARIOS", "fault_section", "fault_report", "run_scenario", "false_alarm_rate"]
 
@@ -101,7 +99,7 @@ def run_scenario(sc: Scenario, seed: int, layout: Layout | None = None, config=N
 
     Returns a dict with ``free``, ``off``, ``on`` (deg), their error series (n,), ``delays``
     (samples, None = missed), ``t`` and the faulted simulation ``sim`` and monitored ``track``.
-    ``config`` (a :class:`~optosphere.monitor.MonitorConfig`) replaces the default monitor.
+    ``config`` (a :class:`~optosphere.estimation.monitor.MonitorConfig`) replaces the default monitor.
     """
     layout = Layout.octant() if layout is None else layout
     kw = dict(seed=seed, motion_kind=sc.motion_kind, rate_dps=sc.rate_dps, dt_s=sc.dt_s, duration_s=sc.duration_s)
@@ -261,7 +259,7 @@ def fault_section(out: Path, seed: int = 0, *, seeds: int = 10, fa_seeds: int = 
          "| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
         + ["| " + " | ".join(t) + " |" for t in table]
         + ["", f"Worst ratio with monitoring: **{worst_on:.2f}** (goal ≤ 2). {fa_line[0].upper() + fa_line[1:]}.", "",
-           "Monitoring (module `optosphere.monitor`): a chi-square test of every sample's weighted residuals "
+           "Monitoring (module `optosphere.estimation.monitor`): a chi-square test of every sample's weighted residuals "
            "(2k − 3 degrees of freedom for k sensors, threshold at a false-alarm probability of 1e-4), the same "
            "test on the sums of the last 50 samples (persistent errors too small for one sample), leave-one-out "
            "isolation, exclusion for at least 50 samples after the last evidence and re-admission after 25 "

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["Layout", "skew", "misalignment_matrix", "OCTANT_SIGNS"]
 
@@ -449,7 +449,7 @@ class Layout:
             ]
         text = "\n".join(lines) + "\n"
         if path is not None:
-            from .files import atomic_write_text
+            from ..io._csv import atomic_write_text
 
             atomic_write_text(path, text)
         return text

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .estimation import estimate
+from ..estimation import estimate
+from ..geometry.layout import Layout
+from ..io._csv import atomic_write_text
+from ..simulation import simulate
 from .figures import plot_attitude, plot_attitude_error, save_png
-from .files import atomic_write_text
-from .layout import Layout
-from .simulation import simulate
 
 __all__ = ["Section", "section_41", "section_42", "reproduce", "euler_error_deg", "PAPER_ATTITUDE_BOUND_DEG"]
 
@@ -119,9 +119,9 @@ TABLE2_COLUMNS = ("sensor", "designed_deg", "paper_identified_deg", "identified_
 
 def section_42(out: Path, *, seed: int = 0, seeds: int = 10) -> Section:
     """Section 4.2: misalignment identification, Table 2, Fig. 6, settling times, many seeds."""
-    from .calibration import calibrate_report
+    from ..calibration import calibrate_report
     from .figures import plot_identification, plot_identification_grid
-    from .files import write_csv
+    from ..io._csv import write_csv
 
     design = Layout.octant(radius_mm=100.0)
     built = design.with_errors(misalignment_deg=PAPER_DESIGNED_DEG)

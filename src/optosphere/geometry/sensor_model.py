@@ -4,16 +4,16 @@ A sensor's reported reading is ``m' = E m`` with ``m = H phi`` the ideal reading
 ``E = diag(kx, ky) M'(theta)`` (SPEC §2, paper eq. 16-18).  This module holds ``E`` as a
 function of ``(theta, kx, ky)`` with its derivatives, the linear regressors of the paper's
 eq. 20 and of the full 2x2 model, the decomposition of a general 2x2 ``E`` back into
-``(theta, kx, ky)`` plus the non-orthogonality of its two axes, and the weights of the
-readings.  Everything is vectorised over leading axes.
+``(theta, kx, ky)`` plus the non-orthogonality of its two axes.  Everything is vectorised over
+leading axes.  (The weights of the readings, which need a log, are in
+:mod:`optosphere.calibration.weights`.)
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .files import Log
-from .layout import Layout, misalignment_matrix
+from .layout import misalignment_matrix
 
 __all__ = [
     "installation_matrix",
@@ -21,15 +21,7 @@ __all__ = [
     "paper_regressor",
     "full_regressor",
     "decompose_installation",
-    "reading_weights",
-    "SQUAL_FULL",
-    "SQUAL_MIN",
 ]
-
-#: Surface quality at and above which a reading counts with the full weight of the noise model.
-SQUAL_FULL = 32.0
-#: Surface quality below which a reading is not used at all (too few features to track).
-SQUAL_MIN = 4.0
 
 
 def installation_matrix(theta_rad, scale) -> np.ndarray:
@@ -126,31 +118,3 @@ def decompose_installation(e) -> tuple[np.ndarray, np.ndarray]:
     d_ty = np.stack([z, z, -e22 / ky**2, e21 / ky**2], -1)
     jac = np.stack([d_theta, d_kx, d_ky, d_tx - d_ty], -2)
     return np.stack([theta, kx, ky, delta], -1), jac
-
-
-def reading_weights(log: Log, layout: Layout, *, squal_full: float = SQUAL_FULL,
-                    squal_min: float = SQUAL_MIN) -> np.ndarray:
-    """Weight of every reading, ``1 / sigma_eff^2`` in mm^-2, shape (n, N); 0 = not used.
-
-    ``sigma = noise_mm`` of the layout (per axis per sample, on the reported reading).
-    Where the log has a surface quality ``squal`` the noise is taken to grow as the
-    feature count falls: ``sigma_eff^2 = sigma^2 * max(1, squal_full / squal)``, i.e. the
-    weight is scaled by ``min(1, squal / squal_full)``; readings with ``squal < squal_min``
-    are not used (a sensor that sees almost no features reports unreliable motion).
-    Missing ``squal`` (NaN) means full weight; a missing reading means weight 0.
-
-    Parameters
-    ----------
-    log : Log
-    layout : Layout
-    squal_full, squal_min : float
-        See above (defaults :data:`SQUAL_FULL`, :data:`SQUAL_MIN`).
-    """
-    w = np.broadcast_to(1.0 / layout.noise_mm**2, log.valid.shape).copy()
-    if log.squal is not None:
-        q = log.squal
-        factor = np.where(np.isnan(q), 1.0, np.clip(q / squal_full, 0.0, 1.0))
-        factor = np.where(np.isnan(q) | (q >= squal_min), factor, 0.0)
-        w *= factor
-    w[~log.valid] = 0.0
-    return w

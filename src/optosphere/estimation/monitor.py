@@ -66,8 +66,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2 as _chi2
 
-from .errors import InputError
-from .layout import Layout
+from ..errors import InputError
+from ..geometry.layout import Layout
+from .track import FLAG_ALARM, FLAG_SLOW, FLAG_UNMONITORED, FLAG_UNRESOLVED
 
 __all__ = [
     "MonitorConfig",
@@ -85,16 +86,6 @@ __all__ = [
     "FLAG_SLOW",
 ]
 
-#: Flag bit: the residual test failed on the sensors in use at the start of this row
-#: (a detection; the row's ``excluded`` mask shows what was done about it).
-FLAG_ALARM = 2
-#: Flag bit: the sample's own test still fails after the exclusions the layout's redundancy
-#: and ``max_excluded`` allow (or isolation is impossible): this row's attitude is suspect.
-FLAG_UNRESOLVED = 4
-#: Flag bit: too few sensors in this row for any test (``2k - 3 < 1``).
-FLAG_UNMONITORED = 8
-#: Flag bit (with FLAG_ALARM): the window test failed (a small, persistent error).
-FLAG_SLOW = 16
 
 # Same criterion as the estimator's: a pattern of sensors observes all three axes when the
 # smallest eigenvalue of its information exceeds this fraction of the full layout's largest.

@@ -34,7 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["Fault", "FAULT_KINDS", "apply_faults", "parse_fault", "NOMINAL_SQUAL", "LOST_SQUAL"]
 

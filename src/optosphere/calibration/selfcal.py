@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sensor_model import installation_jacobian, installation_matrix
+from ..geometry.sensor_model import installation_jacobian, installation_matrix
 
 __all__ = ["SelfCalibration", "self_calibrate", "prefix_history", "MODELS", "PARAM_KINDS"]
 

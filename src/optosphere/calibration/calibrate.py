@@ -7,7 +7,7 @@ convergence history and the settling times as well.
 
 With a reference (paper eq. 16-23)
     The reference attitude gives the true increments, hence the ideal readings
-    ``m_ni = H_i phi_n``.  Per sensor, weighted RLS (:mod:`optosphere.rls`) fits
+    ``m_ni = H_i phi_n``.  Per sensor, weighted RLS (:mod:`optosphere.calibration.rls`) fits
 
     * ``model="misalignment"``: the paper's eq. 20-21, ``y = diag(k) A(m) [a, b]`` with
       ``a = sin theta``, ``b = cos theta`` and the layout's scale ``k`` taken as known;
@@ -16,18 +16,18 @@ With a reference (paper eq. 16-23)
       1 if the layout's scale is right, a hint to use the full model if not.
     * ``model="full"``: all four entries of ``E_i`` (``y = E m``), decomposed into
       ``theta, kx, ky`` and the non-orthogonality of the two axes
-      (:func:`~optosphere.sensor_model.decompose_installation`).
+      (:func:`~optosphere.geometry.sensor_model.decompose_installation`).
 
     Initial state: ``x0`` = the layout's installation (``[sin theta, cos theta]`` or the
     entries of ``E``), ``P0 = I``: one unit of prior standard deviation on each entry, far
     wider than any plausible error, and ~1e-9 of the information 100 s of data bring, so
     the prior's pull on the result is negligible (it is included exactly in the batch
     check).  Weights ``w = 1/sigma^2`` from ``noise_mm`` and the surface quality
-    (:func:`~optosphere.sensor_model.reading_weights`); with them ``P`` is the covariance.
+    (:func:`~optosphere.calibration.weights.reading_weights`); with them ``P`` is the covariance.
 
 Without a reference
     Joint maximum likelihood of the increments and the installation errors from the
-    sensors' redundancy (:mod:`optosphere.selfcal`), with the Fisher information deciding
+    sensors' redundancy (:mod:`optosphere.calibration.selfcal`), with the Fisher information deciding
     what the layout and the motion can tell and a gauge fixing the rest.
 
 Uncertainty: every parameter's 1-sigma is the Cramér-Rao bound, the inverse Fisher
@@ -42,21 +42,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
-from .files import EXACT, Log, read_attitude, write_csv
-from .layout import Layout
+from ..errors import InputError
+from ..geometry.layout import Layout
+from ..io._csv import EXACT, write_csv
+from ..io.attitude import read_attitude
+from ..io.log import Log
 from .reference import reference_increments
 from .rls import rls_run
 from .selfcal import MODELS, PARAM_KINDS, prefix_history, self_calibrate
-from .sensor_model import (
-    SQUAL_FULL,
-    SQUAL_MIN,
-    decompose_installation,
-    full_regressor,
-    installation_matrix,
-    paper_regressor,
-    reading_weights,
-)
+from ..geometry.sensor_model import decompose_installation, full_regressor, installation_matrix, paper_regressor
+from .weights import SQUAL_FULL, SQUAL_MIN, reading_weights
 
 __all__ = ["calibrate", "calibrate_report", "CalibrationResult", "CalibrationHistory", "settle_time",
            "reference_regression", "MODELS"]
@@ -291,7 +286,7 @@ def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: st
     log : Log
     layout : Layout
     t_ref, q_ref : (m,), (m, 4) reference attitude
-    w : (n, N) weights of the readings, mm^-2 (:func:`~optosphere.sensor_model.reading_weights`)
+    w : (n, N) weights of the readings, mm^-2 (:func:`~optosphere.calibration.weights.reading_weights`)
     model : {"misalignment", "full"}
 
     Returns
@@ -417,7 +412,7 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         RLS forgetting factor (reference method only): the estimate follows a slowly
         drifting mount with a memory of about ``1 / (1 - forgetting)`` samples.
     squal_full, squal_min : float
-        Surface-quality weighting, see :func:`~optosphere.sensor_model.reading_weights`.
+        Surface-quality weighting, see :func:`~optosphere.calibration.weights.reading_weights`.
     max_sigma : float
         A parameter (direction) whose 1-sigma would exceed this (rad; relative for scale)
         is reported as unobservable and kept at the layout's value.
@@ -428,7 +423,7 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     self_history : int
         Without a reference: also give the estimate from the first ``k / self_history`` of
         the log for ``k = 1..self_history`` (one Gauss-Newton step from the final solution
-        with those rows, :func:`~optosphere.selfcal.prefix_history`; about one more
+        with those rows, :func:`~optosphere.calibration.selfcal.prefix_history`; about one more
         iteration's cost), hence a history over time and settling times like the
         recursive method's.  0 (the default) records the Gauss-Newton iterations only.
 

@@ -1,0 +1,5 @@
+"""``python -m optosphere``: the same as the ``optosphere`` command."""
+
+from .cli import entry
+
+entry()

@@ -1,0 +1,84 @@
+"""The ``optosphere`` command (SPEC §4): one module per subcommand, each with ``add_parser(sub)``
+and ``run(args) -> exit status``.
+
+Exit status 0 on success, 2 for bad input or usage (one line on stderr naming the file and
+the row or field at fault), 1 for an internal error.  A new command is a new module here and
+one entry in :data:`COMMANDS`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+
+from .. import __version__
+from ..errors import InputError
+from . import calibrate, estimate, faults, reproduce, simulate
+from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError
+
+__all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
+
+#: The subcommands, in the order ``--help`` lists them: (name, module).
+COMMANDS = (
+    ("simulate", simulate),
+    ("estimate", estimate),
+    ("calibrate", calibrate),
+    ("reproduce", reproduce),
+    ("faults", faults),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="optosphere", description=(
+        "Attitude of a sphere's shell from optical displacement sensors, and the sensors' calibration. "
+        "Conventions and file formats: SPEC.md."))
+    p.add_argument("--version", action="version", version=f"optosphere {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    for _, module in COMMANDS:
+        module.add_parser(sub).set_defaults(func=module.run)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            try:
+                a = parser.parse_args(argv)
+            except UsageError as exc:
+                print(str(exc), file=sys.stderr)
+                return EXIT_INPUT
+            if a.command is None:
+                parser.print_help(sys.stderr)
+                return EXIT_INPUT
+            status = a.func(a)
+        except InputError as exc:
+            status = EXIT_INPUT
+            print(f"optosphere {a.command}: error: {exc}", file=sys.stderr)
+        except OSError as exc:  # cannot create or write an output: the user's to fix
+            status = EXIT_INPUT
+            where = f"{exc.filename}: " if exc.filename else ""
+            print(f"optosphere {a.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        except KeyboardInterrupt:
+            print("optosphere: interrupted; nothing was half-written", file=sys.stderr)
+            status = 130
+        except SystemExit:
+            raise
+        except Exception as exc:  # noqa: BLE001 -- the contract says exit 1, with a hint
+            if os.environ.get("OPTOSPHERE_DEBUG"):
+                raise
+            print(f"optosphere: internal error: {type(exc).__name__}: {exc} "
+                  "(please report it; set OPTOSPHERE_DEBUG=1 for the traceback)", file=sys.stderr)
+            status = EXIT_INTERNAL
+        finally:
+            for w in caught:
+                print(f"optosphere: warning: {w.message}", file=sys.stderr)
+    return status
+
+
+def entry() -> None:
+    sys.exit(main())
+

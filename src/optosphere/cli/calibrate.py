@@ -1,0 +1,78 @@
+"""``optosphere calibrate``: the sensors' installation errors, with or without a reference attitude."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import InputError
+from ._common import EXIT_OK, Progress, check_output, load_layout, positive
+
+
+
+def add_parser(sub):
+    c = sub.add_parser("calibrate", help="identify the sensors' installation errors",
+                       description="Identify each sensor's misalignment about its optical axis (and, with "
+                                   "--model full, its per-axis scale) from LOG, with a reference attitude "
+                                   "(the paper's weighted RLS) or from the sensors' redundancy alone; write "
+                                   "the layout with them filled in.")
+    c.add_argument("log", metavar="LOG")
+    c.add_argument("--layout", required=True, metavar="L.toml", help="the designed layout (starting values)")
+    c.add_argument("--reference", default=None, metavar="REF.csv",
+                   help="reference attitude (t,qw,qx,qy,qz; SPEC §3); without it: self-calibration")
+    c.add_argument("--out", required=True, metavar="CAL.toml", help="calibrated layout")
+    c.add_argument("--report", default=None, metavar="DIR",
+                   help="write DIR/history.csv, DIR/summary.csv and a Fig.-6-like DIR/fig6-<sensor>.png per sensor")
+    c.add_argument("--model", default="misalignment", choices=["misalignment", "full"],
+                   help="misalignment: theta only (the paper's); full: theta, kx, ky (default misalignment)")
+    c.add_argument("--forgetting", type=positive, default=1.0, metavar="LAMBDA",
+                   help="RLS forgetting factor in (0, 1] for a drifting mount (with --reference; default 1)")
+    c.add_argument("--quiet", action="store_true", help="no progress messages")
+    return c
+
+
+def run(a) -> int:
+    from ..calibration import calibrate_report
+    from ..io.log import read_log
+    from ..reports.figures import plot_identification, save_png
+
+    prog = Progress(a.quiet)
+    if not a.forgetting <= 1.0:
+        raise InputError(f"--forgetting must be in (0, 1], got {a.forgetting:g}")
+    if a.forgetting != 1.0 and a.reference is None:
+        raise InputError("--forgetting needs --reference (it applies to the recursive method)")
+    check_output(a.out)
+    layout = load_layout(a.layout)
+    with prog.stage(f"reading {a.log}"):
+        log = read_log(a.log, layout)
+    how = "with the reference" if a.reference else "from the sensors' redundancy"
+    with prog.stage(f"calibrating {len(log)} rows {how} ({a.model} model)"):
+        res = calibrate_report(log, layout, a.reference, model=a.model, forgetting=a.forgetting,
+                               self_history=200 if a.report else 0)
+    if not res.identified.any():
+        raise InputError(f"{a.log}: the log determines none of the installation errors (1σ of the angles "
+                         f"{res.sigma_misalignment_deg.min():.2g} deg or worse): it needs turns of the shell "
+                         "about several axes; nothing was written")
+    res.layout.to_toml(a.out)
+    if a.report:
+        out = Path(a.report)
+        with prog.stage(f"writing the report to {out}"):
+            res.write_history_csv(out / "history.csv")
+            res.write_summary_csv(out / "summary.csv")
+            h = res.history
+            for i, s in enumerate(res.names):
+                fig = plot_identification(
+                    h.t, h.misalignment_deg[:, i], h.sigma_misalignment_deg[:, i], name=s,
+                    final_deg=float(res.misalignment_deg[i]), start_deg=float(layout.misalignment_deg[i]),
+                    settle_s=None if res.settle_time_s is None else float(res.settle_time_s[i]),
+                    band_deg=None if res.settle_band_deg is None else float(res.settle_band_deg[i]),
+                    title=f"Misalignment of sensor {s} ({how}, {a.model} model)")
+                save_png(fig, out / f"fig6-{s}.png")
+    prog.say(res.table())
+    for msg in res.unobservable:
+        prog.say(f"not identifiable: {msg}")
+    for msg in res.warnings:
+        prog.say(f"warning: {msg}")
+    k, n = int(res.identified.sum()), res.layout.n_sensors
+    prog.say(f"{n} sensors calibrated -> {a.out}" if k == n else
+             f"{k} of {n} sensors calibrated, the others kept at the layout's values -> {a.out}")
+    return EXIT_OK

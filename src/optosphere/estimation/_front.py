@@ -1,0 +1,109 @@
+"""The front of estimation: :func:`estimate` validates its input and dispatches to an engine.
+
+Engines (same interface: ``run(log, layout, config, uncertainty) -> (Track, exclusion)``):
+:mod:`._engine_c` (the compiled core, the firmware's own code) and :mod:`._engine_numpy`
+(the vectorised reference).  Both return :class:`~.track.Track`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+
+from ..geometry.layout import Layout
+from ..io.log import Log
+from . import _engine_c, _engine_numpy
+from .monitor import MonitorConfig, RedundancyWarning
+from .track import FLAG_ALARM, FLAG_UNRESOLVED, Track
+
+__all__ = ["estimate"]
+
+BACKENDS = ("auto", "c", "numpy")
+
+
+def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
+             monitor: bool | MonitorConfig = True, backend: str = "auto") -> Track:
+    """Attitude of the shell for every row of ``log``.
+
+    Parameters
+    ----------
+    log : Log
+        Counts with shape (n, N, 2) in ``layout``'s sensor order.
+    layout : Layout
+        Geometry, resolution, noise (weights) and calibration of the sensors.
+    uncertainty : bool
+        Propagate the per-sample covariance to 1-sigma attitude and Euler angles.
+    monitor : bool or MonitorConfig
+        Integrity monitoring (:mod:`optosphere.estimation.monitor`): a chi-square test of every row's
+        residuals, exclusion of faulty sensors and their re-admission.  True: the default
+        :class:`MonitorConfig`; False: every sensor with a reading is used, as in the paper.
+        Warns (:class:`~optosphere.estimation.monitor.RedundancyWarning`) when the layout has too
+        little redundancy to detect or isolate faults.
+    backend : {"auto", "c", "numpy"}
+        ``"c"``: the compiled C core (:mod:`optosphere.estimation._engine_c`, the same code as the
+        firmware library), monitor included (``csrc/osp_monitor.c``); ``"numpy"``: this
+        vectorised reference engine and :mod:`optosphere.estimation.monitor` (the oracle);
+        ``"auto"`` (default): C if it is built and takes the layout (at most 32
+        sensors; the NumPy monitor if the window is longer than the C core's
+        ``MONITOR_MAX_WINDOW``), else NumPy.  Both make the same monitor decisions and
+        agree to 1e-12 in attitude.
+
+    Returns
+    -------
+    Track
+    """
+    if log.n_sensors != layout.n_sensors:
+        raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
+    if log.names is not None and tuple(log.names) != tuple(layout.names):
+        raise ValueError("log and layout name the sensors differently; read the log with this layout")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
+    with warnings.catch_warnings(record=True) as held:
+        warnings.simplefilter("always")
+        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
+    alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
+    unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
+    if exclusion and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED:
+        # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
+        # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
+        # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
+        # uncalibrated octant: 0.54 deg of error with exclusion, 0.09 deg without), so the
+        # log is monitored again without exclusion: detect and flag only.
+        warnings.warn(
+            f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
+            "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
+            "sensors were not excluded, every row uses all sensors and alarms are flagged",
+            RedundancyWarning, stacklevel=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RedundancyWarning)
+            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
+        return track
+    for w in held:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return track
+
+
+#: A log whose rows alarm at least this often, and at least MISMATCH_UNRESOLVED of them stay
+#: inconsistent after exclusion, is taken to have a layout that does not fit its sensors
+#: (measured: uncalibrated octants alarm in 79-100 % of rows, 54-97 % unresolved), and is
+#: monitored without exclusion.  Faults beyond max_excluded over half a log alarm in ~50 %.
+MISMATCH_ALARMED = 0.7
+MISMATCH_UNRESOLVED = 0.5
+
+
+def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,
+                        backend: str) -> tuple[Track, bool]:
+    """One pass of :func:`estimate` on the engine ``backend`` selects; also returns whether
+    the monitor could exclude."""
+    if backend == "numpy":
+        return _engine_numpy.run(log, layout, config, uncertainty)
+    if backend == "auto" and not _engine_c.supports(layout):
+        _engine_c.warn_fallback()
+        return _engine_numpy.run(log, layout, config, uncertainty)
+    if config is None or backend == "c" or _engine_c.supports_monitor(layout, config):
+        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5)
+    # A window longer than the compiled monitor takes: the NumPy monitor, the C increments.
+    return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored)

@@ -1,0 +1,129 @@
+"""What estimation gives: the :class:`Track` (attitude per row) and the meaning of its flag bits.
+
+Defined below every engine (:mod:`._engine_numpy`, :mod:`._engine_c`) so that each returns the
+same type and none imports the front.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..io.attitude import write_attitude
+
+__all__ = ["Track", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED", "FLAG_UNMONITORED", "FLAG_SLOW",
+           "FLAG_AFTER_GAP"]
+
+#: Flag bit: this row's increment could not be solved (too few sensors to see all axes);
+#: its attitude is NaN and the chain carries on as if the shell had not turned.
+FLAG_UNSOLVED = 1
+#: Flag bit: the residual test failed on the sensors in use at the start of this row
+#: (a detection; the row's ``excluded`` mask shows what was done about it).
+FLAG_ALARM = 2
+#: Flag bit: the sample's own test still fails after the exclusions the layout's redundancy
+#: and ``max_excluded`` allow (or isolation is impossible): this row's attitude is suspect.
+FLAG_UNRESOLVED = 4
+#: Flag bit: too few sensors in this row for any test (``2k - 3 < 1``).
+FLAG_UNMONITORED = 8
+#: Flag bit (with FLAG_ALARM): the window test failed (a small, persistent error).
+FLAG_SLOW = 16
+#: Flag bit: an earlier row was unsolved, so this attitude lacks that interval's unknown
+#: rotation and its 1-sigma covers only what was measured (set on every later row).
+FLAG_AFTER_GAP = 32
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """The shell's attitude for every log row.
+
+    Attributes
+    ----------
+    t : (n,) s
+    quat : (n, 4)
+        Attitude ``q`` (C axes -> S axes, SPEC §1), w first, ``w >= 0``; NaN in unsolved rows.
+    euler_deg : (n, 3)
+        ``[psi_z, psi_y, psi_x]``, Z-Y-X, degrees.
+    phi_c : (n, 3)
+        Increment of each interval, rotation vector in C, rad (NaN where unsolved).
+    cov_c : (n, 3, 3) or None
+        Attitude error covariance, rotation vector in C, rad^2.
+    sigma_euler_deg : (n, 3) or None
+        1-sigma of ``euler_deg`` (inf at gimbal lock).
+    n_used : (n,) int
+        Sensors that contributed to the row.
+    flags : (n,) int
+        Bit 0 (``FLAG_UNSOLVED``): the increment could not be solved; 32
+        (``FLAG_AFTER_GAP``): an earlier row was unsolved, the attitude lacks its rotation
+        and ``cov_c`` does not cover it; the monitor's bits
+        (:mod:`optosphere.estimation.monitor`): 2 ``FLAG_ALARM`` (residual test failed, a fault was
+        detected), 4 ``FLAG_UNRESOLVED`` (still failing after exclusion: attitude suspect),
+        8 ``FLAG_UNMONITORED`` (too few sensors for a test).
+    chi2 : (n,) or None
+        Weighted residual statistic of the sensors used (chi-square with ``chi2_dof``
+        degrees of freedom without faults); None without monitoring.
+    chi2_dof : (n,) int or None
+        Its degrees of freedom, ``2 n_used - 3``.
+    excluded : (n,) int or None
+        Bit mask of the sensors the monitor excluded (bit i = the layout's sensor i, so
+        ``s1`` = 1, ``s2`` = 2, ``s3`` = 4, ...); see :meth:`excluded_names`.
+    """
+
+    t: np.ndarray
+    quat: np.ndarray
+    euler_deg: np.ndarray
+    phi_c: np.ndarray
+    cov_c: np.ndarray | None
+    sigma_euler_deg: np.ndarray | None
+    n_used: np.ndarray
+    flags: np.ndarray
+    chi2: np.ndarray | None = None
+    chi2_dof: np.ndarray | None = None
+    excluded: np.ndarray | None = None
+
+    def excluded_names(self, names) -> list[tuple[str, ...]]:
+        """Per row, the names (from the layout's ``names``) of the excluded sensors."""
+        if self.excluded is None:
+            return [()] * len(self.t)
+        bits = [(i, 1 << i) for i in range(len(names))]
+        return [tuple(names[i] for i, b in bits if m & b) for m in self.excluded.tolist()]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def sigma_deg(self) -> np.ndarray | None:
+        """1-sigma of the total attitude error angle, ``sqrt(trace P_C)``, degrees (n,)."""
+        if self.cov_c is None:
+            return None
+        return np.degrees(np.sqrt(np.trace(self.cov_c, axis1=1, axis2=2)))
+
+    @property
+    def gaps(self) -> np.ndarray:
+        """(n,) int: unsolved rows up to and including this one."""
+        return np.cumsum((self.flags & FLAG_UNSOLVED) != 0)
+
+    def extra_columns(self) -> tuple[list[str], np.ndarray, list[int]]:
+        """Columns after the SPEC's eight: names, data (n, k) and decimals of each.
+
+        1-sigma in degrees (if computed), sensors used, flags, and with monitoring
+        ``chi2``, ``chi2_dof`` and the ``excluded`` bit mask."""
+        cols, parts, decimals = [], [], []
+        if self.sigma_euler_deg is not None:
+            cols += ["psi_z_sigma_deg", "psi_y_sigma_deg", "psi_x_sigma_deg", "sigma_deg"]
+            parts += [self.sigma_euler_deg, self.sigma_deg[:, None]]
+            decimals += [12] * 4
+        cols += ["n_sensors", "flags"]
+        parts += [self.n_used[:, None], self.flags[:, None]]
+        decimals += [0, 0]
+        if self.chi2 is not None:
+            cols += ["chi2", "chi2_dof", "excluded"]
+            parts += [self.chi2[:, None], self.chi2_dof[:, None], self.excluded[:, None]]
+            decimals += [6, 0, 0]
+        return cols, np.hstack(parts).astype(float), decimals
+
+    def write_csv(self, path: str | os.PathLike, progress=None) -> None:
+        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
+        cols, data, decimals = self.extra_columns()
+        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress)
