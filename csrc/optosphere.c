@@ -293,6 +293,93 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     est->quat[0] = 1.0;
     /* The memo never holds the full pattern (that one is precomputed): mark it empty. */
     est->last.mask = lay->full_mask;
+    est->motion = OSP_MOTION_CONTINUOUS; /* physical motion (docs/motion.md) */
+    est->decimate = 1;
+    est->n_sub_used = lay->n_sensors;
+}
+
+/* Forget the coning history and any pending output interval. */
+static void fold_clear(osp_estimator *est)
+{
+    memset(est->history_rad, 0, sizeof est->history_rad);
+    memset(est->fold_quat, 0, sizeof est->fold_quat);
+    est->fold_quat[0] = 1.0;
+    memset(est->fold_cov_rad2, 0, sizeof est->fold_cov_rad2);
+    est->n_history = est->n_sub = est->fold_valid = 0;
+    est->n_sub_used = est->layout->n_sensors;
+    est->fold_flags = 0;
+}
+
+int osp_estimator_set_motion(osp_estimator *est, int motion, int decimate)
+{
+    if ((motion != OSP_MOTION_FIXED_AXIS && motion != OSP_MOTION_CONTINUOUS) || decimate < 1) return OSP_EINVAL;
+    est->motion = motion;
+    est->decimate = decimate;
+    fold_clear(est);
+    return OSP_OK;
+}
+
+void osp_estimator_restart_coning(osp_estimator *est) { est->n_history = 0; }
+
+/* Coefficients of the previous-sample coning correction by the number of previous samples
+ * available (row m: c_1..c_m), chosen so that a pure cone's drift is matched to
+ * (omega h)^(2m+1) (docs/motion.md has the derivation and the measured residuals). */
+static const double coning_coef[OSP_CONING_ORDER + 1][OSP_CONING_ORDER] = {
+    {0.0, 0.0, 0.0},
+    {1.0 / 12.0, 0.0, 0.0},
+    {7.0 / 60.0, -1.0 / 60.0, 0.0},
+    {113.0 / 840.0, -13.0 / 420.0, 1.0 / 280.0}};
+
+/* Rotation vector of a unit quaternion, angle in [0, pi] (as rotation.quat_as_rotvec). */
+static void quat_to_rotvec(const double q_in[4], double phi[3])
+{
+    const double n = sqrt(q_in[0] * q_in[0] + q_in[1] * q_in[1] + q_in[2] * q_in[2] + q_in[3] * q_in[3]);
+    const double sg = q_in[0] < 0.0 ? -1.0 : 1.0;
+    const double w = sg * q_in[0] / n, x = sg * q_in[1] / n, y = sg * q_in[2] / n, z = sg * q_in[3] / n;
+    const double s = sqrt(x * x + y * y + z * z);
+    const double k = s < 1e-8 ? 2.0 / w : 2.0 * atan2(s, w) / s;
+    phi[0] = k * x;
+    phi[1] = k * y;
+    phi[2] = k * z;
+}
+
+/* The fast loop: turn one sample's integrated rate d (in phi; valid: solved) into its
+ * rotation vector phi = d + d x (c . history) and, decimating, compose it into the pending
+ * output interval, whose covariance sums the samples'. Returns 1 when the interval is
+ * complete, with phi set to its increment (the rotation vector of est->fold_quat when
+ * decimating), else 0. As estimation/coning.py, operation for operation. */
+static int fold(osp_estimator *est, int valid, double phi[3], const double P[3][3])
+{
+    int j, k;
+    if (valid) {
+        const double *c = coning_coef[est->motion == OSP_MOTION_CONTINUOUS ? est->n_history : 0];
+        double v[3], x[3];
+        for (k = 0; k < 3; k++)
+            v[k] = c[0] * est->history_rad[0][k] + c[1] * est->history_rad[1][k] + c[2] * est->history_rad[2][k];
+        cross3(phi, v, x);
+        for (k = 0; k < 3; k++) {
+            est->history_rad[2][k] = est->history_rad[1][k];
+            est->history_rad[1][k] = est->history_rad[0][k];
+            est->history_rad[0][k] = phi[k];
+            phi[k] += x[k];
+        }
+        if (est->n_history < OSP_CONING_ORDER) est->n_history++;
+        if (est->decimate > 1) { /* the slow loop's increment: the exact product of the fast ones */
+            double dq[4];
+            osp_quat_from_rotvec(phi, dq);
+            osp_quat_multiply(dq, est->fold_quat, est->fold_quat);
+        }
+        if (est->with_cov)
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++) est->fold_cov_rad2[j][k] += P[j][k];
+        est->fold_valid = 1;
+    } else {
+        est->n_history = 0; /* no neighbour across an unknown increment */
+        est->fold_flags |= OSP_FLAG_UNSOLVED;
+    }
+    if (++est->n_sub < est->decimate) return 0;
+    if (est->decimate > 1) quat_to_rotvec(est->fold_quat, phi);
+    return 1;
 }
 
 int osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3])
@@ -337,6 +424,7 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
     est->n_unsolved = 0;
+    fold_clear(est);
     return OSP_OK;
 }
 
@@ -348,9 +436,10 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
 {
     const osp_layout *lay = est->layout;
     const osp_gain *g;
+    const double(*P)[3];
     unsigned flags = 0;
     double q[4], e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0;
+    int i, j, k, lock = 0, apply;
 
     mask &= lay->full_mask;
     if (mask == lay->full_mask) {
@@ -373,10 +462,26 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
     }
     /* A corrupted count (finite but absurd) must not enter the state (the test is false
      * for NaN too). */
-    if (g->solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
-                         OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
+    apply = g->solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
+                             OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD;
+    P = g->cov_rad2;
+    if (est->motion != OSP_MOTION_FIXED_AXIS || est->decimate > 1) {
+        /* phi is the integrated rate dtheta: the coning correction and the fold of decimate
+         * samples into one output interval (osp_estimator_set_motion). */
+        if (!fold(est, apply, phi, P)) {
+            est->n_samples++;
+            return OSP_FLAG_PENDING;
+        }
+        apply = est->fold_valid;
+        flags = est->fold_flags;
+        P = (const double(*)[3])est->fold_cov_rad2;
+    }
+    if (apply) {
         double dq[4], n;
-        osp_quat_from_rotvec(phi, dq); /* eq. 8 */
+        if (est->decimate > 1)
+            memcpy(dq, est->fold_quat, sizeof dq); /* the composed samples of the interval */
+        else
+            osp_quat_from_rotvec(phi, dq); /* eq. 8 */
         osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
         n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
         for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
@@ -392,13 +497,23 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (j = 0; j < 3; j++)
                 for (k = j; k < 3; k++)
                     est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + g->cov_rad2[j][k];
+                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k];
         }
     } else {
         /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
         flags |= OSP_FLAG_UNSOLVED;
-        phi[0] = phi[1] = phi[2] = NAN;
     }
+    if (est->motion != OSP_MOTION_FIXED_AXIS || est->decimate > 1) {
+        /* The output interval is complete: start the next one (the history carries on). */
+        memset(est->fold_quat, 0, sizeof est->fold_quat);
+        est->fold_quat[0] = 1.0;
+        memset(est->fold_cov_rad2, 0, sizeof est->fold_cov_rad2);
+        est->n_sub = est->fold_valid = 0;
+        est->fold_flags = 0;
+    }
+    /* An interval with an unsolved sample keeps what was measured of it in the chain, but its
+     * increment is not known. */
+    if (flags & OSP_FLAG_UNSOLVED) phi[0] = phi[1] = phi[2] = NAN;
     if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
@@ -474,14 +589,27 @@ unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t m
 {
     osp_sample scratch;
     osp_sample *o = out != NULL ? out : &scratch;
-    const int with_cov = est->with_cov;
+    const int with_cov = est->with_cov, used = osp_popcount32(mask & est->layout->full_mask);
+    double p_s[3];
+    if (est->decimate > 1) {
+        if (used < est->n_sub_used) est->n_sub_used = used;
+        if (est->n_sub + 1 < est->decimate) {
+            /* Not the last sample of the output interval: fold it, leave out alone. */
+            const unsigned f = step(est, counts, mask, 0, p_s, p_s, p_s, NULL, NULL);
+            return f;
+        }
+    }
     o->flags = step(est, counts, mask, 1, o->quat, o->euler_deg, o->phi_rad, with_cov ? (double *)o->cov_c_rad2 : NULL,
                     with_cov ? o->sigma_euler_deg : NULL);
     if (!with_cov) {
         memset(o->cov_c_rad2, 0, sizeof o->cov_c_rad2);
         memset(o->sigma_euler_deg, 0, sizeof o->sigma_euler_deg);
     }
-    o->n_used = osp_popcount32(mask & est->layout->full_mask);
+    o->n_used = used;
+    if (est->decimate > 1) {
+        o->n_used = est->n_sub_used; /* the fewest sensors over the output interval */
+        est->n_sub_used = est->layout->n_sensors;
+    }
     return o->flags;
 }
 
@@ -498,6 +626,26 @@ size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat,
     double q_s[4], e_s[3], p_s[3];
     size_t r, unsolved = 0;
     if (!est->with_cov) cov_c_rad2 = sigma_euler_deg = NULL;
+    if (est->decimate > 1) {
+        /* One output row per completed output interval, by the streaming call. */
+        size_t o = 0;
+        osp_sample out;
+        const int with_cov = est->with_cov;
+        for (r = 0; r < n; r++) {
+            const unsigned f = osp_update(est, counts + r * stride, &out);
+            if (f & OSP_FLAG_PENDING) continue;
+            if (quat) memcpy(quat + 4 * o, out.quat, sizeof out.quat);
+            if (euler_deg) memcpy(euler_deg + 3 * o, out.euler_deg, sizeof out.euler_deg);
+            if (phi_rad) memcpy(phi_rad + 3 * o, out.phi_rad, sizeof out.phi_rad);
+            if (cov_c_rad2 && with_cov) memcpy(cov_c_rad2 + 9 * o, out.cov_c_rad2, sizeof out.cov_c_rad2);
+            if (sigma_euler_deg && with_cov) memcpy(sigma_euler_deg + 3 * o, out.sigma_euler_deg, sizeof out.sigma_euler_deg);
+            if (n_used) n_used[o] = out.n_used;
+            if (flags) flags[o] = (int64_t)f;
+            unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+            o++;
+        }
+        return unsolved;
+    }
     for (r = 0; r < n; r++) {
         const double *c = counts + r * stride;
         const uint32_t mask = reading_mask(est->layout, c);

@@ -91,6 +91,25 @@ extern "C" {
  *  matrix is at most this fraction of the largest eigenvalue of the full layout's. */
 #define OSP_SINGULAR_REL 1e-10
 
+/** Flag bit returned (never in an output row) by osp_update* while decimating: the sample was
+ *  folded into the output interval, which is not complete yet, and `out` was not filled. */
+#define OSP_FLAG_PENDING (1u << 30)
+
+/** Motion models of the increments (osp_estimator_set_motion()). */
+enum osp_motion {
+    /** The rotation axis is fixed within each interval, so the increment phi_n is the
+     *  integrated rate dtheta_n (the paper's model and simulation). */
+    OSP_MOTION_FIXED_AXIS = 0,
+    /** Physical, continuous motion (the default): phi_n is dtheta_n corrected for the
+     *  non-commutativity of the rotation within the interval (coning), from the previous
+     *  OSP_CONING_ORDER increments (docs/motion.md). */
+    OSP_MOTION_CONTINUOUS = 1
+};
+
+/** Previous increments the coning correction uses (its order: the residual coning drift
+ *  falls as (omega h)^(2 OSP_CONING_ORDER + 2) for cone frequency omega, interval h). */
+#define OSP_CONING_ORDER 3
+
 /** Status codes: 0 is success, errors are negative. */
 enum osp_status {
     OSP_OK = 0,
@@ -151,6 +170,17 @@ typedef struct osp_estimator {
     uint64_t n_samples;      /**< samples processed since init/reset */
     uint64_t n_unsolved;     /**< unsolved samples since init/reset (gaps in the chain) */
     osp_gain last;           /**< memo of the last pattern other than the full one */
+    /* Motion model and decimation (osp_estimator_set_motion; docs/motion.md). */
+    int motion;              /**< OSP_MOTION_CONTINUOUS (default of init) or OSP_MOTION_FIXED_AXIS */
+    int decimate;            /**< input samples per output interval, >= 1 (default 1) */
+    int n_history;           /**< previous dtheta the coning correction may use, 0..OSP_CONING_ORDER */
+    double history_rad[OSP_CONING_ORDER][3]; /**< dtheta of the previous samples, newest first */
+    int n_sub;               /**< samples folded into the pending output interval */
+    int n_sub_used;          /**< sensors used: the fewest over the pending interval's samples */
+    double fold_quat[4];     /**< product of the pending samples' increments (decimating) */
+    double fold_cov_rad2[3][3]; /**< sum of the pending samples' increment covariances */
+    unsigned fold_flags;     /**< flags of the pending samples (UNSOLVED if one was) */
+    int fold_valid;          /**< 1 if a pending sample was solved */
 } osp_estimator;
 
 /** Result of one sample. */
@@ -230,6 +260,35 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
 int osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3]);
 
 /**
+ * Choose the motion model of the increments and the decimation; clears the coning history
+ * and any pending output interval (the attitude and covariance are kept).
+ *
+ * With OSP_MOTION_CONTINUOUS the increment of sample n is (the C-frame form of the
+ * strapdown coning correction, Bortz's equation with the sign of SPEC §1):
+ *
+ *     phi_n = d_n + d_n x (c_1 d_(n-1) + c_2 d_(n-2) + c_3 d_(n-3))
+ *
+ * with d the integrated rates and c the coefficients of the previous-sample algorithm of
+ * the order the history allows (1/12; 7/60, -1/60; 113/840, -13/420, 1/280). With
+ * `decimate` k > 1, k samples are folded into one output interval (the fast loop: per
+ * sample the correction above, its quaternion and one product, Q = q(phi_k) ... q(phi_1);
+ * the covariance is the sum of the samples'), and the attitude, covariance and outputs are
+ * updated once per k samples (the slow loop: q_n = Q q_(n-1), out.phi_rad = Log Q); the
+ * other calls return OSP_FLAG_PENDING without filling `out`.
+ *
+ * @param motion    OSP_MOTION_FIXED_AXIS or OSP_MOTION_CONTINUOUS
+ * @param decimate  samples per output, >= 1
+ * @return OSP_OK or OSP_EINVAL (nothing changed)
+ */
+int osp_estimator_set_motion(osp_estimator *est, int motion, int decimate);
+
+/** Forget the previous increments of the coning correction: call it when the next sample
+ *  does not follow the last one at the same interval (a dropped sample, a time gap) or when
+ *  the last one is suspect (the monitor's OSP_FLAG_UNRESOLVED, done by osp_update_monitored).
+ *  A sample the estimator could not solve clears the history by itself. */
+void osp_estimator_restart_coning(osp_estimator *est);
+
+/**
  * Process one sample whose sensors with a reading are given by a mask.
  *
  * Increment (paper eq. 7), its quaternion (eq. 8), the chain q_n = q(phi_n) (x) q_(n-1)
@@ -253,7 +312,9 @@ unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t m
 unsigned osp_update(osp_estimator *est, const double counts[], osp_sample *out);
 
 /**
- * Process n samples; the same arithmetic as n calls of osp_update(). Every output pointer
+ * Process n samples; the same arithmetic as n calls of osp_update(). With decimation
+ * (osp_estimator_set_motion) the outputs have one row per completed output interval:
+ * (est->n_sub + n) / est->decimate rows, counted before the call. Every output pointer
  * may be NULL to skip that output (Euler angles are not computed if both euler_deg and
  * sigma_euler_deg are NULL; cov/sigma need with_cov).
  *

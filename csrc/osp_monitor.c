@@ -424,8 +424,15 @@ unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double
     osp_sample o_s;
     osp_decision *d = dec != NULL ? dec : &d_s;
     osp_sample *o = out != NULL ? out : &o_s;
+    unsigned f;
     osp_monitor_step(mon, counts, squal, d);
-    osp_update_masked(est, counts, d->used, o);
+    f = osp_update_masked(est, counts, d->used, o);
+    /* A sample whose residual test still fails is no neighbour for the coning correction. */
+    if (d->flags & OSP_FLAG_UNRESOLVED) osp_estimator_restart_coning(est);
+    if (f & OSP_FLAG_PENDING) {
+        est->fold_flags |= d->flags; /* the output interval carries its samples' decisions */
+        return f;
+    }
     o->flags |= d->flags;
     return o->flags;
 }
@@ -436,12 +443,13 @@ size_t osp_run_monitored(osp_estimator *est, osp_monitor *mon, size_t n, const d
                          int64_t *excluded)
 {
     const size_t stride = 2 * (size_t)est->layout->n_sensors, N = (size_t)est->layout->n_sensors;
-    size_t r, unsolved = 0;
+    size_t r = 0, unsolved = 0, w;
     osp_sample o;
     osp_decision d;
     if (!est->with_cov) cov_c_rad2 = sigma_euler_deg = NULL;
-    for (r = 0; r < n; r++) {
-        const unsigned f = osp_update_monitored(est, mon, counts + r * stride, squal ? squal + r * N : NULL, &o, &d);
+    for (w = 0; w < n; w++) {
+        const unsigned f = osp_update_monitored(est, mon, counts + w * stride, squal ? squal + w * N : NULL, &o, &d);
+        if (f & OSP_FLAG_PENDING) continue; /* decimating: one row per output interval */
         if (quat) memcpy(quat + 4 * r, o.quat, sizeof o.quat);
         if (euler_deg) memcpy(euler_deg + 3 * r, o.euler_deg, sizeof o.euler_deg);
         if (phi_rad) memcpy(phi_rad + 3 * r, o.phi_rad, sizeof o.phi_rad);
@@ -453,6 +461,7 @@ size_t osp_run_monitored(osp_estimator *est, osp_monitor *mon, size_t n, const d
         if (chi2_dof) chi2_dof[r] = d.dof;
         if (excluded) excluded[r] = (int64_t)d.excluded;
         unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+        r++;
     }
     return unsolved;
 }

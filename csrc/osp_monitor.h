@@ -193,7 +193,9 @@ unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double
 
 /**
  * n rows of osp_update_monitored(). squal is n * N values or NULL; every output may be
- * NULL (shapes as osp_run(); chi2, chi2_dof and excluded n each; flags merged).
+ * NULL (shapes as osp_run(); chi2, chi2_dof and excluded n each; flags merged). With
+ * decimation one row per output interval, its chi2, chi2_dof and excluded those of the
+ * interval's last sample, its flags those of all its samples.
  * @return number of unsolved samples
  */
 size_t osp_run_monitored(osp_estimator *est, osp_monitor *mon, size_t n, const double *counts, const double *squal,

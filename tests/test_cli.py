@@ -42,8 +42,9 @@ def test_simulate_estimate_round_trip(tmp_path, capsys):
 
 def test_noise_free_round_trip_through_files_is_exact(tmp_path, capsys):
     d = tmp_path / "sim"
+    # A spin: physical and about a fixed axis, so both motion models are exact.
     assert run(["simulate", "--out", d, "--noise-mm", 0, "--misalignment-deg", "1,2,3,4,-1,-2,-3,-4",
-                "--motion", "smooth", "--quiet"], capsys)[0] == 0
+                "--motion", "spin", "--rate-dps", "40", "--quiet"], capsys)[0] == 0
     assert run(["estimate", d / "log.csv", "--layout", d / "truth-layout.toml", "--out", d / "att.csv.gz",
                 "--quiet"], capsys)[0] == 0
     _, q = osp.read_attitude(d / "att.csv.gz")

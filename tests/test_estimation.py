@@ -29,10 +29,19 @@ def test_noise_free_is_exact_after_5000_samples(layout, motion):
     # Three sensors cannot isolate a fault (the monitor says so); this test is about the solution.
     track = osp.estimate(sim.log, layout, monitor=layout.n_sensors >= 4)
     assert len(track) == 5000
-    assert angle_deg(track.quat, sim.quat).max() <= 1e-9
-    np.testing.assert_allclose(track.phi_c, sim.phi_c, atol=1e-15)
+    if motion == "paper":  # fixed-axis steps (the log says so): increment = integrated rate, exact
+        assert track.motion_model == "fixed-axis"
+        assert angle_deg(track.quat, sim.quat).max() <= 1e-9
+        np.testing.assert_allclose(track.phi_c, sim.phi_c, atol=1e-15)
+    else:
+        # Physical motion (40 deg/s, 0.02-0.5 Hz): the coning correction leaves the error of
+        # the first rows, which have no history (measured 8.8e-6 deg; 3.8e-3 deg without it).
+        fixed = osp.estimate(sim.log, layout, monitor=layout.n_sensors >= 4, motion_model="fixed-axis")
+        assert track.motion_model == "continuous"
+        assert angle_deg(track.quat, sim.quat).max() <= 2e-5 < angle_deg(fixed.quat, sim.quat).max() / 100
+        np.testing.assert_allclose(track.phi_c[3:], sim.phi_c[3:], atol=1e-8)  # measured 3.1e-9 rad
     d = (track.euler_deg - sim.euler_deg + 180) % 360 - 180
-    assert np.abs(d).max() <= 1e-9
+    assert np.abs(d).max() <= (1e-9 if motion == "paper" else 2e-5)
     assert np.all(track.quat[:, 0] >= 0)
 
 
@@ -97,7 +106,7 @@ def test_missing_readings_leave_the_sensor_out_and_stay_exact():
     rng = np.random.default_rng(0)
     drop = rng.random(counts.shape[:2]) < 0.3  # 30 % of readings lost at random
     counts[drop] = np.nan
-    track = osp.estimate(osp.Log(sim.t, counts), layout)
+    track = osp.estimate(osp.Log(sim.t, counts), layout, motion_model="fixed-axis")  # the paper's steps
     solved = (track.flags & FLAG_UNSOLVED) == 0
     np.testing.assert_array_equal(track.n_used, (~drop).sum(axis=1))
     np.testing.assert_allclose(track.phi_c[solved], sim.phi_c[solved], atol=1e-15)
@@ -114,7 +123,7 @@ def test_unsolvable_rows_are_flagged_not_guessed():
     counts = sim.log.counts.copy()
     counts[10] = np.nan           # nobody read
     counts[20, 1:] = np.nan       # one sensor cannot see three axes
-    track = osp.estimate(osp.Log(sim.t, counts), layout)
+    track = osp.estimate(osp.Log(sim.t, counts), layout, motion_model="fixed-axis")  # the paper's steps
     assert track.flags[10] == FLAG_UNSOLVED and track.flags[20] & FLAG_UNSOLVED
     assert ((track.flags & FLAG_UNSOLVED) != 0).sum() == 2
     # Every row after the first gap says that its attitude lacks the lost rotation.

@@ -247,16 +247,17 @@ static PyObject *Estimator_update(EstimatorObject *self, PyObject *const *args, 
         have_s = 1;
     }
     if (self->mon != NULL)
-        osp_update_monitored(&self->est, self->mon, (const double *)v.buf, have_s ? (const double *)sv.buf : NULL,
-                             &self->out, &self->dec);
+        got = osp_update_monitored(&self->est, self->mon, (const double *)v.buf, have_s ? (const double *)sv.buf : NULL,
+                                   &self->out, &self->dec);
     else
-        osp_update(&self->est, (const double *)v.buf, &self->out);
+        got = osp_update(&self->est, (const double *)v.buf, &self->out);
     PyBuffer_Release(&v);
     Py_XDECREF(conv);
     if (have_s) {
         PyBuffer_Release(&sv);
         Py_XDECREF(sconv);
     }
+    if ((unsigned)got & OSP_FLAG_PENDING) Py_RETURN_NONE; /* decimating: the output interval goes on */
     return Py_BuildValue("(dddd)", self->out.quat[0], self->out.quat[1], self->out.quat[2], self->out.quat[3]);
 }
 
@@ -271,7 +272,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
     const char *names[NB] = {"counts", "quat", "euler_deg", "phi_rad", "cov_c", "sigma_euler_deg", "n_used", "flags",
                              "squal", "chi2", "chi2_dof", "excluded"};
     const Py_ssize_t per[NB] = {0, 4, 3, 3, 9, 3, 1, 1, 0, 1, 1, 1};
-    Py_ssize_t n, stride;
+    Py_ssize_t n, n_out, stride;
     size_t unsolved = 0;
     double *out[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
     int64_t *ints[2] = {NULL, NULL};
@@ -292,10 +293,12 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         ok = 0;
     }
     n = v[0].len / (stride * 8);
+    /* Decimating: one output row per completed output interval. */
+    n_out = ((Py_ssize_t)self->est.n_sub + n) / self->est.decimate;
     for (k = 1; ok && k < 8; k++) {
         if (o[k] == Py_None) continue;
         if ((k == 4 || k == 5) && !self->est.with_cov) continue; /* not computed */
-        if (k < 6 ? get_f64(o[k], &v[k], n * per[k], 1, names[k]) : get_i64(o[k], &v[k], n, names[k])) {
+        if (k < 6 ? get_f64(o[k], &v[k], n_out * per[k], 1, names[k]) : get_i64(o[k], &v[k], n_out, names[k])) {
             ok = 0;
             break;
         }
@@ -308,7 +311,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
     for (k = 8; ok && k < NB; k++) {
         if (o[k] == Py_None || self->mon == NULL) continue;
         if (k == 8 ? get_f64(o[k], &v[k], n * self->layout.n_sensors, 0, names[k])
-                   : (k == 9 ? get_f64(o[k], &v[k], n, 1, names[k]) : get_i64(o[k], &v[k], n, names[k]))) {
+                   : (k == 9 ? get_f64(o[k], &v[k], n_out, 1, names[k]) : get_i64(o[k], &v[k], n_out, names[k]))) {
             ok = 0;
             break;
         }
@@ -318,7 +321,42 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
     if (have[9]) chi2 = (double *)v[9].buf;
     if (have[10]) dofs = (int64_t *)v[10].buf;
     if (have[11]) excl = (int64_t *)v[11].buf;
-    if (ok && n > 0) {
+    if (ok && n > 0 && self->est.decimate > 1) {
+        /* Row by row through the streaming call, which folds the samples; the properties
+         * then describe the last output. */
+        const double *counts = (const double *)v[0].buf;
+        const Py_ssize_t ns = self->layout.n_sensors;
+        Py_ssize_t r, w = 0;
+        osp_sample so;
+        osp_decision sd;
+        self->busy = 1;
+        Py_BEGIN_ALLOW_THREADS
+        for (r = 0; r < n; r++) {
+            unsigned f;
+            if (self->mon != NULL)
+                f = osp_update_monitored(&self->est, self->mon, counts + r * stride, squal ? squal + r * ns : NULL, &so,
+                                         &sd);
+            else
+                f = osp_update(&self->est, counts + r * stride, &so);
+            if (f & OSP_FLAG_PENDING) continue;
+            self->out = so;
+            if (self->mon != NULL) self->dec = sd;
+            if (out[0]) memcpy(out[0] + 4 * w, so.quat, sizeof so.quat);
+            if (out[1]) memcpy(out[1] + 3 * w, so.euler_deg, sizeof so.euler_deg);
+            if (out[2]) memcpy(out[2] + 3 * w, so.phi_rad, sizeof so.phi_rad);
+            if (out[3]) memcpy(out[3] + 9 * w, so.cov_c_rad2, sizeof so.cov_c_rad2);
+            if (out[4]) memcpy(out[4] + 3 * w, so.sigma_euler_deg, sizeof so.sigma_euler_deg);
+            if (ints[0]) ints[0][w] = so.n_used;
+            if (ints[1]) ints[1][w] = (int64_t)f;
+            if (chi2) chi2[w] = sd.chi2;
+            if (dofs) dofs[w] = sd.dof;
+            if (excl) excl[w] = (int64_t)sd.excluded;
+            unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+            w++;
+        }
+        Py_END_ALLOW_THREADS
+        self->busy = 0;
+    } else if (ok && n > 0) {
         const double *counts = (const double *)v[0].buf;
         const Py_ssize_t last = n - 1;
         self->busy = 1;
@@ -435,6 +473,43 @@ static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
                          self->mon->exclusion);
 }
 
+/* _set_motion(motion, decimate): osp_estimator_set_motion (0 fixed axis, 1 continuous). */
+static PyObject *Estimator_set_motion(EstimatorObject *self, PyObject *args)
+{
+    int motion, decimate;
+    if (check_ready(self) < 0) return NULL;
+    if (!PyArg_ParseTuple(args, "ii:_set_motion", &motion, &decimate)) return NULL;
+    if (osp_estimator_set_motion(&self->est, motion, decimate) != OSP_OK) {
+        PyErr_SetString(PyExc_ValueError, "motion must be 0 (fixed axis) or 1 (continuous) and decimate >= 1");
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
+static PyObject *Estimator_restart_coning(EstimatorObject *self, PyObject *unused)
+{
+    (void)unused;
+    if (check_ready(self) < 0) return NULL;
+    osp_estimator_restart_coning(&self->est);
+    Py_RETURN_NONE;
+}
+
+static PyObject *get_motion_code(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromLong(self->est.motion);
+}
+static PyObject *get_decimate(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromLong(self->est.decimate);
+}
+static PyObject *get_pending(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromLong(self->est.n_sub);
+}
+
 static PyObject *tuple_of(const double *v, int n)
 {
     PyObject *t = PyTuple_New(n);
@@ -543,6 +618,9 @@ static PyGetSetDef Estimator_getset[] = {
     {"excluded", (getter)get_excluded, NULL,
      "Bit mask of the sensors the monitor excluded in the last sample (None without monitoring).", NULL},
     {"monitoring", (getter)get_monitoring, NULL, "True if the integrity monitor runs.", NULL},
+    {"_motion_code", (getter)get_motion_code, NULL, "Motion model: 0 fixed axis, 1 continuous.", NULL},
+    {"decimate", (getter)get_decimate, NULL, "Samples folded into one output interval.", NULL},
+    {"pending", (getter)get_pending, NULL, "Samples folded into the output interval not yet complete.", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
 
@@ -565,6 +643,12 @@ static PyMethodDef Estimator_methods[] = {
     {"_set_monitor", (PyCFunction)Estimator_set_monitor, METH_VARARGS,
      "_set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal)\n--\n\n"
      "Turn on the C integrity monitor (use Estimator(layout, monitor=...)).\n"},
+    {"_set_motion", (PyCFunction)Estimator_set_motion, METH_VARARGS,
+     "_set_motion(motion, decimate)\n--\n\n"
+     "Motion model (0 fixed axis, 1 continuous) and decimation (use Estimator(layout, motion_model=..., decimate=...)).\n"},
+    {"restart_coning", (PyCFunction)Estimator_restart_coning, METH_NOARGS,
+     "restart_coning()\n--\n\n"
+     "Forget the previous increments of the coning correction (call it at a time gap or dropped sample).\n"},
     {"_run", (PyCFunction)Estimator_run, METH_VARARGS,
      "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags)\n--\n\n"
      "Low level batch: fill preallocated C-contiguous outputs (or None to skip); returns the\n"

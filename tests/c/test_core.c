@@ -295,6 +295,8 @@ static void test_round_trip(void)
     }
     CHECK(osp_layout_init(&lay, 8, s) == OSP_OK);
     osp_estimator_init(&est, &lay, 1);
+    /* Random fixed-axis steps (the paper's motion): the increment is the integrated rate. */
+    CHECK(osp_estimator_set_motion(&est, OSP_MOTION_FIXED_AXIS, 1) == OSP_OK);
     for (n = 0; n < 2000; n++) {
         for (k = 0; k < 3; k++) phi[k] = 0.01 * urand();
         spec_counts(s, 8, phi, c);
@@ -467,6 +469,53 @@ static void solve(int p, double M[8][8], double b[8], double x[8])
 
 /* RLS from (x0, P0) with forgetting lam equals the minimiser of
  * sum_k lam^(n-k) w_k |y_k - A_k x|^2 + lam^n (x - x0)^T P0^-1 (x - x0), P_n = M^-1. */
+/* The motion models: a fixed-axis spin is exact under both; the continuous model corrects a
+ * two-axis sequence by d_n x (c . history); decimation folds k samples into one output. */
+static void test_motion(void)
+{
+    osp_sensor s[8];
+    osp_layout lay;
+    osp_estimator e1, e2;
+    osp_sample o1, o2;
+    double c[16], d[3] = {0.004, -0.002, 0.003}, d2[3] = {-0.001, 0.005, 0.002}, x[3];
+    int n, k;
+    octant(s, 100);
+    CHECK(osp_layout_init(&lay, 8, s) == OSP_OK);
+    osp_estimator_init(&e1, &lay, 1);
+    CHECK(e1.motion == OSP_MOTION_CONTINUOUS && e1.decimate == 1); /* the default: physical motion */
+    CHECK(osp_estimator_set_motion(&e1, 2, 1) == OSP_EINVAL && osp_estimator_set_motion(&e1, 0, 0) == OSP_EINVAL);
+    osp_layout_predict(&lay, d, c);
+    for (n = 0; n < 50; n++) { /* a spin: all increments parallel, no correction */
+        CHECK(osp_update(&e1, c, &o1) == 0);
+        for (k = 0; k < 3; k++) CHECK_CLOSE(o1.phi_rad[k], d[k], 1e-17);
+    }
+    /* Two different increments: phi_2 = d2 + d2 x (d / 12). */
+    osp_estimator_init(&e1, &lay, 1);
+    osp_update(&e1, c, &o1);
+    osp_layout_predict(&lay, d2, c);
+    osp_update(&e1, c, &o1);
+    x[0] = d2[1] * d[2] - d2[2] * d[1];
+    x[1] = d2[2] * d[0] - d2[0] * d[2];
+    x[2] = d2[0] * d[1] - d2[1] * d[0];
+    for (k = 0; k < 3; k++) CHECK_CLOSE(o1.phi_rad[k], d2[k] + x[k] / 12.0, 1e-17);
+    /* An unsolved sample restarts the history: the next increment is uncorrected. */
+    for (k = 0; k < 16; k++) c[k] = NAN;
+    CHECK(osp_update(&e1, c, &o1) & OSP_FLAG_UNSOLVED);
+    osp_layout_predict(&lay, d, c);
+    CHECK(osp_update(&e1, c, &o1) == OSP_FLAG_AFTER_GAP);
+    for (k = 0; k < 3; k++) CHECK_CLOSE(o1.phi_rad[k], d[k], 1e-17);
+    /* Decimation by 4: three pending calls, then the fold of the four (a spin: 4 d). */
+    osp_estimator_init(&e2, &lay, 1);
+    CHECK(osp_estimator_set_motion(&e2, OSP_MOTION_CONTINUOUS, 4) == OSP_OK);
+    memset(&o2, 0, sizeof o2);
+    for (n = 0; n < 3; n++) CHECK(osp_update(&e2, c, &o2) == OSP_FLAG_PENDING);
+    CHECK(o2.quat[0] == 0.0); /* out is left alone while pending */
+    CHECK(osp_update(&e2, c, &o2) == 0);
+    for (k = 0; k < 3; k++) CHECK_CLOSE(o2.phi_rad[k], 4 * d[k], 1e-16);
+    for (k = 0; k < 3; k++)
+        for (n = 0; n < 3; n++) CHECK_CLOSE(o2.cov_c_rad2[k][n], 4 * lay.full.cov_rad2[k][n], 1e-12 * lay.full.cov_rad2[0][0]);
+}
+
 static void test_rls(void)
 {
     enum { ROWS = 400 };
@@ -566,6 +615,7 @@ int main(void)
     test_round_trip();
     test_unsolved();
     test_run_equals_update();
+    test_motion();
     test_rls();
     printf("%d checks, %d failures\n", checks, failures);
     return failures != 0;

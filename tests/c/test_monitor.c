@@ -39,6 +39,7 @@ static void setup(int window, int hold_off, int readmit_after, int max_excluded)
     cfg.max_excluded = max_excluded;
     CHECK(osp_monitor_init(&mon, &lay, &cfg) == OSP_OK);
     osp_estimator_init(&est, &lay, 0);
+    osp_estimator_set_motion(&est, OSP_MOTION_FIXED_AXIS, 1); /* the tests' random fixed-axis steps */
 }
 
 /* ------------------------------------------------------------------ quantiles */

@@ -24,6 +24,7 @@ from .. import _native
 from .._native import available, warn_fallback
 from ..geometry.layout import Layout
 from ..io.log import Log
+from . import coning
 from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
 from .track import Track
 
@@ -68,6 +69,15 @@ class Estimator(_Base):
         before the increment is solved and re-admitted later.  False (default): off;
         True: the default :class:`~optosphere.MonitorConfig`.  Warns (or raises, with
         ``strict``) when the layout has too little redundancy to isolate faults.
+    motion_model : {"continuous", "fixed-axis"}
+        How the increments follow from the integrated rates the sensors measure
+        (:mod:`optosphere.estimation.coning`, docs/motion.md): ``"continuous"`` (default)
+        corrects for coning from the previous samples (causal, as the batch estimate);
+        ``"fixed-axis"`` takes them as they are (the paper's model).
+    decimate : int
+        Samples folded into one output interval (fast loop / slow loop): ``update`` returns
+        None until the interval is complete, ``batch`` returns one row per completed
+        interval; ``pending`` counts the samples of the interval not yet complete.
 
     Notes
     -----
@@ -89,7 +99,7 @@ class Estimator(_Base):
     """
 
     def __init__(self, layout: Layout, uncertainty: bool = True, monitor: "bool | MonitorConfig" = False,
-                 *, _stacklevel: int = 2):
+                 *, motion_model: str = "continuous", decimate: int = 1, _stacklevel: int = 2):
         _native.require()
         if layout.n_sensors > MAX_SENSORS:
             raise ValueError(f"the C core takes at most {MAX_SENSORS} sensors, the layout has {layout.n_sensors}")
@@ -99,6 +109,11 @@ class Estimator(_Base):
             f(layout.noise_mm), f(layout.misalignment_deg), f(layout.scale), bool(uncertainty),
         )
         self.layout = layout
+        if int(decimate) != decimate or decimate < 1:
+            raise ValueError(f"decimate must be a whole number >= 1, got {decimate!r}")
+        self._set_motion(coning.motion_code(motion_model), int(decimate))
+        #: The motion model of the increments (``"continuous"`` or ``"fixed-axis"``).
+        self.motion_model = motion_model
         self.monitor_config = None
         self.exclusion = False
         if monitor is not False:
@@ -128,7 +143,7 @@ class Estimator(_Base):
         super().reset(f(quat), f(cov_c))
 
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
-              squal: ArrayLike | None = None) -> Track:
+              squal: ArrayLike | None = None, restart: ArrayLike | None = None) -> Track:
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -143,6 +158,9 @@ class Estimator(_Base):
         squal : array_like, shape (n, N), optional
             Surface quality for the monitor's gate (NaN: not logged); ignored without
             monitoring or without ``min_squal``.
+        restart : array_like of bool, shape (n,), optional
+            Rows before which the coning history is forgotten (:meth:`restart_coning`: a
+            time gap, a dropped sample; :func:`optosphere.estimation.coning.restarts`).
 
         Returns
         -------
@@ -150,14 +168,22 @@ class Estimator(_Base):
             ``quat`` (n, 4), ``euler_deg`` (n, 3), ``phi_c`` (n, 3) rad, ``cov_c``
             (n, 3, 3) rad^2 and ``sigma_euler_deg`` (n, 3) deg (None without
             uncertainty), ``n_used`` (n,), ``flags`` (n,); with monitoring ``chi2``,
-            ``chi2_dof`` and ``excluded`` (n,) too.
+            ``chi2_dof`` and ``excluded`` (n,) too.  Decimating, one row per completed
+            output interval (at the time of its last sample).
         """
+        if restart is not None:
+            cut = np.flatnonzero(np.asarray(restart, bool).reshape(-1)[1:]) + 1
+            if cut.size:
+                return self._batch_segments(counts, t, euler, squal, cut)
         c = np.ascontiguousarray(counts, dtype=np.float64)
         N = self.n_sensors
         if c.ndim != 3 or c.shape[1:] != (N, 2):
             raise ValueError(f"counts must have shape (n, {N}, 2), got {c.shape}")
-        n = len(c)
+        n_in = len(c)
         start = self.n_samples
+        k = self.decimate
+        ends = np.flatnonzero((self.pending + np.arange(1, n_in + 1)) % k == 0)  # rows completing an output
+        n = len(ends)
         quat = np.empty((n, 4))
         eul = np.empty((n, 3))
         phi = np.empty((n, 3))
@@ -170,36 +196,62 @@ class Estimator(_Base):
             sq = None
             if squal is not None and self.monitor_config.min_squal is not None:
                 sq = np.ascontiguousarray(squal, dtype=np.float64)
-                if sq.shape != (n, N):
-                    raise ValueError(f"squal must have shape ({n}, {N}), got {sq.shape}")
+                if sq.shape != (n_in, N):
+                    raise ValueError(f"squal must have shape ({n_in}, {N}), got {sq.shape}")
             mon = (sq, np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
         self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon)
         if not euler and not self.uncertainty:
             eul.fill(np.nan)
         if t is None:
-            t = np.arange(start + 1, start + n + 1, dtype=np.float64)
+            t = np.arange(start + 1, start + n_in + 1, dtype=np.float64)
         else:
             t = np.asarray(t, dtype=np.float64).reshape(-1)
-            if len(t) != n:
-                raise ValueError(f"t has {len(t)} values for {n} rows")
+            if len(t) != n_in:
+                raise ValueError(f"t has {len(t)} values for {n_in} rows")
+        t = t[ends]
         if mon:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
 
 
-def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool) -> Track:
+    def _batch_segments(self, counts, t, euler, squal, cut) -> Track:
+        """:meth:`batch` in pieces, the coning history restarted before each row of ``cut``."""
+        c = np.asarray(counts, dtype=np.float64)
+        n = len(c)
+        if t is None:
+            t = np.arange(self.n_samples + 1, self.n_samples + n + 1, dtype=np.float64)
+        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        if len(t) != n:
+            raise ValueError(f"t has {len(t)} values for {n} rows")
+        sq = None if squal is None else np.asarray(squal, dtype=np.float64)
+        bounds = [0, *cut.tolist(), n]
+        parts = []
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if a > 0:
+                self.restart_coning()
+            parts.append(self.batch(c[a:b], t[a:b], euler=euler, squal=None if sq is None else sq[a:b]))
+        return Track.concatenate(parts)
+
+
+def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool, *,
+                         motion_model: str = "continuous", decimate: int = 1,
+                         restart: np.ndarray | None = None) -> Track:
     """Every sensor with a reading, no monitor: the C counterpart of
     :func:`._engine_numpy.estimate_unmonitored`."""
-    return Estimator(layout, uncertainty=uncertainty).batch(counts, t)
+    est = Estimator(layout, uncertainty=uncertainty, motion_model=motion_model, decimate=decimate)
+    return est.batch(counts, t, restart=restart)
 
 
 def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool, *,
-        stacklevel: int = 2) -> tuple[Track, bool]:
+        stacklevel: int = 2, motion_model: str = "continuous", decimate: int = 1) -> tuple[Track, bool]:
     """Estimate ``log`` on the C core (the real-time path: monitor and estimator per sample);
     returns the track and whether the monitor could exclude."""
+    restart = coning.restarts(log.t)
     if config is None:
-        return estimate_unmonitored(log.t, log.counts, layout, uncertainty), False
-    est = Estimator(layout, uncertainty=uncertainty, monitor=config, _stacklevel=stacklevel)
-    track = est.batch(log.counts, log.t, squal=log.squal)
+        return estimate_unmonitored(log.t, log.counts, layout, uncertainty, motion_model=motion_model,
+                                    decimate=decimate, restart=restart), False
+    est = Estimator(layout, uncertainty=uncertainty, monitor=config, motion_model=motion_model, decimate=decimate,
+                    _stacklevel=stacklevel)
+    track = est.batch(log.counts, log.t, squal=log.squal, restart=restart)
     warn_unresolved(track.flags, config, est.exclusion, stacklevel=stacklevel)
     return track, est.exclusion

@@ -15,6 +15,7 @@ import numpy as np
 from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c, _engine_numpy
+from .coning import MOTION_MODELS
 from .monitor import MonitorConfig, RedundancyWarning
 from .track import FLAG_ALARM, FLAG_UNRESOLVED, Track
 
@@ -24,7 +25,8 @@ BACKENDS = ("auto", "c", "numpy")
 
 
 def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
-             monitor: bool | MonitorConfig = True, backend: str = "auto") -> Track:
+             monitor: bool | MonitorConfig = True, backend: str = "auto", motion_model: str | None = None,
+             decimate: int = 1) -> Track:
     """Attitude of the shell for every row of ``log``.
 
     Parameters
@@ -49,6 +51,20 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         sensors; the NumPy monitor if the window is longer than the C core's
         ``MONITOR_MAX_WINDOW``), else NumPy.  Both make the same monitor decisions and
         agree to 1e-12 in attitude.
+    motion_model : {"continuous", "fixed-axis"}, optional
+        How each interval's rotation follows from the integrated rates the sensors measure
+        (:mod:`optosphere.estimation.coning`, docs/motion.md).  ``"continuous"``: physical
+        motion, corrected for coning from the previous samples (causal: the batch estimate
+        equals the streaming one).  ``"fixed-axis"``: the axis is fixed within each interval
+        (the paper's model and simulation).  Default: the log's own ``motion_model`` if it
+        has one (a simulated log of the paper's motion says ``"fixed-axis"``), else
+        ``"continuous"``.
+    decimate : int
+        Fold this many rows into one output row (high-rate reads, lower-rate output):
+        one row per ``decimate`` log rows, at the time of the last, with the coning and
+        composition terms of the fold; the last ``n mod decimate`` rows are not output.
+        Monitor flags of an output row are those of all its rows; ``chi2``, ``chi2_dof``
+        and ``excluded`` those of its last row.
 
     Returns
     -------
@@ -60,10 +76,19 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         raise ValueError("log and layout name the sensors differently; read the log with this layout")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    if motion_model is None:
+        motion_model = getattr(log, "motion_model", None) or "continuous"
+    if motion_model not in MOTION_MODELS:
+        raise ValueError(f"motion_model must be one of {', '.join(MOTION_MODELS)}, got {motion_model!r}")
+    if isinstance(decimate, bool) or int(decimate) != decimate or decimate < 1:
+        raise ValueError(f"decimate must be a whole number >= 1, got {decimate!r}")
+    if decimate > len(log.t):
+        raise ValueError(f"decimate {decimate} is more than the log's {len(log.t)} rows")
+    motion = dict(motion_model=motion_model, decimate=int(decimate))
     config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
-        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
+        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend, motion)
     alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
     unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
     if exclusion and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED:
@@ -79,11 +104,11 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
             RedundancyWarning, stacklevel=2)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RedundancyWarning)
-            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
-        return track
+            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend, motion)
+        return replace(track, **motion)
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return track
+    return replace(track, **motion)
 
 
 #: A log whose rows alarm at least this often, and at least MISMATCH_UNRESOLVED of them stay
@@ -95,15 +120,15 @@ MISMATCH_UNRESOLVED = 0.5
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,
-                        backend: str) -> tuple[Track, bool]:
+                        backend: str, motion: dict) -> tuple[Track, bool]:
     """One pass of :func:`estimate` on the engine ``backend`` selects; also returns whether
-    the monitor could exclude."""
+    the monitor could exclude.  ``motion``: motion_model and decimate."""
     if backend == "numpy":
-        return _engine_numpy.run(log, layout, config, uncertainty)
+        return _engine_numpy.run(log, layout, config, uncertainty, **motion)
     if backend == "auto" and not _engine_c.supports(layout):
         _engine_c.warn_fallback()
-        return _engine_numpy.run(log, layout, config, uncertainty)
+        return _engine_numpy.run(log, layout, config, uncertainty, **motion)
     if config is None or backend == "c" or _engine_c.supports_monitor(layout, config):
-        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5)
+        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5, **motion)
     # A window longer than the compiled monitor takes: the NumPy monitor, the C increments.
-    return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored)
+    return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored, **motion)

@@ -124,12 +124,16 @@ def attitude_covariance(quat: np.ndarray, pattern: np.ndarray, covariances: np.n
     (first order), so the shell-frame covariance is a cumulative sum that needs no loop:
     ``P_S,n = sum_k R_k^T Q_k R_k`` and ``P_C,n = R_n P_S,n R_n^T``.  Unsolved rows add
     nothing (their unknown rotation is flagged instead).  ``quat`` must be finite (the
-    chain before unsolved rows are blanked).
+    chain before unsolved rows are blanked).  With ``pattern`` None, ``covariances`` is
+    (n, 3, 3), one per row.
     """
     R = quat_as_matrix(quat)
-    Q = np.zeros((len(quat), 3, 3))
-    ok = pattern >= 0
-    Q[ok] = covariances[pattern[ok]]
+    if pattern is None:  # one covariance per row (the fold of coning.fold), zero where none
+        Q = np.asarray(covariances, float)
+    else:
+        Q = np.zeros((len(quat), 3, 3))
+        ok = pattern >= 0
+        Q[ok] = covariances[pattern[ok]]
     Rt = np.swapaxes(R, 1, 2)
     PS = np.cumsum(Rt @ Q @ R, axis=0)
     return R @ PS @ Rt

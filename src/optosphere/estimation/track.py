@@ -68,6 +68,11 @@ class Track:
     excluded : (n,) int or None
         Bit mask of the sensors the monitor excluded (bit i = the layout's sensor i, so
         ``s1`` = 1, ``s2`` = 2, ``s3`` = 4, ...); see :meth:`excluded_names`.
+    motion_model : str or None
+        How the increments were computed (``"continuous"``: coning-corrected; ``"fixed-axis"``:
+        the paper's), written in the attitude file's header comment.
+    decimate : int
+        Log rows folded into each row.
     """
 
     t: np.ndarray
@@ -81,6 +86,8 @@ class Track:
     chi2: np.ndarray | None = None
     chi2_dof: np.ndarray | None = None
     excluded: np.ndarray | None = None
+    motion_model: str | None = None
+    decimate: int = 1
 
     def excluded_names(self, names) -> list[tuple[str, ...]]:
         """Per row, the names (from the layout's ``names``) of the excluded sensors."""
@@ -91,6 +98,15 @@ class Track:
 
     def __len__(self) -> int:
         return len(self.t)
+
+    @classmethod
+    def concatenate(cls, tracks: "list[Track]") -> "Track":
+        """The rows of ``tracks`` one after the other (all with the same optional fields)."""
+        def cat(name):
+            vals = [getattr(tr, name) for tr in tracks]
+            return None if vals[0] is None else np.concatenate(vals)
+        return cls(*(cat(f) for f in ("t", "quat", "euler_deg", "phi_c", "cov_c", "sigma_euler_deg", "n_used", "flags",
+                                       "chi2", "chi2_dof", "excluded")), tracks[0].motion_model, tracks[0].decimate)
 
     @property
     def sigma_deg(self) -> np.ndarray | None:
@@ -126,4 +142,17 @@ class Track:
     def write_csv(self, path: str | os.PathLike, progress=None) -> None:
         """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
         cols, data, decimals = self.extra_columns()
-        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress)
+        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress,
+                       comments=self.header_comments())
+
+    def header_comments(self) -> list[str]:
+        """How the track was computed, for the attitude file's ``#`` comment lines."""
+        out = []
+        if self.motion_model == "continuous":
+            out.append("motion_model: continuous (increments corrected for coning from the integrated rates, "
+                       "docs/motion.md)")
+        elif self.motion_model == "fixed-axis":
+            out.append("motion_model: fixed-axis (increment = integrated rate, the paper's model, docs/motion.md)")
+        if self.decimate != 1:
+            out.append(f"decimate: {self.decimate} (log rows folded into each row)")
+        return out

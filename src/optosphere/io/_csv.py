@@ -14,7 +14,7 @@ import os
 import re
 import tempfile
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -82,7 +82,7 @@ def _format_rows(data: np.ndarray, decimals: Sequence[int]) -> bytes:
 
 
 def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray, decimals: Sequence[int] | int = EXACT,
-              *, chunk_rows: int = 200_000, progress=None) -> None:
+              *, chunk_rows: int = 200_000, progress=None, comments: Sequence[str] = ()) -> None:
     """Write a numeric table atomically; NaN is written as an empty cell.
 
     Parameters
@@ -93,13 +93,18 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray,
     decimals : int per column (or one for all)
         Fixed decimals (0: integer); ``EXACT`` (-1): 17 significant digits.
     progress : callable(done_rows, total_rows), optional
+    comments : sequence of str
+        Lines written right after the header as ``# text`` (readers skip them;
+        :func:`_read_table` returns them).
     """
     data = np.asarray(data, dtype=float)
     if isinstance(decimals, int):
         decimals = [decimals] * len(columns)
     if len(decimals) != len(columns) or data.ndim != 2 or data.shape[1] != len(columns):
         raise ValueError("columns, decimals and data do not match")
-    header = (",".join(columns) + "\n").encode("ascii")
+    # Comments follow the header line, so that the header stays the first line (for
+    # np.loadtxt(skiprows=1), which skips '#' lines, and for tools that read line 1).
+    header = (",".join(columns) + "\n").encode("ascii") + "".join(f"# {c}\n" for c in comments).encode("utf-8")
 
     def fill(f):
         f.write(header)
@@ -141,6 +146,7 @@ class _Table:
     columns: list[str]
     data: np.ndarray  # (n, len(usecols)) float
     line_of_row: callable  # data row index -> 1-based line number in the file
+    comments: list = field(default_factory=list)  # text of the comment lines before the header, without '#'
 
 
 def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
@@ -157,12 +163,15 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     # Header: the first line that is neither blank nor a comment.
     pos = 0
     header_line = 0
+    comments = []
     while True:
         end = raw.find(b"\n", pos)
         line = raw[pos:] if end < 0 else raw[pos:end]
         header_line += 1
         if line.strip() and not line.lstrip().startswith(b"#"):
             break
+        if line.strip():
+            comments.append(line.strip()[1:].strip().decode("utf-8", "replace"))
         if end < 0:
             raise InputError("no header row; the file is empty", path=path)
         pos = end + 1
@@ -177,6 +186,18 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
                 raise InputError(f"the header is separated by {name}; SPEC §3 logs are comma-separated CSV",
                                  path=path, row=header_line)
     body = raw[end + 1 :] if end >= 0 else b""
+    # Comment lines right after the header (how a file was made: write_csv(comments=...)).
+    p = 0
+    while p < len(body):
+        e = body.find(b"\n", p)
+        text = (body[p:] if e < 0 else body[p:e]).strip()
+        if text and not text.startswith(b"#"):
+            break
+        if text:
+            comments.append(text[1:].strip().decode("utf-8", "replace"))
+        if e < 0:
+            break
+        p = e + 1
     seen: dict[str, int] = {}
     for j, c in enumerate(columns):
         if c == "" and j == len(columns) - 1 and j > 0:
@@ -215,7 +236,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
             _locate_bad_cell(path, body, header_line, columns, usecols)
         if rows == 0:
             raise InputError("has a header but no data rows", path=path)
-        return _Table(names, out[:rows], line_of_row)
+        return _Table(names, out[:rows], line_of_row, comments)
     fast = body
     # Empty cells -> nan, so that the fast C parser of numpy takes the file.
     for pat, rep in ((b",,", b",nan,"), (b",\r", b",nan\r"), (b",\n", b",nan\n"), (b"\n,", b"\nnan,")):
@@ -238,7 +259,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
         _locate_bad_cell(path, body, header_line, columns, usecols, raise_if_clean=False)
     if data.shape[0] == 0:
         raise InputError("has a header but no data rows", path=path)
-    return _Table(names, data, line_of_row)
+    return _Table(names, data, line_of_row, comments)
 
 
 _NUMBER_RE = re.compile(r"^\s*[+-]?((\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?|nan|NaN|NAN|inf|Inf|INF)\s*$")

@@ -17,13 +17,15 @@ ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_
 ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
 
 
-def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_decimals=(), progress=None) -> None:
-    """Write an attitude file (SPEC §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` + extras."""
+def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_decimals=(), progress=None,
+                   comments=()) -> None:
+    """Write an attitude file (SPEC §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` + extras;
+    ``comments``: lines written before the header as ``# text`` (how it was computed)."""
     parts = [np.asarray(t, float)[:, None], quat, euler_deg]
     if extra_data is not None:
         parts.append(np.asarray(extra_data, float).reshape(len(parts[0]), -1))
     write_csv(path, list(ATTITUDE_COLUMNS) + list(extra_columns), np.hstack(parts),
-              list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress)
+              list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress, comments=comments)
 
 
 def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

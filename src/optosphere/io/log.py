@@ -33,6 +33,11 @@ class Log:
         Sensor names in the order of ``counts``' second axis.
     source : str, optional
         File the log came from (for messages).
+    motion_model : str, optional
+        How the log's increments were made, when it says so (a simulated log of the
+        paper's fixed-axis steps: ``"fixed-axis"``; the comment line
+        ``# motion_model: fixed-axis`` in a CSV log); None for a sensor log (physical,
+        continuous motion).  :func:`optosphere.estimate` takes it as its default.
     """
 
     t: np.ndarray
@@ -40,6 +45,7 @@ class Log:
     squal: np.ndarray | None = None
     names: tuple[str, ...] | None = None
     source: str | None = None
+    motion_model: str | None = None
 
     def __post_init__(self):
         t = np.ascontiguousarray(self.t, dtype=float).reshape(-1)
@@ -103,7 +109,8 @@ class Log:
     def slice(self, start: int | None = None, stop: int | None = None) -> "Log":
         """Rows ``start:stop`` as a new log."""
         s = slice(start, stop)
-        return Log(self.t[s], self.counts[s], None if self.squal is None else self.squal[s], self.names, self.source)
+        return Log(self.t[s], self.counts[s], None if self.squal is None else self.squal[s], self.names, self.source,
+                   self.motion_model)
 
     def write_csv(self, path: str | os.PathLike) -> None:
         """Write the log in the format of SPEC §3 (``.gz`` compresses)."""
@@ -121,7 +128,8 @@ class Log:
                 cols.append(f"{s}_squal")
                 data.append(self.squal[:, i : i + 1])
                 decimals.append(0)
-        write_csv(path, cols, np.hstack(data), decimals)
+        comments = [f"motion_model: {self.motion_model}"] if self.motion_model else []
+        write_csv(path, cols, np.hstack(data), decimals, comments=comments)
 
 
 def read_log(path: str | os.PathLike, layout) -> Log:
@@ -173,4 +181,12 @@ def read_log(path: str | os.PathLike, layout) -> Log:
         squal = np.full((len(d), len(names)), np.nan)
         for j, c in enumerate(squal_cols):
             squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
-    return Log(t, counts, squal, tuple(names), str(path))
+    model = None
+    for c in table.comments:
+        m = re.fullmatch(r"motion_model\s*[:=]\s*(\S+)", c)
+        if m:
+            model = m.group(1)
+            if model not in ("continuous", "fixed-axis"):
+                raise InputError(f"comment line says motion_model {model!r}; it must be continuous or fixed-axis",
+                                 path=path)
+    return Log(t, counts, squal, tuple(names), str(path), model)

@@ -13,13 +13,16 @@ from typing import Sequence
 import numpy as np
 
 from ..geometry.layout import Layout
-from ..geometry.rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rotvec
+from ..geometry.rotation import quat_as_euler_zyx_deg, quat_canonical, quat_chain, quat_from_rotvec
 from ..io.log import Log
 from .faults import Fault, apply_faults
+from .motion import Coning, Compose, Motion, Turn, Vibration, vibration_spectrum
 
-__all__ = ["Simulation", "simulate", "motion", "readings_counts", "MOTIONS"]
+__all__ = ["Simulation", "simulate", "motion", "continuous_motion", "readings_counts", "MOTIONS", "FIXED_AXIS_MOTIONS"]
 
-MOTIONS = ("paper", "smooth", "spin")
+MOTIONS = ("paper", "smooth", "spin", "coning", "vibration", "manoeuvre")
+#: Motions whose axis is fixed within every interval (increment = integrated rate).
+FIXED_AXIS_MOTIONS = ("paper", "spin")
 
 
 def _random_axes(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -29,15 +32,14 @@ def _random_axes(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def motion(kind: str, n: int, dt_s: float, rng: np.random.Generator, *, max_step_deg: float = 0.573,
            rate_dps: float = 10.0) -> np.ndarray:
-    """Increments ``phi_c`` (n, 3), radians, of a motion profile.
+    """Increments ``phi_c`` (n, 3), radians, of a fixed-axis motion profile.
 
     Parameters
     ----------
-    kind : {"paper", "smooth", "spin"}
+    kind : {"paper", "spin"}
         ``paper``: every step a random axis (uniform on the sphere) and an angle uniform
-        in ``±max_step_deg`` (Section 4.1).  ``smooth``: band-limited angular velocity,
-        three incommensurate sinusoids per axis, peak about ``rate_dps`` per axis.
-        ``spin``: constant rate ``rate_dps`` about one random axis (spherical motors).
+        in ``±max_step_deg`` (Section 4.1).  ``spin``: constant rate ``rate_dps`` about one
+        random axis (spherical motors).  The continuous motions are :func:`continuous_motion`.
     n : number of intervals
     dt_s : interval, s
     rng : numpy Generator
@@ -45,23 +47,46 @@ def motion(kind: str, n: int, dt_s: float, rng: np.random.Generator, *, max_step
     if kind == "paper":
         angle = np.radians(rng.uniform(-max_step_deg, max_step_deg, n))
         return _random_axes(rng, n) * angle[:, None]
+    if kind == "spin":
+        return np.tile(_random_axes(rng, 1)[0] * np.radians(rate_dps) * dt_s, (n, 1))
+    raise ValueError(f"unknown fixed-axis motion {kind!r}; choose one of {', '.join(FIXED_AXIS_MOTIONS)}")
+
+
+def continuous_motion(kind: str, duration_s: float, rng: np.random.Generator, *, rate_dps: float = 10.0,
+                      cone_hz: float = 1.0, cone_deg: float = 1.0) -> Motion:
+    """A continuous motion (:mod:`optosphere.simulation.motion`) by name.
+
+    ``smooth``: band-limited rotation, three incommensurate sinusoids (0.02-0.5 Hz) per axis
+    of the rotation vector, rate about ``rate_dps`` per axis.  ``coning``: a cone of
+    ``cone_deg`` half-angle at ``cone_hz`` about a random axis.  ``vibration``: multi-axis
+    angular vibration, flat spectrum 1-``cone_hz``·10 Hz, ``cone_deg`` RMS per axis, random
+    phases (coning at every line).  ``manoeuvre``: overlapping minimum-jerk turns of 30-120°
+    about random axes (one starting every 1.5 s, each 2 s long; peak rate about 100°/s),
+    with a cone of ``cone_deg`` at ``cone_hz`` on top (``cone_deg`` = 0: none).
+    """
     if kind == "smooth":
-        t0 = np.arange(n) * dt_s
-        t1 = t0 + dt_s
         freq_hz = rng.uniform(0.02, 0.5, (3, 3))
         amp = np.radians(rate_dps) / 3.0 * rng.uniform(0.5, 1.0, (3, 3))
         phase = rng.uniform(0, 2 * np.pi, (3, 3))
         w = 2 * np.pi * freq_hz
-        # Exact integral of the angular velocity over each interval.
-        phi = np.zeros((n, 3))
+        # Line k of axis j: amplitude amp/w in the rotation vector's component j, so amp in its rate.
+        lines_amp = np.zeros((9, 3))
+        lines_phase = np.zeros((9, 3))
         for ax in range(3):
-            for k in range(3):
-                phi[:, ax] += amp[ax, k] / w[ax, k] * (
-                    np.sin(w[ax, k] * t1 + phase[ax, k]) - np.sin(w[ax, k] * t0 + phase[ax, k])
-                )
-        return phi
-    if kind == "spin":
-        return np.tile(_random_axes(rng, 1)[0] * np.radians(rate_dps) * dt_s, (n, 1))
+            lines_amp[3 * ax: 3 * ax + 3, ax] = amp[ax] / w[ax]
+            lines_phase[3 * ax: 3 * ax + 3, ax] = phase[ax]
+        return Vibration(freq_hz.ravel(), lines_amp, lines_phase)
+    if kind == "coning":
+        return Coning(cone_hz, cone_deg, axis=_random_axes(rng, 1)[0], phase_rad=rng.uniform(0, 2 * np.pi))
+    if kind == "vibration":
+        f, a, p = vibration_spectrum(rng, f_lo_hz=1.0, f_hi_hz=10.0 * cone_hz, rms_deg=cone_deg)
+        return Vibration(f, a, p)
+    if kind == "manoeuvre":
+        starts = np.arange(0.0, max(duration_s, 1e-9), 1.5)
+        turns = [Turn(_random_axes(rng, 1)[0], rng.uniform(30, 120) * rng.choice([-1, 1]), s, 2.0) for s in starts]
+        if cone_deg > 0:
+            turns.append(Coning(cone_hz, cone_deg, axis=_random_axes(rng, 1)[0], phase_rad=rng.uniform(0, 2 * np.pi)))
+        return Compose(*turns)
     raise ValueError(f"unknown motion {kind!r}; choose one of {', '.join(MOTIONS)}")
 
 
@@ -87,7 +112,8 @@ class Simulation:
     truth_layout : Layout
         The layout as built, with its true installation errors.
     phi_c : (n, 3)
-        True increments, rad, sphere frame.
+        True increments (rotation vector of each interval, ``Log(R_n R_(n-1)^T)``), rad,
+        sphere frame.
     quat : (n, 4)
         True attitude after each interval.
     faults : tuple of Fault
@@ -103,10 +129,21 @@ class Simulation:
     quat: np.ndarray
     faults: tuple = ()
     fault_hit: np.ndarray | None = None
+    dtheta_c: np.ndarray | None = None
+    motion: Motion | None = None
 
     @property
     def t(self) -> np.ndarray:
         return self.log.t
+
+    def truth_quat(self, t_s) -> np.ndarray:
+        """True attitude at any instants ``t_s`` (k,), s (a continuous motion), (k, 4) w >= 0.
+
+        A fixed-axis motion (``paper``, ``spin``) is known at the sample times only
+        (``quat``)."""
+        if self.motion is None:
+            raise ValueError("a fixed-axis simulation knows its attitude at the sample times only (Simulation.quat)")
+        return quat_canonical(self.motion.quat(np.atleast_1d(np.asarray(t_s, float))))
 
     @property
     def euler_deg(self) -> np.ndarray:
@@ -121,9 +158,11 @@ def simulate(
     duration_s: float = 100.0,
     dt_s: float = 0.02,
     seed: int | None = 0,
-    motion_kind: str = "paper",
+    motion_kind: "str | Motion" = "paper",
     max_step_deg: float = 0.573,
     rate_dps: float = 10.0,
+    cone_hz: float = 1.0,
+    cone_deg: float = 1.0,
     noise: bool = True,
     rounding: bool = False,
     faults: Sequence[Fault] = (),
@@ -140,9 +179,14 @@ def simulate(
         Length of the run and of each interval, s (paper: 100 s, 20 ms).
     seed : int or None
         Seed of the random generator; the same seed gives the same run.
-    motion_kind : {"paper", "smooth", "spin"}
-        See :func:`motion`.
-    max_step_deg, rate_dps : float
+    motion_kind : {"paper", "spin", "smooth", "coning", "vibration", "manoeuvre"} or Motion
+        ``paper`` and ``spin`` turn about a fixed axis within each interval (:func:`motion`;
+        the log then says ``motion_model = "fixed-axis"`` for ``paper``, whose steps no
+        physical motion makes).  The others are continuous motions
+        (:func:`continuous_motion`, or any :class:`~optosphere.simulation.motion.Motion`):
+        the sensors read the exact integral of the angular velocity over each interval,
+        the truth is the attitude at each sample time (``truth_quat`` at any instant).
+    max_step_deg, rate_dps, cone_hz, cone_deg : float
         Parameters of the motion profile.
     noise : bool
         Add Gaussian noise of ``truth_layout.noise_mm`` per axis per sample.
@@ -173,23 +217,31 @@ def simulate(
         raise ValueError("duration_s must cover at least one interval dt_s")
     rng = np.random.default_rng(seed)
     t = dt_s * np.arange(1, n + 1)
-    phi = motion(motion_kind, n, dt_s, rng, max_step_deg=max_step_deg, rate_dps=rate_dps)
-    counts = readings_counts(truth, phi)
+    mot = None
+    if isinstance(motion_kind, Motion) or motion_kind not in FIXED_AXIS_MOTIONS:
+        mot = motion_kind if isinstance(motion_kind, Motion) else continuous_motion(
+            motion_kind, duration_s, rng, rate_dps=rate_dps, cone_hz=cone_hz, cone_deg=cone_deg)
+        edges = dt_s * np.arange(n + 1)
+        dtheta = mot.dtheta_c(edges[:-1], edges[1:])
+        phi = mot.phi_c(edges[:-1], edges[1:])
+    else:
+        dtheta = phi = motion(motion_kind, n, dt_s, rng, max_step_deg=max_step_deg, rate_dps=rate_dps)
+    counts = readings_counts(truth, dtheta)
     if noise:
         sigma_counts = truth.noise_mm * truth.counts_per_mm
         counts = counts + rng.standard_normal(counts.shape) * sigma_counts[None, :, None]
     if rounding:
         total = np.round(np.cumsum(counts, axis=0))
         counts = np.diff(total, axis=0, prepend=0.0)
-    quat = quat_chain(quat_from_rotvec(phi))
+    quat = quat_chain(quat_from_rotvec(phi)) if mot is None else quat_canonical(mot.quat(t))
     faults = tuple(faults)
     squal = hit = None
     if faults:
         counts, squal, hit = apply_faults(t, counts, faults, truth.counts_per_mm, layout.names)
-    log = Log(t, counts, squal, layout.names)
+    log = Log(t, counts, squal, layout.names, motion_model="fixed-axis" if motion_kind == "paper" else None)
     if rounding:
         layout = layout.with_errors(noise_mm=rounded_noise_mm(layout.noise_mm if noise else 0.0, layout.counts_per_mm))
-    return Simulation(log, layout, truth, phi, quat, faults, hit)
+    return Simulation(log, layout, truth, phi, quat, faults, hit, dtheta, mot)
 
 
 def rounded_noise_mm(noise_mm, counts_per_mm) -> np.ndarray:
