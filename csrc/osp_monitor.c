@@ -18,13 +18,37 @@
 
 /* ------------------------------------------------------------------ chi-square quantile */
 
-/* Regularised upper incomplete gamma Q(a, x) (Numerical Recipes' gser / gcf). */
-static double gamma_q(double a, double x)
+/* log Gamma(dof / 2), re-entrant: libm's lgamma writes the global `signgam` (a data race
+ * when two threads compute thresholds; C99 has no lgamma_r). Half the dof is a whole or a
+ * half-integer, so Gamma is a product: (m-1)! or sqrt(pi) (1/2)(3/2)...(m-1/2), exact to
+ * ~1e-14 relative; beyond a = 100 (where the product would near overflow) Stirling's
+ * series, whose first omitted term is < 1e-20 there. */
+static double lgamma_half_dof(int dof)
+{
+    const double a = 0.5 * dof;
+    if (a <= 100.0) {
+        double g = (dof % 2 == 0) ? 1.0 : 1.7724538509055160273; /* Gamma(1) or Gamma(1/2) */
+        double f;
+        for (f = (dof % 2 == 0) ? 1.0 : 0.5; f < a - 0.25; f += 1.0) g *= f; /* Gamma(f + 1) = f Gamma(f) */
+        return log(g);
+    } else {
+        const double r = 1.0 / a, r2 = r * r;
+        return (a - 0.5) * log(a) - a + 0.91893853320467274178 /* log(2 pi) / 2 */ +
+               r * (1.0 / 12.0 - r2 * (1.0 / 360.0 - r2 * (1.0 / 1260.0 - r2 * (1.0 / 1680.0 - r2 / 1188.0))));
+    }
+}
+
+/* Regularised incomplete gammas P(a, x) and Q(a, x) = 1 - P (Numerical Recipes' gser /
+ * gcf: the series where it converges fast and gives P to full relative precision, the
+ * continued fraction where it gives Q so), and the density x^(a-1) e^-x / Gamma(a).
+ * lg = log Gamma(a). */
+static void gamma_pq(double a, double x, double lg, double *P, double *Q, double *dens)
 {
     const double eps = 1e-16, tiny = 1e-300;
-    const double lead = -x + a * log(x) - lgamma(a);
+    const double lead = -x + a * log(x) - lg;
+    const double e = exp(lead);
     int n;
-    if (x <= 0.0) return 1.0;
+    *dens = e / x;
     if (x < a + 1.0) {
         double ap = a, del = 1.0 / a, sum = del;
         for (n = 0; n < 1000; n++) {
@@ -33,7 +57,8 @@ static double gamma_q(double a, double x)
             sum += del;
             if (fabs(del) < fabs(sum) * eps) break;
         }
-        return 1.0 - sum * exp(lead);
+        *P = sum * e;
+        *Q = 1.0 - *P;
     } else {
         /* Modified Lentz continued fraction. */
         double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
@@ -50,30 +75,59 @@ static double gamma_q(double a, double x)
             h *= del;
             if (fabs(del - 1.0) < eps) break;
         }
-        return exp(lead) * h;
+        *Q = e * h;
+        *P = 1.0 - *Q;
     }
+}
+
+/* Upper quantile of the standard normal law to ~4.5e-4 (Abramowitz & Stegun 26.2.23):
+ * only the starting point of the Newton iteration below. */
+static double normal_isf_rough(double p)
+{
+    const double q = p < 0.5 ? p : 1.0 - p;
+    const double t = sqrt(-2.0 * log(q));
+    const double z = t - (2.515517 + t * (0.802853 + t * 0.010328)) / (1.0 + t * (1.432788 + t * (0.189269 + t * 0.001308)));
+    return p < 0.5 ? z : -z;
 }
 
 double osp_chi2_isf(double p, int dof)
 {
-    const double a = 0.5 * dof;
-    double lo = 0.0, hi = dof > 1 ? (double)dof : 1.0;
-    int k;
+    double a, lg, x, lo = 0.0, hi = INFINITY, target;
+    int k, upper;
     if (!(p > 0.0 && p < 1.0) || dof < 1) return NAN;
-    /* Q(a, x/2) falls from 1 to 0: bracket, then bisect to the last bit. */
-    while (gamma_q(a, 0.5 * hi) > p) {
-        lo = hi;
-        hi *= 2.0;
+    a = 0.5 * dof;
+    lg = lgamma_half_dof(dof);
+    /* Solve log Q(a, x/2) = log p (or, for p > 1/2, log P = log(1 - p), exact by Sterbenz:
+     * the tail that is small is the one known to full relative precision) by Newton's
+     * method on x, kept inside a bracket that every step narrows (bisection if a step
+     * leaves it). Start: Wilson-Hilferty's cube-root normal approximation, or the
+     * small-x law P ~ (x/2)^a / Gamma(a + 1) where that fails. About 5 evaluations
+     * instead of the ~60 of plain bisection. */
+    upper = p <= 0.5;
+    target = upper ? log(p) : log(1.0 - p);
+    {
+        const double h = 2.0 / (9.0 * dof), c = 1.0 - h + normal_isf_rough(p) * sqrt(h);
+        x = dof * c * c * c;
+        if (!(c > 0.3) && !upper) x = 2.0 * exp((target + lg + log(a)) / a);
+        if (!(x > 0.0) || !isfinite(x)) x = dof;
     }
     for (k = 0; k < 200; k++) {
-        const double mid = 0.5 * (lo + hi);
-        if (mid <= lo || mid >= hi) break;
-        if (gamma_q(a, 0.5 * mid) > p)
-            lo = mid;
+        double P, Q, dens, f, df, xn;
+        gamma_pq(a, 0.5 * x, lg, &P, &Q, &dens);
+        /* f rises with x in both forms: f = log p - log Q, or log P - log(1 - p). */
+        f = upper ? target - log(Q) : log(P) - target;
+        df = 0.5 * dens / (upper ? Q : P);
+        if (f == 0.0) return x;
+        if (f < 0.0)
+            lo = x;
         else
-            hi = mid;
+            hi = x;
+        xn = x - f / df;
+        if (!(xn > lo && xn < hi)) xn = isfinite(hi) ? 0.5 * (lo + hi) : 2.0 * x; /* also catches NaN */
+        if (fabs(xn - x) <= 2e-16 * x || xn == lo || xn == hi) return xn;
+        x = xn;
     }
-    return 0.5 * (lo + hi);
+    return x;
 }
 
 int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, double p_consistent)

@@ -147,8 +147,10 @@ typedef struct osp_decision {
 
 /**
  * Upper quantile of the chi-square law: x with P(X > x) = p for `dof` degrees of freedom
- * (scipy.stats.chi2.isf(p, dof)), to about 1e-12 relative for p <= 0.5 (the thresholds) and 1e-10 up to p = 1 - 1e-6. For thresholds on the target;
- * costs ~100 us, not for the per-sample path.
+ * (scipy.stats.chi2.isf(p, dof)), to ~1e-13 relative for any p in (0, 1) (measured against
+ * scipy for p from 1e-300 to 1 - 1e-10 and dof 1 .. 10001). Re-entrant (no lgamma: it
+ * writes libm's global signgam). Newton's method, ~0.4 us per quantile on a PC; for
+ * thresholds at set-up, not for the per-sample path.
  * @return NaN for p outside (0, 1) or dof < 1.
  */
 double osp_chi2_isf(double p, int dof);

@@ -13,6 +13,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from toolchain import missing
 
 ROOT = Path(__file__).resolve().parents[1]
 CSRC = ROOT / "csrc"
@@ -82,6 +83,29 @@ def test_c_unit_tests_under_asan_ubsan(tmp_path, unit):
     assert res.returncode == 0, res.stdout + res.stderr
     assert "0 failures" in res.stdout
     assert "runtime error" not in res.stderr, res.stderr
+
+
+def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
+    """No globals: threads with their own structs, all at once, under ThreadSanitizer.
+
+    Catches hidden shared state in the core or in what it calls (osp_chi2_isf used
+    lgamma, which writes libm's global ``signgam``); each thread's results must also equal
+    the same work done alone.
+    """
+    cc = _compiler()
+    san = ["-fsanitize=thread", "-g", "-O1", "-pthread"]
+    probe = tmp_path / "probe.c"
+    probe.write_text("#include <pthread.h>\nstatic void *f(void *a) { return a; }\n"
+                     "int main(void) { pthread_t t; pthread_create(&t, 0, f, 0); return pthread_join(t, 0); }\n")
+    ok = subprocess.run(cc.split() + san + [str(probe), "-o", str(tmp_path / "probe")], capture_output=True)
+    if ok.returncode != 0 or _run(tmp_path / "probe").returncode != 0:
+        missing(f"{cc} cannot build or run -fsanitize=thread programs here")
+    exe = tmp_path / "test_threads"
+    _build(cc, [ROOT / "tests" / "c" / "test_threads.c", *CORE_SOURCES], exe, STRICT + san)
+    res = _run(exe, env=dict(os.environ, TSAN_OPTIONS="halt_on_error=1 exitcode=66"))
+    assert "ThreadSanitizer" not in res.stderr, res.stderr
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert re.search(r"(\d+) checks, 0 failures", res.stdout), res.stdout
 
 
 @pytest.mark.parametrize("source", ["optosphere.c", "osp_monitor.c"])

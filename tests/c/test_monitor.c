@@ -51,14 +51,14 @@ static void test_quantiles(void)
     for (k = 0; k < sizeof ps / sizeof ps[0]; k++) {
         const double p = ps[k];
         /* 2 dof: the exponential law, x = -2 ln p. */
-        /* (p near 1: Q = 1 - P loses the digits of 1 - p, as any isf in double does) */
-        CHECK_CLOSE(osp_chi2_isf(p, 2) / (-2.0 * log(p)), 1.0, p < 0.99 ? 1e-13 : 1e-9);
+        /* (p near 1 too: for p > 1/2 the quantile solves P = 1 - p, exact in double) */
+        CHECK_CLOSE(osp_chi2_isf(p, 2) / (-2.0 * log(p)), 1.0, 1e-13);
         /* 1 dof: P(X > x) = erfc(sqrt(x / 2)). */
-        CHECK_CLOSE(erfc(sqrt(0.5 * osp_chi2_isf(p, 1))) / p, 1.0, p < 0.99 ? 1e-11 : 1e-9);
+        CHECK_CLOSE(erfc(sqrt(0.5 * osp_chi2_isf(p, 1))) / p, 1.0, 1e-11);
         /* 4 dof: P(X > x) = (1 + x/2) exp(-x/2). */
         {
             const double x = osp_chi2_isf(p, 4);
-            CHECK_CLOSE((1 + 0.5 * x) * exp(-0.5 * x) / p, 1.0, p < 0.99 ? 1e-11 : 1e-9);
+            CHECK_CLOSE((1 + 0.5 * x) * exp(-0.5 * x) / p, 1.0, 1e-11);
         }
     }
     CHECK_CLOSE(osp_chi2_isf(0.05, 1), 3.841458820694124, 1e-12); /* the textbook 3.84 */
