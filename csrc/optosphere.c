@@ -397,7 +397,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
     } else {
         /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
         flags |= OSP_FLAG_UNSOLVED;
-        phi[0] = phi[1] = phi[2] = NAN;
+        phi[0] = phi[1] = phi[2] = OSP_NAN;
     }
     if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
@@ -443,19 +443,19 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (i = 0; i < 3; i++) {
                 double v = 0.0;
                 if (i != 1 && !defined) {
-                    sigma[i] = INFINITY;
+                    sigma[i] = OSP_INF;
                     continue;
                 }
                 for (j = 0; j < 3; j++)
                     for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
                 /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
-                sigma[i] = isnan(v) ? INFINITY : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
+                sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
             }
         }
     }
     if (flags & OSP_FLAG_UNSOLVED) {
-        quat[0] = quat[1] = quat[2] = quat[3] = NAN;
-        euler_deg[0] = euler_deg[1] = euler_deg[2] = NAN;
+        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
     }
     return flags;
 }

@@ -92,9 +92,9 @@ static double normal_isf_rough(double p)
 
 double osp_chi2_isf(double p, int dof)
 {
-    double a, lg, x, lo = 0.0, hi = INFINITY, target;
+    double a, lg, x, lo = 0.0, hi = OSP_INF, target;
     int k, upper;
-    if (!(p > 0.0 && p < 1.0) || dof < 1) return NAN;
+    if (!(p > 0.0 && p < 1.0) || dof < 1) return OSP_NAN;
     a = 0.5 * dof;
     lg = lgamma_half_dof(dof);
     /* Solve log Q(a, x/2) = log p (or, for p > 1/2, log P = log(1 - p), exact by Sterbenz:
@@ -136,7 +136,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     if (cfg == NULL || !(p_false_alarm > 0.0 && p_false_alarm < 1.0) || !(p_consistent > 0.0 && p_consistent < 1.0))
         return OSP_EINVAL;
     memset(cfg, 0, sizeof *cfg);
-    cfg->chi2_threshold[0] = INFINITY;
+    cfg->chi2_threshold[0] = OSP_INF;
     for (d = 1; d < 2 * OSP_MAX_SENSORS; d++) cfg->chi2_threshold[d] = osp_chi2_isf(p_false_alarm, d);
     cfg->fault_threshold_2dof = osp_chi2_isf(p_false_alarm, 2);
     cfg->consistent_threshold_2dof = osp_chi2_isf(p_consistent, 2);
@@ -144,7 +144,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     cfg->readmit_after = 25;
     cfg->max_excluded = 2;
     cfg->window = OSP_MONITOR_MAX_WINDOW < 50 ? OSP_MONITOR_MAX_WINDOW : 50;
-    cfg->min_squal = -INFINITY;
+    cfg->min_squal = -OSP_INF;
     return OSP_OK;
 }
 
@@ -264,7 +264,7 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_resu
     res->pat = p;
     res->solved = p->solved;
     res->dof = p->solved ? p->dof : 0;
-    res->x2 = NAN;
+    res->x2 = OSP_NAN;
     if (!p->solved) return;
     /* phi = P B^T W c over the used sensors (paper eq. 7). */
     for (j = 0; j < N; j++) {
@@ -302,7 +302,7 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     memset(mon, 0, sizeof *mon);
     mon->layout = lay;
     mon->cfg = *cfg;
-    mon->cfg.chi2_threshold[0] = INFINITY;
+    mon->cfg.chi2_threshold[0] = OSP_INF;
     for (i = 0; i < N; i++) mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
     /* Redundancy (monitor.redundancy): j is undetectable if the others do not observe all
      * axes; i and j are inseparable if the sensors other than both do not. */
@@ -408,7 +408,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
             const test_result *src = fail_row ? &r : &rw;
             uint32_t iso, key2;
             unsigned stuck_here;
-            double best = -INFINITY;
+            double best = -OSP_INF;
             int jbest = -1;
             test_result r2;
             if (!(fail_row || fail_win)) break;
@@ -449,7 +449,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         if (!(row_excluded & bit) || (newly & bit)) continue;
         if ((key_valid & bit) && r.solved) {
             const double tj = r.t[j];
-            const double twj = (have_w && rw.solved && (key_win & bit)) ? rw.t[j] : NAN;
+            const double twj = (have_w && rw.solved && (key_win & bit)) ? rw.t[j] : OSP_NAN;
             int ok;
             if (tj > cfg->fault_threshold_2dof || twj > cfg->fault_threshold_2dof) {
                 mon->hold[j] = cfg->hold_off;

@@ -112,7 +112,7 @@ def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
 @pytest.mark.parametrize("max_sensors, window", [("1", "1"), ("8", "64"), ("32", "256")])
 def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors, window, source):
     cc = _compiler()
-    flags = STRICT + ["-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", f"-DOSP_MAX_SENSORS={max_sensors}",
+    flags = STRICT + ["-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", "-Wdouble-promotion", f"-DOSP_MAX_SENSORS={max_sensors}",
                       f"-DOSP_MONITOR_MAX_WINDOW={window}", "-c"]
     _build(cc, [CSRC / source], tmp_path / "x.o", flags, libs=())
 
