@@ -1,0 +1,142 @@
+"""The C core on the processors it is written for: Cortex-M4F and Cortex-M7 under QEMU.
+
+tests/c/target_run.c (the octant layout, 8 sensors, 2000 samples of whole counts with
+dropouts, a sensor that loses tracking and one that sticks) is built for the build
+machine and, with the Debian cross toolchain and newlib, for mps2-an386 (M4F: double in
+software) and mps2-an500 (M7: double-precision FPU), every warning an error including
+-Wdouble-promotion; the targets run under QEMU with semihosting. Each program is built
+and run once per session (module fixtures); the whole module takes a few seconds.
+
+Without the toolchain these tests skip and say why; under CI=true they fail instead.
+"""
+
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from toolchain import missing
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "targets"))
+import run as targets  # noqa: E402  (targets/run.py)
+
+PROGRAM = ROOT / "tests" / "c" / "target_run.c"
+
+# Budget of issue 11 on a 168 MHz M4F at 1 kHz, in instructions (QEMU counts instructions,
+# not cycles): the worst monitored row within half the period, the average a small share,
+# the monitor's set-up within 100 ms.
+BUDGET_M4 = {"worst": 84_000, "mean": 25_000, "setup": 17_000_000}
+
+
+def _f64(h: str) -> float:
+    return struct.unpack(">d", bytes.fromhex(h))[0]
+
+
+def parse(text: str) -> dict:
+    """The program's output: rows (monitored), raws (unmonitored), costs, stacks, sizes."""
+    out = {"row": [], "raw": [], "cost": {}, "stack": {}, "done": None}
+    for line in text.splitlines():
+        f = line.split()
+        if not f:
+            continue
+        if f[0] == "row":
+            out["row"].append(([_f64(h) for h in f[2:16]], [int(v) for v in f[16:]]))
+        elif f[0] == "raw":
+            out["raw"].append(([_f64(h) for h in f[2:9]], [int(v) for v in f[9:]]))
+        elif f[0] == "cost":
+            out["cost"][f[1]] = {"calls": int(f[2]), "mean": int(f[3]), "max": int(f[4])}
+        elif f[0] == "stack":
+            out["stack"][f[1]] = int(f[2])
+        elif f[0] == "sizeof":
+            out["sizeof"] = dict(zip(f[1::2], map(int, f[2::2])))
+        elif f[0] == "done":
+            out["done"] = (int(f[1]), int(f[2]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory):
+    from test_c_core import STRICT, _build, _compiler
+
+    cc = _compiler()
+    exe = tmp_path_factory.mktemp("host") / "target_run"
+    _build(cc, [PROGRAM, ROOT / "tests" / "c" / "board_host.c", *targets.CORE_SOURCES], exe,
+           STRICT + ["-O2", "-Wdouble-promotion", "-DOSP_MAX_SENSORS=8", f"-I{targets.BOARD}"])
+    res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr
+    return parse(res.stdout)
+
+
+_RUNS: dict = {}
+
+
+@pytest.fixture(scope="module", params=sorted(targets.TARGETS))
+def target(request, tmp_path_factory):
+    why = targets.missing_tools()
+    if why:
+        missing(why)
+    name = request.param
+    if name not in _RUNS:
+        elf = targets.build(name, [PROGRAM], tmp_path_factory.mktemp(name) / "target_run.elf")
+        res = targets.run(name, elf)
+        assert res.returncode == 0, f"QEMU exit {res.returncode}\n{res.stdout[-2000:]}{res.stderr}"
+        _RUNS[name] = parse(res.stdout)
+    return name, _RUNS[name]
+
+
+def test_the_scenario_exercises_the_monitor(host):
+    """The host run itself: all checks pass, the stuck and the zero sensors are caught."""
+    assert host["done"] == (host["done"][0], 0) and len(host["row"]) == 2000
+    excluded = np.array([r[1][1] for r in host["row"]])
+    flags = np.array([r[1][0] for r in host["row"]])
+    assert np.all(excluded[810:1190] & 16)  # s5 (bit 4) out while it reports zeros
+    assert np.any(excluded[1500:1600] & 2)  # s2 out while stuck
+    assert np.count_nonzero(flags & 1) > 0 or np.count_nonzero(flags & 2) > 0
+
+
+def test_target_results_equal_the_host_build(host, target):
+    """Same decisions bit for bit; every double within 1e-12 (libm's last digits differ:
+    newlib's sin/atan2/sqrt against glibc's)."""
+    name, t = target
+    assert t["done"] == host["done"]
+    assert len(t["row"]) == len(host["row"]) == 2000 and len(t["raw"]) == 2000
+    ints_t = np.array([r[1] for r in t["row"]])
+    ints_h = np.array([r[1] for r in host["row"]])
+    np.testing.assert_array_equal(ints_t, ints_h)  # flags, excluded, used, dof
+    for key in ("row", "raw"):
+        a = np.array([r[0] for r in t[key]])
+        b = np.array([r[0] for r in host[key]])
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        ok = ~np.isnan(b)
+        scale = np.where(np.abs(b) > 1.0, np.abs(b), 1.0)  # 1e-12 relative above 1 (deg, chi2)
+        assert np.all(np.abs(a - b)[ok] <= 1e-12 * scale[ok]), (name, key, np.max((np.abs(a - b) / scale)[ok]))
+    assert np.array_equal([r[1] for r in t["raw"]], [r[1] for r in host["raw"]])
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11: the M4F budget is the next step (measured, not yet met)")
+def test_m4f_within_the_1_khz_budget(target):
+    """Instruction counts (deterministic under -icount: not a timed test) on the M4F, 8
+    sensors: what issue 11 budgets for a 168 MHz part at 1 kHz."""
+    name, t = target
+    c = t["cost"]
+    mon = c["osp_update_monitored"]
+    assert mon["calls"] == 2000
+    if name != "m4":
+        assert mon["max"] <= BUDGET_M4["worst"]  # the M7 has a double FPU: far below
+        return
+    setup = c["osp_monitor_config_init"]["max"] + c["osp_monitor_init"]["max"]
+    assert mon["max"] <= BUDGET_M4["worst"], mon
+    assert mon["mean"] <= BUDGET_M4["mean"], mon
+    assert setup <= BUDGET_M4["setup"], setup
+
+
+def test_stack_is_measured_and_bounded(target):
+    """Stack painting sees every entry point's use; the monitored update stays small."""
+    name, t = target
+    s = t["stack"]
+    assert 0 < s["osp_update"] <= s["osp_update_monitored"] <= 4096, s
