@@ -118,11 +118,12 @@ def test_target_results_equal_the_host_build(host, target):
     assert np.array_equal([r[1] for r in t["raw"]], [r[1] for r in host["raw"]])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11: the M4F budget is the next step (measured, not yet met)")
-def test_m4f_within_the_1_khz_budget(target):
+def test_m4f_within_the_1_khz_budget(target, request):
     """Instruction counts (deterministic under -icount: not a timed test) on the M4F, 8
     sensors: what issue 11 budgets for a 168 MHz part at 1 kHz."""
     name, t = target
+    if name == "m4":
+        request.node.add_marker(pytest.mark.xfail(strict=True, reason="issue 11: M4F budget not yet met"))
     c = t["cost"]
     mon = c["osp_update_monitored"]
     assert mon["calls"] == 2000
