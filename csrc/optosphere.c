@@ -13,8 +13,8 @@
 /* The same constants as numpy.degrees / numpy.radians (x * (180/pi), x * (pi/180)). */
 #define OSP_DEG_PER_RAD (180.0 / OSP_PI)
 #define OSP_RAD_PER_DEG (OSP_PI / 180.0)
-/* Below this angle (rad) sin(a/2)/a uses its series (as rotation.quat_from_rotvec). */
-#define OSP_SMALL_ANGLE_RAD 1e-4
+/* Below this angle^2 (rad^2) the rotation vector's quaternion uses Taylor series. */
+#define OSP_SERIES_ANGLE2_RAD2 1e-2
 /* |R20| beyond this is gimbal lock (as rotation.quat_as_euler_zyx_deg). */
 #define OSP_GIMBAL_LOCK (1.0 - 1e-12)
 /* |cos psi_y| at or below this: 1-sigma of psi_z, psi_x is infinite (as rotation.euler_zyx_jacobian_inv). */
@@ -36,11 +36,20 @@ void osp_quat_multiply(const double p[4], const double q[4], double out[4])
 
 void osp_quat_from_rotvec(const double phi_rad[3], double q[4])
 {
-    const double angle = sqrt(phi_rad[0] * phi_rad[0] + phi_rad[1] * phi_rad[1] + phi_rad[2] * phi_rad[2]);
-    const double half = 0.5 * angle;
-    /* sin(a/2)/a; the division would lose digits for tiny a, where the series is exact. */
-    const double k = angle < OSP_SMALL_ANGLE_RAD ? 0.5 - angle * angle / 48.0 : sin(half) / angle;
-    q[0] = cos(half);
+    const double a2 = phi_rad[0] * phi_rad[0] + phi_rad[1] * phi_rad[1] + phi_rad[2] * phi_rad[2];
+    double c, k;
+    if (a2 < OSP_SERIES_ANGLE2_RAD2) {
+        /* h = a/2: cos h = 1 - h^2/2 + h^4/24 - h^6/720 + h^8/40320 (remainder h^10/10! <
+         * 3e-20 for a < 0.1), sin(h)/a = (1 - h^2/6 + h^4/120 - h^6/5040 + h^8/362880) / 2. */
+        const double h2 = 0.25 * a2;
+        c = 1.0 - h2 * (1.0 / 2 - h2 * (1.0 / 24 - h2 * (1.0 / 720 - h2 * (1.0 / 40320))));
+        k = 0.5 - h2 * (1.0 / 12 - h2 * (1.0 / 240 - h2 * (1.0 / 10080 - h2 * (1.0 / 725760))));
+    } else {
+        const double angle = sqrt(a2), half = 0.5 * angle;
+        c = cos(half);
+        k = sin(half) / angle;
+    }
+    q[0] = c;
     q[1] = k * phi_rad[0];
     q[2] = k * phi_rad[1];
     q[3] = k * phi_rad[2];
@@ -119,11 +128,12 @@ static int ldl3(const double a[6], double d[3], double l[3])
 static void ldl3_inverse(const double d[3], const double l[3], double inv[3][3])
 {
     const double m[3][3] = {{1.0, 0.0, 0.0}, {-l[0], 1.0, 0.0}, {l[0] * l[2] - l[1], -l[2], 1.0}};
+    const double dinv[3] = {1.0 / d[0], 1.0 / d[1], 1.0 / d[2]}; /* 3 divisions, not 18 */
     int j, k, i;
     for (j = 0; j < 3; j++) {
         for (k = j; k < 3; k++) {
             double s = 0.0;
-            for (i = 0; i < 3; i++) s += m[i][j] * m[i][k] / d[i];
+            for (i = 0; i < 3; i++) s += m[i][j] * m[i][k] * dinv[i];
             inv[j][k] = inv[k][j] = s;
         }
     }
@@ -234,14 +244,12 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
     return lay->full.solved ? OSP_OK : OSP_EUNOBSERVABLE;
 }
 
-void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
+int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 {
     double info[6] = {0, 0, 0, 0, 0, 0}, shifted[6], d[3], l[3], inv[3][3];
     const double scale = 1.0 / lay->info_max_rad2inv;
     int i, j, k;
     mask &= lay->full_mask;
-    memset(g, 0, sizeof *g);
-    g->mask = mask;
     for (i = 0; i < lay->n_sensors; i++)
         if ((mask >> i) & 1u)
             for (j = 0; j < 6; j++) info[j] += lay->info_rad2inv[i][j];
@@ -253,10 +261,24 @@ void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
     shifted[0] -= OSP_SINGULAR_REL;
     shifted[3] -= OSP_SINGULAR_REL;
     shifted[5] -= OSP_SINGULAR_REL;
-    if (!ldl3(shifted, d, l) || !ldl3(info, d, l)) return; /* unsolved: zero gain */
+    if (!ldl3(shifted, d, l) || !ldl3(info, d, l)) return 0; /* unsolved */
+    if (cov_rad2 == NULL) return 1;
     ldl3_inverse(d, l, inv);
     for (j = 0; j < 3; j++)
-        for (k = 0; k < 3; k++) g->cov_rad2[j][k] = inv[j][k] * scale; /* P = (B^T W B)^-1 */
+        for (k = 0; k < 3; k++) cov_rad2[j][k] = inv[j][k] * scale; /* P = (B^T W B)^-1 */
+    return 1;
+}
+
+void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
+{
+    int i, k;
+    mask &= lay->full_mask;
+    memset(g, 0, sizeof *g);
+    g->mask = mask;
+    if (!osp_layout_cov(lay, mask, g->cov_rad2)) {
+        memset(g->cov_rad2, 0, sizeof g->cov_rad2);
+        return; /* unsolved: zero gain */
+    }
     /* L = P B^T W (paper eq. 7), column by column; missing sensors keep zero columns. */
     for (i = 0; i < lay->n_sensors; i++) {
         int a;
@@ -290,6 +312,7 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     memset(est, 0, sizeof *est);
     est->layout = lay;
     est->with_cov = with_cov != 0;
+    est->with_euler = 1;
     est->quat[0] = 1.0;
     /* The memo never holds the full pattern (that one is precomputed): mark it empty. */
     est->last.mask = lay->full_mask;
@@ -343,43 +366,59 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
 
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
-static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int want_euler, double *quat,
-                     double *euler_deg, double *phi, double *cov, double *sigma)
+static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
+                     double *quat, double *euler_deg, double *phi, double *cov, double *sigma)
 {
     const osp_layout *lay = est->layout;
-    const osp_gain *g;
+    const double(*P)[3];
     unsigned flags = 0;
     double q[4], e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0;
+    int i, j, k, lock = 0, solved;
 
     mask &= lay->full_mask;
-    if (mask == lay->full_mask) {
-        g = &lay->full;
+    if (sol != NULL) {
+        solved = sol->solved;
+        P = sol->cov_rad2;
+        for (k = 0; k < 3; k++) phi[k] = sol->phi_rad[k];
     } else {
-        /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
-         * and kept for the next row, which usually has the same sensors missing. */
-        if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
-        g = &est->last;
-    }
-
-    if (g->solved) {
-        /* phi = L c over the sensors with a reading (paper eq. 7). */
-        phi[0] = phi[1] = phi[2] = 0.0;
-        for (i = 0; i < lay->n_sensors; i++) {
-            if (!((mask >> i) & 1u)) continue;
-            for (k = 0; k < 3; k++)
-                phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
+        const osp_gain *g;
+        if (mask == lay->full_mask) {
+            g = &lay->full;
+        } else {
+            /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
+             * and kept for the next row, which usually has the same sensors missing. */
+            if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
+            g = &est->last;
+        }
+        solved = g->solved;
+        P = g->cov_rad2;
+        if (solved) {
+            /* phi = L c over the sensors with a reading (paper eq. 7). */
+            phi[0] = phi[1] = phi[2] = 0.0;
+            for (i = 0; i < lay->n_sensors; i++) {
+                if (!((mask >> i) & 1u)) continue;
+                for (k = 0; k < 3; k++)
+                    phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
+            }
         }
     }
     /* A corrupted count (finite but absurd) must not enter the state (the test is false
      * for NaN too). */
-    if (g->solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
+    if (solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
                          OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
         double dq[4], n;
         osp_quat_from_rotvec(phi, dq); /* eq. 8 */
         osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
-        n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-        for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+        n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+        if (fabs(n - 1.0) < 1e-6) {
+            /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
+             * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
+            const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
+            for (j = 0; j < 4; j++) est->quat[j] = q[j] * inv;
+        } else {
+            n = sqrt(n);
+            for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+        }
         if (est->with_cov) {
             /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n: the recursion of
              * estimate.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k) R_n^T. */
@@ -392,7 +431,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (j = 0; j < 3; j++)
                 for (k = j; k < 3; k++)
                     est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + g->cov_rad2[j][k];
+                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k];
         }
     } else {
         /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
@@ -470,19 +509,27 @@ static uint32_t reading_mask(const osp_layout *lay, const double counts[])
     return mask;
 }
 
-unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)
+unsigned osp_update_solved(osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                           osp_sample *out)
 {
     osp_sample scratch;
     osp_sample *o = out != NULL ? out : &scratch;
-    const int with_cov = est->with_cov;
-    o->flags = step(est, counts, mask, 1, o->quat, o->euler_deg, o->phi_rad, with_cov ? (double *)o->cov_c_rad2 : NULL,
-                    with_cov ? o->sigma_euler_deg : NULL);
+    const int with_cov = est->with_cov, euler = est->with_euler;
+    o->flags = step(est, counts, mask, sol, euler, o->quat, o->euler_deg, o->phi_rad,
+                    with_cov ? (double *)o->cov_c_rad2 : NULL, with_cov && euler ? o->sigma_euler_deg : NULL);
     if (!with_cov) {
         memset(o->cov_c_rad2, 0, sizeof o->cov_c_rad2);
         memset(o->sigma_euler_deg, 0, sizeof o->sigma_euler_deg);
     }
+    if (!euler) o->euler_deg[0] = o->euler_deg[1] = o->euler_deg[2] = OSP_NAN;
+    if (!euler && with_cov) o->sigma_euler_deg[0] = o->sigma_euler_deg[1] = o->sigma_euler_deg[2] = OSP_NAN;
     o->n_used = osp_popcount32(mask & est->layout->full_mask);
     return o->flags;
+}
+
+unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)
+{
+    return osp_update_solved(est, counts, mask, NULL, out);
 }
 
 unsigned osp_update(osp_estimator *est, const double counts[], osp_sample *out)
@@ -501,7 +548,7 @@ size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat,
     for (r = 0; r < n; r++) {
         const double *c = counts + r * stride;
         const uint32_t mask = reading_mask(est->layout, c);
-        const unsigned f = step(est, c, mask, want_euler, quat ? quat + 4 * r : q_s, euler_deg ? euler_deg + 3 * r : e_s,
+        const unsigned f = step(est, c, mask, NULL, want_euler, quat ? quat + 4 * r : q_s, euler_deg ? euler_deg + 3 * r : e_s,
                                 phi_rad ? phi_rad + 3 * r : p_s, cov_c_rad2 ? cov_c_rad2 + 9 * r : NULL,
                                 sigma_euler_deg ? sigma_euler_deg + 3 * r : NULL);
         if (n_used) n_used[r] = osp_popcount32(mask);

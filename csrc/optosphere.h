@@ -151,6 +151,12 @@ typedef struct osp_estimator {
     uint64_t n_samples;      /**< samples processed since init/reset */
     uint64_t n_unsolved;     /**< unsolved samples since init/reset (gaps in the chain) */
     osp_gain last;           /**< memo of the last pattern other than the full one */
+    /** 1 (the default of osp_estimator_init): osp_update* fill euler_deg and
+     *  sigma_euler_deg. 0: they are left NaN and not computed, which saves the trigonometry
+     *  (about a third of a monitored sample on a Cortex-M4F); osp_quat_to_euler_zyx_deg()
+     *  gives the angles of out.quat when they are wanted. osp_run() decides by its
+     *  euler_deg / sigma_euler_deg pointers instead. */
+    int with_euler;
 } osp_estimator;
 
 /** Result of one sample. */
@@ -173,8 +179,9 @@ int osp_max_sensors(void);
 void osp_quat_multiply(const double p[4], const double q[4], double out[4]);
 
 /** Quaternion of a rotation vector (paper eq. 8): {cos(a/2), phi/a sin(a/2)}, a = |phi|.
- *  For a < 1e-4 rad, sin(a/2)/a is replaced by its series 1/2 - a^2/48 (as Python's
- *  quat_from_rotvec), which is exact to double precision there. */
+ *  For a < 0.1 rad (per sample: 100 rad/s at 1 kHz) cos(a/2) and sin(a/2)/a are their
+ *  Taylor series to the a^8 term, whose remainder is below 1e-19: exact to double precision,
+ *  without sqrt, sin or cos (a tenth of the cost where double is emulated). */
 void osp_quat_from_rotvec(const double phi_rad[3], double q[4]);
 
 /** Rotation matrix R (row-major 3x3) of a unit quaternion, v_C = R v_S. */

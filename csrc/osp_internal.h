@@ -25,4 +25,23 @@ static inline int osp_popcount32(uint32_t m)
     return n;
 }
 
+/* P = (B^T W B)^-1 of the sensors in mask (cov_rad2 may be NULL: the test only); returns
+ * whether the pattern is solved, by the same test as osp_layout_gain. */
+struct osp_layout;
+int osp_layout_cov(const struct osp_layout *lay, uint32_t mask, double cov_rad2[3][3]);
+
+/* The increment of a row solved elsewhere (by the monitor, whose row test solves it
+ * anyway): the estimator then only chains it. cov_rad2 is the pattern's P. */
+struct osp_estimator;
+struct osp_sample;
+typedef struct osp_solution {
+    int solved;
+    double phi_rad[3];
+    const double (*cov_rad2)[3];
+} osp_solution;
+
+/* osp_update_masked with the row's increment given (sol != NULL) or solved here (NULL). */
+unsigned osp_update_solved(struct osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                           struct osp_sample *out);
+
 #endif

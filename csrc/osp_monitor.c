@@ -184,42 +184,56 @@ static void pinv2(double a, double b, double c, double out[3])
 
 static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pattern *pat)
 {
-    const osp_layout *lay = mon->layout;
-    osp_gain g;
-    int j, a, b, k;
-    osp_layout_gain(lay, mask, &g);
     memset(pat, 0, sizeof *pat);
     pat->mask = mask;
-    pat->solved = g.solved;
     pat->dof = 2 * osp_popcount32(mask) - 3;
-    if (!g.solved) return;
-    memcpy(pat->cov_rad2, g.cov_rad2, sizeof pat->cov_rad2);
-    for (j = 0; j < lay->n_sensors; j++) {
-        const double(*B)[3] = lay->reading_counts_per_rad[j];
-        const double sign = ((mask >> j) & 1u) ? -1.0 : 1.0, var = mon->var_count2[j];
-        double BP[2][3], S[2][2];
-        for (a = 0; a < 2; a++)
-            for (k = 0; k < 3; k++)
-                BP[a][k] = B[a][0] * g.cov_rad2[0][k] + B[a][1] * g.cov_rad2[1][k] + B[a][2] * g.cov_rad2[2][k];
-        for (a = 0; a < 2; a++)
-            for (b = 0; b < 2; b++) S[a][b] = BP[a][0] * B[b][0] + BP[a][1] * B[b][1] + BP[a][2] * B[b][2];
-        /* C_j = sigma_j^2 I - B_j P B_j^T (used: residual) or + (not used: prediction). */
-        pinv2(var + sign * S[0][0], sign * 0.5 * (S[0][1] + S[1][0]), var + sign * S[1][1], pat->cinv_per_count2[j]);
-    }
+    /* P only; each C_j^-1 when a t_j is first needed (pattern_cinv). */
+    pat->solved = osp_layout_cov(mon->layout, mask, pat->cov_rad2);
 }
 
-/* Used sensors of the pattern whose exclusion leaves an observable set with dof >= 1. */
+/* C_j^-1 of sensor j in the pattern: C_j = sigma_j^2 I - B_j P B_j^T (used: the residual's
+ * covariance) or + (not used: the prediction error's). */
+static const double *pattern_cinv(const osp_monitor *mon, osp_monitor_pattern *pat, int j)
+{
+    const uint32_t bit = (uint32_t)1 << j;
+    if (!(pat->cinv_done & bit)) {
+        const double(*B)[3] = mon->layout->reading_counts_per_rad[j];
+        const double(*P)[3] = (const double(*)[3])pat->cov_rad2;
+        const double sign = (pat->mask & bit) ? -1.0 : 1.0, var = mon->var_count2[j];
+        double BP[2][3], S[2][2];
+        int a, b, k;
+        for (a = 0; a < 2; a++)
+            for (k = 0; k < 3; k++) BP[a][k] = B[a][0] * P[0][k] + B[a][1] * P[1][k] + B[a][2] * P[2][k];
+        for (a = 0; a < 2; a++)
+            for (b = 0; b < 2; b++) S[a][b] = BP[a][0] * B[b][0] + BP[a][1] * B[b][1] + BP[a][2] * B[b][2];
+        pinv2(var + sign * S[0][0], sign * 0.5 * (S[0][1] + S[1][0]), var + sign * S[1][1], pat->cinv_per_count2[j]);
+        pat->cinv_done |= bit;
+    }
+    return pat->cinv_per_count2[j];
+}
+
+/* Used sensors of the pattern whose exclusion leaves an observable set with dof >= 1.
+ * With at most one sensor missing the layout's redundancy tables answer; else a test solve
+ * per candidate (patterns with two or more sensors out: rare, and cached). */
 static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pat)
 {
     if (!pat->isolable_done) {
-        osp_gain g;
+        const uint32_t full = mon->layout->full_mask, missing = full & ~pat->mask;
         int j;
         pat->isolable = 0;
-        for (j = 0; j < mon->layout->n_sensors; j++) {
-            const uint32_t bit = (uint32_t)1 << j, m2 = pat->mask & ~bit;
-            if (!(pat->mask & bit) || 2 * osp_popcount32(m2) - 3 < 1) continue;
-            osp_layout_gain(mon->layout, m2, &g);
-            if (g.solved) pat->isolable |= bit;
+        if (2 * osp_popcount32(pat->mask) - 5 >= 1) { /* dof after one more exclusion */
+            if (missing == 0) {
+                pat->isolable = full & ~mon->undetectable;
+            } else if ((missing & (missing - 1u)) == 0) {
+                int i = 0;
+                while (!((missing >> i) & 1u)) i++;
+                pat->isolable = mon->pair_solvable[i] & pat->mask;
+            } else {
+                for (j = 0; j < mon->layout->n_sensors; j++) {
+                    const uint32_t bit = (uint32_t)1 << j;
+                    if ((pat->mask & bit) && osp_layout_cov(mon->layout, pat->mask & ~bit, NULL)) pat->isolable |= bit;
+                }
+            }
         }
         pat->isolable_done = 1;
     }
@@ -246,43 +260,86 @@ static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask)
     return slot;
 }
 
-/* One residual test: chi2 of the sensors in `mask` and every sensor's t_j. */
+/* One residual test: chi2 of the sensors in `mask`; each sensor's t_j on demand (test_t).
+ * `scale` multiplies both (1 for a row; 1/W for the window, whose counts are the plain
+ * sums: chi2 of sums / sqrt(W) is chi2 of the sums / W). */
 typedef struct {
-    osp_monitor_pattern *pat; /* valid until the next get_pattern() */
+    osp_monitor_pattern *pat; /* valid until the next get_pattern() but one (cache >= 2) */
+    const double *c;
+    double scale;
     int solved, dof;
     double x2;
+    double phi[3];
+    uint32_t r_done, t_done;
+    double r[OSP_MAX_SENSORS][2];
     double t[OSP_MAX_SENSORS];
 } test_result;
 
-static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_result *res)
+static void residual(const osp_layout *lay, test_result *res, int j)
+{
+    const double(*B)[3] = lay->reading_counts_per_rad[j];
+    const double *phi = res->phi;
+    res->r[j][0] = res->c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
+    res->r[j][1] = res->c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
+    res->r_done |= (uint32_t)1 << j;
+}
+
+static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double scale, test_result *res)
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
     osp_monitor_pattern *p = get_pattern(mon, mask);
-    double btwc[3] = {0.0, 0.0, 0.0}, phi[3];
+    double btwc[3] = {0.0, 0.0, 0.0}, x2 = 0.0;
     int j, k;
     res->pat = p;
+    res->c = c;
+    res->scale = scale;
     res->solved = p->solved;
     res->dof = p->solved ? p->dof : 0;
     res->x2 = OSP_NAN;
+    res->r_done = res->t_done = 0;
     if (!p->solved) return;
-    /* phi = P B^T W c over the used sensors (paper eq. 7). */
+    /* phi = P B^T W c over the used sensors (paper eq. 7); the estimator chains this phi. */
     for (j = 0; j < N; j++) {
         if (!((mask >> j) & 1u)) continue;
         for (k = 0; k < 3; k++)
             btwc[k] += lay->weight_per_count2[j] *
                        (lay->reading_counts_per_rad[j][0][k] * c[2 * j] + lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
     }
-    for (k = 0; k < 3; k++) phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
-    res->x2 = 0.0;
+    for (k = 0; k < 3; k++) res->phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
     for (j = 0; j < N; j++) {
-        const double(*B)[3] = lay->reading_counts_per_rad[j];
-        const double *ci = p->cinv_per_count2[j];
-        const double r0 = c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
-        const double r1 = c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
-        if ((mask >> j) & 1u) res->x2 += lay->weight_per_count2[j] * (r0 * r0 + r1 * r1);
-        res->t[j] = r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1);
+        if (!((mask >> j) & 1u)) continue;
+        residual(lay, res, j);
+        x2 += lay->weight_per_count2[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
     }
+    res->x2 = x2 * scale;
+}
+
+/* The row test's increment, for the estimator (its P stays valid: the row's pattern is
+ * the one fetched last but the window's, and the cache keeps two). */
+static void to_solution(const test_result *res, osp_solution *sol)
+{
+    sol->solved = res->solved;
+    sol->cov_rad2 = (const double(*)[3])res->pat->cov_rad2;
+    sol->phi_rad[0] = res->phi[0];
+    sol->phi_rad[1] = res->phi[1];
+    sol->phi_rad[2] = res->phi[2];
+}
+
+/* t_j = r_j^T C_j^-1 r_j of a solved test (computed once, when a decision needs it). */
+static double test_t(osp_monitor *mon, test_result *res, int j)
+{
+    const uint32_t bit = (uint32_t)1 << j;
+    if (!(res->t_done & bit)) {
+        const double *ci = pattern_cinv(mon, res->pat, j);
+        double r0, r1;
+        if (!(res->r_done & bit)) residual(mon->layout, res, j);
+        r0 = res->r[j][0];
+        r1 = res->r[j][1];
+        res->t[j] = (r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1)) * res->scale;
+        res->t_done |= bit;
+    }
+    return res->t[j];
 }
 
 /* ------------------------------------------------------------------ monitor */
@@ -290,7 +347,6 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_resu
 int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_config *cfg)
 {
     int i, j, d, N;
-    osp_gain g;
     if (mon == NULL || lay == NULL || cfg == NULL) return OSP_EINVAL;
     if (cfg->hold_off < 0 || cfg->readmit_after < 0 || cfg->max_excluded < 0 || cfg->window < 0 ||
         cfg->window > OSP_MONITOR_MAX_WINDOW)
@@ -309,16 +365,21 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     mon->can_isolate = 2 * N - 3 >= 1;
     for (j = 0; j < N; j++) {
         const uint32_t m = lay->full_mask & ~((uint32_t)1 << j);
-        osp_layout_gain(lay, m, &g);
-        if (!g.solved) mon->undetectable |= (uint32_t)1 << j;
+        if (!osp_layout_cov(lay, m, NULL)) mon->undetectable |= (uint32_t)1 << j;
         for (i = j + 1; i < N; i++) {
-            osp_layout_gain(lay, m & ~((uint32_t)1 << i), &g);
-            if (!g.solved) mon->can_isolate = 0;
+            if (osp_layout_cov(lay, m & ~((uint32_t)1 << i), NULL)) {
+                mon->pair_solvable[j] |= (uint32_t)1 << i;
+                mon->pair_solvable[i] |= (uint32_t)1 << j;
+            } else {
+                mon->can_isolate = 0;
+            }
         }
     }
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
+    mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
     pattern_setup(mon, lay->full_mask, &mon->full);
+    for (j = 0; j < N; j++) (void)pattern_cinv(mon, &mon->full, j); /* the fault-onset row's */
     osp_monitor_reset(mon);
     return OSP_OK;
 }
@@ -334,12 +395,15 @@ void osp_monitor_reset(osp_monitor *mon)
     memset(mon->ring, 0, sizeof mon->ring);
 }
 
-unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec)
+/* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator. */
+static unsigned monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
+                             osp_solution *sol)
 {
     const osp_layout *lay = mon->layout;
     const osp_monitor_config *cfg = &mon->cfg;
     const double *T = cfg->chi2_threshold;
     const int N = lay->n_sensors, W = cfg->window;
+    const double inv_w = mon->inv_window;
     double c[2 * OSP_MAX_SENSORS], cw[2 * OSP_MAX_SENSORS];
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
@@ -357,11 +421,10 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
      * reference's cumsum); a sensor joins the window test once it read W rows in a row. */
     if (W > 0) {
-        const double sw = sqrt((double)W);
         double *old = mon->ring[mon->ring_pos];
         for (j = 0; j < 2 * N; j++) {
             mon->cum_counts[j] += c[j];
-            cw[j] = (mon->cum_counts[j] - old[j]) / sw;
+            cw[j] = mon->cum_counts[j] - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
             old[j] = mon->cum_counts[j];
         }
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
@@ -376,11 +439,11 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     if (!mon->exclusion) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_test(mon, c, key_valid, &r);
+        run_test(mon, c, key_valid, 1.0, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (key_win) {
-            run_test(mon, cw, key_win, &rw);
+            run_test(mon, cw, key_win, inv_w, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
         if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | (fail_row ? OSP_FLAG_UNRESOLVED : OSP_FLAG_SLOW);
@@ -389,14 +452,15 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         dec->chi2 = r.x2;
         dec->dof = r.dof;
         dec->flags = flags;
+        to_solution(&r, sol);
         return flags;
     }
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_test(mon, c, key, &r);
+    run_test(mon, c, key, 1.0, &r);
     have_w = key_win != 0;
-    if (have_w) run_test(mon, cw, key & key_win, &rw);
+    if (have_w) run_test(mon, cw, key & key_win, inv_w, &rw);
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
     } else if (r.dof < 1) {
@@ -405,7 +469,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         for (;;) {
             const int fail_row = r.x2 > T[r.dof];
             const int fail_win = have_w && rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
-            const test_result *src = fail_row ? &r : &rw;
+            test_result *src = fail_row ? &r : &rw;
             uint32_t iso, key2;
             unsigned stuck_here;
             double best = -OSP_INF;
@@ -417,7 +481,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
              * statistic most (the first of equal ones, as numpy.argmax). */
             iso = pattern_isolable(mon, src->pat);
             for (j = 0; j < N; j++)
-                if (((iso >> j) & 1u) && src->t[j] > best) {
+                if (((iso >> j) & 1u) && test_t(mon, src, j) > best) {
                     best = src->t[j];
                     jbest = j;
                 }
@@ -427,7 +491,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_test(mon, c, key2, &r2);
+            run_test(mon, c, key2, 1.0, &r2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= stuck_here;
                 break;
@@ -438,7 +502,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) run_test(mon, cw, key & key_win, &rw);
+            if (have_w) run_test(mon, cw, key & key_win, inv_w, &rw);
         }
     }
     row_excluded = mon->excluded;
@@ -448,8 +512,8 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         const uint32_t bit = (uint32_t)1 << j;
         if (!(row_excluded & bit) || (newly & bit)) continue;
         if ((key_valid & bit) && r.solved) {
-            const double tj = r.t[j];
-            const double twj = (have_w && rw.solved && (key_win & bit)) ? rw.t[j] : OSP_NAN;
+            const double tj = test_t(mon, &r, j);
+            const double twj = (have_w && rw.solved && (key_win & bit)) ? test_t(mon, &rw, j) : OSP_NAN;
             int ok;
             if (tj > cfg->fault_threshold_2dof || twj > cfg->fault_threshold_2dof) {
                 mon->hold[j] = cfg->hold_off;
@@ -468,7 +532,14 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     dec->chi2 = r.x2;
     dec->dof = r.dof;
     dec->flags = flags;
+    to_solution(&r, sol);
     return flags;
+}
+
+unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec)
+{
+    osp_solution sol;
+    return monitor_step(mon, counts, squal, dec, &sol);
 }
 
 unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double counts[], const double squal[],
@@ -478,8 +549,9 @@ unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double
     osp_sample o_s;
     osp_decision *d = dec != NULL ? dec : &d_s;
     osp_sample *o = out != NULL ? out : &o_s;
-    osp_monitor_step(mon, counts, squal, d);
-    osp_update_masked(est, counts, d->used, o);
+    osp_solution sol;
+    monitor_step(mon, counts, squal, d, &sol);
+    osp_update_solved(est, counts, d->used, &sol, o);
     o->flags |= d->flags;
     return o->flags;
 }

@@ -102,6 +102,8 @@ typedef struct osp_monitor_pattern {
     int dof;           /**< 2k - 3 */
     int isolable_done; /**< isolable computed */
     uint32_t isolable; /**< used sensors whose exclusion leaves an observable set with dof >= 1 */
+    uint32_t cinv_done; /**< sensors whose cinv_per_count2 is computed (on demand: only a
+                             t_j that a decision needs is ever formed) */
     uint64_t stamp;    /**< last use (cache replacement); 64 bits: never wraps */
     double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
     /** C_j^-1 (pseudo-inverse, rcond 1e-9), 1/count^2, upper triangle {00, 01, 11} */
@@ -117,9 +119,14 @@ typedef struct osp_monitor {
      *  the others cannot see (they do not observe all axes without it), and whether every
      *  pair's faults can be told apart. */
     uint32_t undetectable;
+    /** Bit i of pair_solvable[j]: all sensors but i and j observe the three axes (so j is
+     *  isolable once i is out): the isolation candidates of a pattern with one sensor
+     *  missing, without a solve at run time. */
+    uint32_t pair_solvable[OSP_MAX_SENSORS];
     int can_isolate;
     int exclusion; /**< can_isolate and max_excluded > 0: excludes; else detects and flags */
     double var_count2[OSP_MAX_SENSORS]; /**< sigma_i^2, count^2 */
+    double inv_window;          /**< 1 / cfg.window (1 without the window test) */
     /* state */
     uint32_t excluded;          /**< sensors out */
     int hold[OSP_MAX_SENSORS];  /**< rows left of hold-off */
