@@ -195,6 +195,28 @@ static int normalize3(const double v[3], double out[3])
     return 1;
 }
 
+#if OSP_SP_FPU
+/* A 3 x n matrix in fixed point: per row, the shift that puts its largest entry just below
+ * 2^31 (M[k][j] ~ q[k][j] * 2^-shift[k], to 2^-32 of the row's largest entry). */
+static void to_fixed(double M[3][2 * OSP_MAX_SENSORS], int n, int32_t q[3][2 * OSP_MAX_SENSORS], int shift[3])
+{
+    int j, k, e;
+    for (k = 0; k < 3; k++) {
+        double big = 0.0, sc;
+        for (j = 0; j < n; j++)
+            if (fabs(M[k][j]) > big) big = fabs(M[k][j]);
+        if (!(big > 0.0)) big = 1.0;
+        (void)frexp(big, &e); /* big < 2^e */
+        shift[k] = 31 - e;
+        sc = ldexp(1.0, shift[k]);
+        for (j = 0; j < n; j++) {
+            const double v = floor(M[k][j] * sc + 0.5);
+            q[k][j] = v >= 2147483647.0 ? 2147483647 : (v <= -2147483647.0 ? -2147483647 : (int32_t)v);
+        }
+    }
+}
+#endif
+
 int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
 {
     double info[6] = {0, 0, 0, 0, 0, 0};
@@ -241,8 +263,74 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
     lay->info_max_rad2inv = sym3_max_eigenvalue(info);
     if (!(lay->info_max_rad2inv > 0.0) || !isfinite(lay->info_max_rad2inv)) return OSP_EUNOBSERVABLE;
     osp_layout_gain(lay, lay->full_mask, &lay->full);
+#if OSP_SP_FPU
+    {
+        double btw[3][2 * OSP_MAX_SENSORS];
+        for (i = 0; i < n_sensors; i++)
+            for (a = 0; a < 2; a++)
+                for (k = 0; k < 3; k++)
+                    btw[k][2 * i + a] = lay->weight_per_count2[i] * lay->reading_counts_per_rad[i][a][k];
+        to_fixed(lay->full.gain_rad_per_count, 2 * n_sensors, lay->full_gain_q, lay->full_gain_shift);
+        to_fixed(btw, 2 * n_sensors, lay->btw_q, lay->btw_shift);
+    }
+#endif
     return lay->full.solved ? OSP_OK : OSP_EUNOBSERVABLE;
 }
+
+#if OSP_SP_FPU
+/* x as a whole number of magnitude below 2^20, from its bits (no emulated double op). */
+static int whole_count(double x, int32_t *out)
+{
+    uint64_t u;
+    int e;
+    uint64_t mant;
+    memcpy(&u, &x, sizeof u);
+    if ((u << 1) == 0) {
+        *out = 0;
+        return 1;
+    }
+    e = (int)((u >> 52) & 0x7FF) - 1023;
+    if (e < 0 || e >= 20) return 0; /* fraction, too large, inf or NaN */
+    mant = (u & 0xFFFFFFFFFFFFFull) | 0x10000000000000ull;
+    if (mant & ((1ull << (52 - e)) - 1u)) return 0; /* has a fraction */
+    *out = (int32_t)(mant >> (52 - e));
+    if (u >> 63) *out = -*out;
+    return 1;
+}
+
+int osp_solve_full_fixed(const osp_layout *lay, const double counts[], double phi_rad[3])
+{
+    int32_t c[2 * OSP_MAX_SENSORS];
+    int64_t acc[3] = {0, 0, 0};
+    const int n = 2 * lay->n_sensors;
+    int j, k;
+    for (j = 0; j < n; j++)
+        if (!whole_count(counts[j], &c[j])) return 0;
+    /* |L_q| < 2^31, |c| < 2^20, at most 64 terms: |acc| < 2^57, no overflow. */
+    for (j = 0; j < n; j++)
+        for (k = 0; k < 3; k++) acc[k] += (int64_t)lay->full_gain_q[k][j] * c[j];
+    for (k = 0; k < 3; k++) phi_rad[k] = ldexp((double)acc[k], -lay->full_gain_shift[k]);
+    return 1;
+}
+
+int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, double btwc[3])
+{
+    int32_t c[2 * OSP_MAX_SENSORS];
+    int64_t acc[3] = {0, 0, 0};
+    int i, k;
+    for (i = 0; i < lay->n_sensors; i++) {
+        if (!((mask >> i) & 1u)) continue;
+        if (!whole_count(counts[2 * i], &c[2 * i]) || !whole_count(counts[2 * i + 1], &c[2 * i + 1])) return 0;
+    }
+    for (i = 0; i < lay->n_sensors; i++) {
+        if (!((mask >> i) & 1u)) continue;
+        for (k = 0; k < 3; k++)
+            acc[k] += (int64_t)lay->btw_q[k][2 * i] * c[2 * i] + (int64_t)lay->btw_q[k][2 * i + 1] * c[2 * i + 1];
+    }
+    for (k = 0; k < 3; k++) btwc[k] = ldexp((double)acc[k], -lay->btw_shift[k]);
+    return 1;
+}
+#endif
 
 int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 {
@@ -392,7 +480,10 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
         }
         solved = g->solved;
         P = g->cov_rad2;
-        if (solved) {
+#if OSP_SP_FPU
+        if (solved && mask == lay->full_mask && osp_solve_full_fixed(lay, c, phi)) solved = 2;
+#endif
+        if (solved == 1) {
             /* phi = L c over the sensors with a reading (paper eq. 7). */
             phi[0] = phi[1] = phi[2] = 0.0;
             for (i = 0; i < lay->n_sensors; i++) {

@@ -63,6 +63,24 @@ extern "C" {
 #error "optosphere needs NaN and inf: do not build it with -ffast-math or -ffinite-math-only"
 #endif
 
+/**
+ * 1: the build's FPU has single precision only (Cortex-M4F), where every double operation
+ * is ~60 emulated instructions. Then (a) a row whose counts are whole numbers below 2^20
+ * and that has every sensor is solved in 32-bit fixed point (phi = L c with L scaled to 31
+ * bits per row of the gain: error below 2^-31 of the largest gain entry times the sum of
+ * |counts|, ~1e-11 rad per sample for 100 counts: far below the sensor noise, and below the
+ * 1e-9 rad per sample this library allows), and (b) the monitor's statistics are float
+ * (OSP_MONITOR_FLOAT in osp_monitor.h). The attitude chain and covariance stay double.
+ * Default: 1 where __ARM_FP says single precision only, else 0; define it to choose.
+ */
+#ifndef OSP_SP_FPU
+#if defined(__ARM_FP) && !(__ARM_FP & 8)
+#define OSP_SP_FPU 1
+#else
+#define OSP_SP_FPU 0
+#endif
+#endif
+
 /** Largest parameter count of the recursive least-squares step, osp_rls_update(). */
 #define OSP_RLS_MAX_PARAMS 8
 
@@ -138,6 +156,14 @@ typedef struct osp_layout {
     double info_max_rad2inv;
     uint32_t full_mask;  /**< all sensors */
     osp_gain full;       /**< gain of the full pattern */
+#if OSP_SP_FPU
+    /** The full gain in fixed point: L[k][j] = full_gain_q[k][j] * 2^-full_gain_shift[k]. */
+    int32_t full_gain_q[3][2 * OSP_MAX_SENSORS];
+    int full_gain_shift[3];
+    /** B^T W in fixed point, the same way (any pattern's B^T W c, for the monitor). */
+    int32_t btw_q[3][2 * OSP_MAX_SENSORS];
+    int btw_shift[3];
+#endif
 } osp_layout;
 
 /**

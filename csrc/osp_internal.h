@@ -30,6 +30,14 @@ static inline int osp_popcount32(uint32_t m)
 struct osp_layout;
 int osp_layout_cov(const struct osp_layout *lay, uint32_t mask, double cov_rad2[3][3]);
 
+/* phi = L c of the full pattern in fixed point (OSP_SP_FPU builds): returns 0, phi
+ * untouched, unless every count is a whole number of magnitude below 2^20. */
+int osp_solve_full_fixed(const struct osp_layout *lay, const double counts[], double phi_rad[3]);
+
+/* B^T W c over the sensors in mask, in fixed point (OSP_SP_FPU builds); the same
+ * conditions as osp_solve_full_fixed. */
+int osp_btwc_fixed(const struct osp_layout *lay, const double counts[], uint32_t mask, double btwc[3]);
+
 /* The increment of a row solved elsewhere (by the monitor, whose row test solves it
  * anyway): the estimator then only chains it. cov_rad2 is the pattern's P. */
 struct osp_estimator;

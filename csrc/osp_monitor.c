@@ -189,24 +189,30 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pat
     pat->dof = 2 * osp_popcount32(mask) - 3;
     /* P only; each C_j^-1 when a t_j is first needed (pattern_cinv). */
     pat->solved = osp_layout_cov(mon->layout, mask, pat->cov_rad2);
+    if (pat->solved) {
+        int j, k;
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
+    }
 }
 
 /* C_j^-1 of sensor j in the pattern: C_j = sigma_j^2 I - B_j P B_j^T (used: the residual's
  * covariance) or + (not used: the prediction error's). */
-static const double *pattern_cinv(const osp_monitor *mon, osp_monitor_pattern *pat, int j)
+static const osp_mreal *pattern_cinv(const osp_monitor *mon, osp_monitor_pattern *pat, int j)
 {
     const uint32_t bit = (uint32_t)1 << j;
     if (!(pat->cinv_done & bit)) {
         const double(*B)[3] = mon->layout->reading_counts_per_rad[j];
         const double(*P)[3] = (const double(*)[3])pat->cov_rad2;
         const double sign = (pat->mask & bit) ? -1.0 : 1.0, var = mon->var_count2[j];
-        double BP[2][3], S[2][2];
+        double BP[2][3], S[2][2], ci[3];
         int a, b, k;
         for (a = 0; a < 2; a++)
             for (k = 0; k < 3; k++) BP[a][k] = B[a][0] * P[0][k] + B[a][1] * P[1][k] + B[a][2] * P[2][k];
         for (a = 0; a < 2; a++)
             for (b = 0; b < 2; b++) S[a][b] = BP[a][0] * B[b][0] + BP[a][1] * B[b][1] + BP[a][2] * B[b][2];
-        pinv2(var + sign * S[0][0], sign * 0.5 * (S[0][1] + S[1][0]), var + sign * S[1][1], pat->cinv_per_count2[j]);
+        pinv2(var + sign * S[0][0], sign * 0.5 * (S[0][1] + S[1][0]), var + sign * S[1][1], ci);
+        for (k = 0; k < 3; k++) pat->cinv_per_count2[j][k] = (osp_mreal)ci[k];
         pat->cinv_done |= bit;
     }
     return pat->cinv_per_count2[j];
@@ -262,57 +268,95 @@ static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask)
 
 /* One residual test: chi2 of the sensors in `mask`; each sensor's t_j on demand (test_t).
  * `scale` multiplies both (1 for a row; 1/W for the window, whose counts are the plain
- * sums: chi2 of sums / sqrt(W) is chi2 of the sums / W). */
+ * sums: chi2 of sums / sqrt(W) is chi2 of the sums / W). A row test solves its increment
+ * in double (the estimator chains it); the residuals, the statistics and the window's
+ * solve are in osp_mreal. */
 typedef struct {
     osp_monitor_pattern *pat; /* valid until the next get_pattern() but one (cache >= 2) */
-    const double *c;
     double scale;
     int solved, dof;
     double x2;
     double phi[3];
     uint32_t r_done, t_done;
-    double r[OSP_MAX_SENSORS][2];
+    osp_mreal c[2 * OSP_MAX_SENSORS];
+    osp_mreal phi_m[3];
+    osp_mreal r[OSP_MAX_SENSORS][2];
     double t[OSP_MAX_SENSORS];
 } test_result;
 
-static void residual(const osp_layout *lay, test_result *res, int j)
+static void residual(const osp_monitor *mon, test_result *res, int j)
 {
-    const double(*B)[3] = lay->reading_counts_per_rad[j];
-    const double *phi = res->phi;
+    const osp_mreal(*B)[3] = mon->reading_m[j];
+    const osp_mreal *phi = res->phi_m;
     res->r[j][0] = res->c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
     res->r[j][1] = res->c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
     res->r_done |= (uint32_t)1 << j;
 }
 
-static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double scale, test_result *res)
+static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double scale, int row, test_result *res)
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
     osp_monitor_pattern *p = get_pattern(mon, mask);
-    double btwc[3] = {0.0, 0.0, 0.0}, x2 = 0.0;
+    osp_mreal x2 = 0;
     int j, k;
+#if OSP_SP_FPU
+    double btwc_fx[3];
+#endif
     res->pat = p;
-    res->c = c;
     res->scale = scale;
     res->solved = p->solved;
     res->dof = p->solved ? p->dof : 0;
     res->x2 = OSP_NAN;
     res->r_done = res->t_done = 0;
     if (!p->solved) return;
-    /* phi = P B^T W c over the used sensors (paper eq. 7); the estimator chains this phi. */
-    for (j = 0; j < N; j++) {
-        if (!((mask >> j) & 1u)) continue;
+    for (j = 0; j < 2 * N; j++) res->c[j] = (osp_mreal)c[j];
+#if OSP_SP_FPU
+    if (row && mask == lay->full_mask && osp_solve_full_fixed(lay, c, res->phi)) {
+        /* solved in fixed point, as osp_update does it in this build */
+    } else if (row && osp_btwc_fixed(lay, c, mask, btwc_fx)) {
         for (k = 0; k < 3; k++)
-            btwc[k] += lay->weight_per_count2[j] *
-                       (lay->reading_counts_per_rad[j][0][k] * c[2 * j] + lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
+            res->phi[k] = p->cov_rad2[k][0] * btwc_fx[0] + p->cov_rad2[k][1] * btwc_fx[1] + p->cov_rad2[k][2] * btwc_fx[2];
+    } else
+#endif
+    if (row && mask == lay->full_mask) {
+        /* phi = L c with the layout's precomputed gain (paper eq. 7), as osp_update. */
+        const osp_gain *g = &lay->full;
+        res->phi[0] = res->phi[1] = res->phi[2] = 0.0;
+        for (j = 0; j < N; j++)
+            for (k = 0; k < 3; k++)
+                res->phi[k] += g->gain_rad_per_count[k][2 * j] * c[2 * j] + g->gain_rad_per_count[k][2 * j + 1] * c[2 * j + 1];
+    } else if (row) {
+        /* phi = P B^T W c over the used sensors. */
+        double btwc[3] = {0.0, 0.0, 0.0};
+        for (j = 0; j < N; j++) {
+            if (!((mask >> j) & 1u)) continue;
+            for (k = 0; k < 3; k++)
+                btwc[k] += lay->weight_per_count2[j] * (lay->reading_counts_per_rad[j][0][k] * c[2 * j] +
+                                                         lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
+        }
+        for (k = 0; k < 3; k++)
+            res->phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
     }
-    for (k = 0; k < 3; k++) res->phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
+    if (row) {
+        for (k = 0; k < 3; k++) res->phi_m[k] = (osp_mreal)res->phi[k];
+    } else {
+        /* The window's increment only serves its statistic: solved in osp_mreal. */
+        osp_mreal btwc[3] = {0, 0, 0};
+        for (j = 0; j < N; j++) {
+            if (!((mask >> j) & 1u)) continue;
+            for (k = 0; k < 3; k++)
+                btwc[k] += mon->weight_m[j] * (mon->reading_m[j][0][k] * res->c[2 * j] + mon->reading_m[j][1][k] * res->c[2 * j + 1]);
+        }
+        for (k = 0; k < 3; k++) res->phi_m[k] = p->cov_m[k][0] * btwc[0] + p->cov_m[k][1] * btwc[1] + p->cov_m[k][2] * btwc[2];
+        for (k = 0; k < 3; k++) res->phi[k] = (double)res->phi_m[k];
+    }
     for (j = 0; j < N; j++) {
         if (!((mask >> j) & 1u)) continue;
-        residual(lay, res, j);
-        x2 += lay->weight_per_count2[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
+        residual(mon, res, j);
+        x2 += mon->weight_m[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
     }
-    res->x2 = x2 * scale;
+    res->x2 = (double)x2 * scale;
 }
 
 /* The row test's increment, for the estimator (its P stays valid: the row's pattern is
@@ -331,12 +375,12 @@ static double test_t(osp_monitor *mon, test_result *res, int j)
 {
     const uint32_t bit = (uint32_t)1 << j;
     if (!(res->t_done & bit)) {
-        const double *ci = pattern_cinv(mon, res->pat, j);
-        double r0, r1;
-        if (!(res->r_done & bit)) residual(mon->layout, res, j);
+        const osp_mreal *ci = pattern_cinv(mon, res->pat, j);
+        osp_mreal r0, r1;
+        if (!(res->r_done & bit)) residual(mon, res, j);
         r0 = res->r[j][0];
         r1 = res->r[j][1];
-        res->t[j] = (r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1)) * res->scale;
+        res->t[j] = (double)(r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1)) * res->scale;
         res->t_done |= bit;
     }
     return res->t[j];
@@ -359,7 +403,13 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     mon->layout = lay;
     mon->cfg = *cfg;
     mon->cfg.chi2_threshold[0] = OSP_INF;
-    for (i = 0; i < N; i++) mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
+    for (i = 0; i < N; i++) {
+        int a, k;
+        mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
+        mon->weight_m[i] = (osp_mreal)lay->weight_per_count2[i];
+        for (a = 0; a < 2; a++)
+            for (k = 0; k < 3; k++) mon->reading_m[i][a][k] = (osp_mreal)lay->reading_counts_per_rad[i][a][k];
+    }
     /* Redundancy (monitor.redundancy): j is undetectable if the others do not observe all
      * axes; i and j are inseparable if the sensors other than both do not. */
     mon->can_isolate = 2 * N - 3 >= 1;
@@ -439,11 +489,11 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     if (!mon->exclusion) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_test(mon, c, key_valid, 1.0, &r);
+        run_test(mon, c, key_valid, 1.0, 1, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (key_win) {
-            run_test(mon, cw, key_win, inv_w, &rw);
+            run_test(mon, cw, key_win, inv_w, 0, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
         if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | (fail_row ? OSP_FLAG_UNRESOLVED : OSP_FLAG_SLOW);
@@ -458,9 +508,9 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_test(mon, c, key, 1.0, &r);
+    run_test(mon, c, key, 1.0, 1, &r);
     have_w = key_win != 0;
-    if (have_w) run_test(mon, cw, key & key_win, inv_w, &rw);
+    if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
     } else if (r.dof < 1) {
@@ -491,7 +541,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_test(mon, c, key2, 1.0, &r2);
+            run_test(mon, c, key2, 1.0, 1, &r2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= stuck_here;
                 break;
@@ -502,7 +552,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) run_test(mon, cw, key & key_win, inv_w, &rw);
+            if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
         }
     }
     row_excluded = mon->excluded;

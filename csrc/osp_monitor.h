@@ -63,6 +63,23 @@ extern "C" {
 #error "OSP_MONITOR_MAX_WINDOW must be at least 1"
 #endif
 
+/**
+ * Precision of the monitor's test statistics (chi2, t_j, the window's own solve); the
+ * attitude and its increment are double in every build. 1: float, the default where the
+ * FPU has single precision only (Cortex-M4F: a double operation is ~60 emulated
+ * instructions, a float one 1-3). Decisions then equal the double build's except for a
+ * statistic within its float error of a threshold: relative ~1e-7 * |counts| / sigma
+ * (docs/c-core.md states the bound and its measurement). 0: double (every other build).
+ */
+#ifndef OSP_MONITOR_FLOAT
+#define OSP_MONITOR_FLOAT OSP_SP_FPU
+#endif
+#if OSP_MONITOR_FLOAT
+typedef float osp_mreal;
+#else
+typedef double osp_mreal;
+#endif
+
 /** Patterns (sets of used sensors) whose test matrices are kept, besides the full one.
  *  Each costs (12 + 3 N) doubles; a fault needs about 2 + 2 * max_excluded. */
 #ifndef OSP_MONITOR_CACHE
@@ -106,8 +123,9 @@ typedef struct osp_monitor_pattern {
                              t_j that a decision needs is ever formed) */
     uint64_t stamp;    /**< last use (cache replacement); 64 bits: never wraps */
     double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
+    osp_mreal cov_m[3][3]; /**< P in the statistics' precision (the window's solve) */
     /** C_j^-1 (pseudo-inverse, rcond 1e-9), 1/count^2, upper triangle {00, 01, 11} */
-    double cinv_per_count2[OSP_MAX_SENSORS][3];
+    osp_mreal cinv_per_count2[OSP_MAX_SENSORS][3];
 } osp_monitor_pattern;
 
 /** The monitor of one layout: settings and the state between rows. Refers to (does not
@@ -126,6 +144,8 @@ typedef struct osp_monitor {
     int can_isolate;
     int exclusion; /**< can_isolate and max_excluded > 0: excludes; else detects and flags */
     double var_count2[OSP_MAX_SENSORS]; /**< sigma_i^2, count^2 */
+    osp_mreal reading_m[OSP_MAX_SENSORS][2][3]; /**< the layout's B_i, in osp_mreal */
+    osp_mreal weight_m[OSP_MAX_SENSORS];        /**< the layout's w_i, in osp_mreal */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
     /* state */
     uint32_t excluded;          /**< sensors out */

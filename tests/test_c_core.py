@@ -108,11 +108,12 @@ def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
     assert re.search(r"(\d+) checks, 0 failures", res.stdout), res.stdout
 
 
+@pytest.mark.parametrize("sp_fpu", ["0", "1"])
 @pytest.mark.parametrize("source", ["optosphere.c", "osp_monitor.c"])
 @pytest.mark.parametrize("max_sensors, window", [("1", "1"), ("8", "64"), ("32", "256")])
-def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors, window, source):
+def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors, window, source, sp_fpu):
     cc = _compiler()
-    flags = STRICT + ["-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", "-Wdouble-promotion", f"-DOSP_MAX_SENSORS={max_sensors}",
+    flags = STRICT + [f"-DOSP_SP_FPU={sp_fpu}", "-O2", "-Wshadow", "-Wconversion", "-Wstrict-prototypes", "-Wdouble-promotion", f"-DOSP_MAX_SENSORS={max_sensors}",
                       f"-DOSP_MONITOR_MAX_WINDOW={window}", "-c"]
     _build(cc, [CSRC / source], tmp_path / "x.o", flags, libs=())
 

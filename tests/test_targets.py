@@ -45,7 +45,8 @@ def parse(text: str) -> dict:
         if not f:
             continue
         if f[0] == "row":
-            out["row"].append(([_f64(h) for h in f[2:16]], [int(v) for v in f[16:]]))
+            out["row"].append(([_f64(h) for h in f[2:16]], [int(v) for v in f[16:20]]))
+            out.setdefault("row_insns", []).append(int(f[20]))
         elif f[0] == "raw":
             out["raw"].append(([_f64(h) for h in f[2:9]], [int(v) for v in f[9:]]))
         elif f[0] == "cost":
@@ -59,17 +60,35 @@ def parse(text: str) -> dict:
     return out
 
 
-@pytest.fixture(scope="module")
-def host(tmp_path_factory):
+_HOST: dict = {}
+
+
+def _host_run(tmp_path_factory, sp: bool) -> dict:
+    """The program on the build machine: the double build, or (sp) the build a
+    single-precision FPU gets (-DOSP_SP_FPU=1: fixed-point solve, float statistics), whose
+    integer and float arithmetic is IEEE on both machines."""
     from test_c_core import STRICT, _build, _compiler
 
-    cc = _compiler()
-    exe = tmp_path_factory.mktemp("host") / "target_run"
-    _build(cc, [PROGRAM, ROOT / "tests" / "c" / "board_host.c", *targets.CORE_SOURCES], exe,
-           STRICT + ["-O2", "-Wdouble-promotion", "-DOSP_MAX_SENSORS=8", f"-I{targets.BOARD}"])
-    res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 0, res.stdout[-2000:] + res.stderr
-    return parse(res.stdout)
+    if sp not in _HOST:
+        cc = _compiler()
+        exe = tmp_path_factory.mktemp("host") / "target_run"
+        _build(cc, [PROGRAM, ROOT / "tests" / "c" / "board_host.c", *targets.CORE_SOURCES], exe,
+               STRICT + ["-O2", "-Wdouble-promotion", "-DOSP_MAX_SENSORS=8", f"-DOSP_SP_FPU={int(sp)}",
+                         f"-I{targets.BOARD}"])
+        res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stdout[-2000:] + res.stderr
+        _HOST[sp] = parse(res.stdout)
+    return _HOST[sp]
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory):
+    return _host_run(tmp_path_factory, sp=False)
+
+
+@pytest.fixture(scope="module")
+def host_sp(tmp_path_factory):
+    return _host_run(tmp_path_factory, sp=True)
 
 
 _RUNS: dict = {}
@@ -99,10 +118,13 @@ def test_the_scenario_exercises_the_monitor(host):
     assert np.count_nonzero(flags & 1) > 0 or np.count_nonzero(flags & 2) > 0
 
 
-def test_target_results_equal_the_host_build(host, target):
+def test_target_results_equal_the_host_build(host, host_sp, target):
     """Same decisions bit for bit; every double within 1e-12 (libm's last digits differ:
-    newlib's sin/atan2/sqrt against glibc's)."""
+    newlib's sin/atan2/sqrt against glibc's). The M4F builds the single-precision-FPU
+    variant by default (OSP_SP_FPU): compared with the host's build of the same."""
     name, t = target
+    if name == "m4":
+        host = host_sp
     assert t["done"] == host["done"]
     assert len(t["row"]) == len(host["row"]) == 2000 and len(t["raw"]) == 2000
     ints_t = np.array([r[1] for r in t["row"]])
@@ -118,12 +140,26 @@ def test_target_results_equal_the_host_build(host, target):
     assert np.array_equal([r[1] for r in t["raw"]], [r[1] for r in host["raw"]])
 
 
-def test_m4f_within_the_1_khz_budget(target, request):
+def test_single_precision_fpu_build_is_within_its_stated_bound(host, host_sp):
+    """OSP_SP_FPU (the M4F default) against the double build: the same decisions; each
+    sample's increment within 1e-9 rad (fixed-point solve); chi2 within 1e-4 relative
+    (float statistics: ~2^-24 |counts| / sigma); the attitude within the sum of the
+    increments' bound."""
+    d, f = host, host_sp
+    np.testing.assert_array_equal([r[1] for r in f["row"]], [r[1] for r in d["row"]])
+    a, b = np.array([r[0] for r in f["row"]]), np.array([r[0] for r in d["row"]])
+    ok = ~np.isnan(b[:, 0])
+    dphi = np.abs(a[ok, 10:13] - b[ok, 10:13]).max()
+    assert 0 < dphi <= 1e-9, dphi  # > 0: the variant is really a different computation
+    assert np.nanmax(np.abs(a[:, 13] / b[:, 13] - 1)) <= 1e-4
+    assert np.abs(a[ok, 0:4] - b[ok, 0:4]).max() <= 1e-9 * len(a)
+
+
+def test_m4f_within_the_1_khz_budget(target):
     """Instruction counts (deterministic under -icount: not a timed test) on the M4F, 8
-    sensors: what issue 11 budgets for a 168 MHz part at 1 kHz."""
+    sensors, quaternion output (est.with_euler = 0): what issue 11 budgets for a 168 MHz
+    part at 1 kHz. With Euler angles per sample the worst row must still fit."""
     name, t = target
-    if name == "m4":
-        request.node.add_marker(pytest.mark.xfail(strict=True, reason="issue 11: M4F budget not yet met"))
     c = t["cost"]
     mon = c["osp_update_monitored"]
     assert mon["calls"] == 2000
@@ -134,6 +170,7 @@ def test_m4f_within_the_1_khz_budget(target, request):
     assert mon["max"] <= BUDGET_M4["worst"], mon
     assert mon["mean"] <= BUDGET_M4["mean"], mon
     assert setup <= BUDGET_M4["setup"], setup
+    assert c["osp_update_monitored+euler"]["max"] <= BUDGET_M4["worst"], c["osp_update_monitored+euler"]
 
 
 def test_stack_is_measured_and_bounded(target):

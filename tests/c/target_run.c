@@ -6,7 +6,7 @@
  * loses tracking (zeros) and one that sticks at its last reading.
  *
  * Prints, with printf (newlib's on the targets, through semihosting):
- *   row K <hex of the doubles and integers of the monitored estimate of sample K>
+ *   row K <hex of the doubles and integers of the monitored estimate of sample K> INSNS
  *   raw K <hex of the unmonitored estimate (osp_update) of sample K>
  *   cost NAME CALLS MEAN MAX     instructions per call (QEMU; 0 on the host)
  *   stack NAME BYTES             deepest stack use of the entry point (painting; 0 on host)
@@ -25,8 +25,8 @@
 #define N_ROWS 2000
 
 static osp_layout layout;
-static osp_monitor monitor;
-static osp_estimator est, raw_est;
+static osp_monitor monitor, monitor_e;
+static osp_estimator est, est_e, raw_est;
 
 typedef struct {
     const char *name;
@@ -36,10 +36,12 @@ typedef struct {
     unsigned long stack;
 } cost;
 
-enum { C_LAYOUT, C_CONFIG, C_MONITOR_INIT, C_ESTIMATOR_INIT, C_UPDATE, C_MONITORED, C_GAIN, C_ISF, N_COSTS };
+enum { C_LAYOUT, C_CONFIG, C_MONITOR_INIT, C_ESTIMATOR_INIT, C_UPDATE, C_MONITORED, C_MONITORED_EULER, C_GAIN, C_ISF,
+       N_COSTS };
 static cost costs[N_COSTS] = {{"osp_layout_init", 0, 0, 0, 0},         {"osp_monitor_config_init", 0, 0, 0, 0},
                               {"osp_monitor_init", 0, 0, 0, 0},        {"osp_estimator_init", 0, 0, 0, 0},
                               {"osp_update", 0, 0, 0, 0},              {"osp_update_monitored", 0, 0, 0, 0},
+                              {"osp_update_monitored+euler", 0, 0, 0, 0},
                               {"osp_layout_gain", 0, 0, 0, 0},         {"osp_chi2_isf", 0, 0, 0, 0}};
 
 /* Around each measured call: paint the stack, read the counter; after it, the other way. */
@@ -49,11 +51,13 @@ static void begin(void)
     osp_board_stack_paint();
     t_start = osp_board_insns();
 }
+static uint32_t last_insns;
 static void end(int which)
 {
     const uint32_t t = osp_board_insns() - t_start;
     const uint32_t s = osp_board_stack_used();
     cost *c = &costs[which];
+    last_insns = t;
     c->calls++;
     c->total += t;
     if (t > c->max) c->max = t;
@@ -84,6 +88,9 @@ int main(void)
     int k, j, st;
     (void)urand; /* check.h's other generator */
     octant(s, 100.0);
+    /* The layout's noise as a whole-count sensor has it: 0.35 counts white and the rounding
+     * of the carried remainder (variance 1/6 count^2), 0.54 counts = 0.00137 mm. */
+    for (j = 0; j < N_SENSORS; j++) s[j].noise_mm = sqrt(0.35 * 0.35 + 1.0 / 6.0) / s[j].counts_per_mm;
 
     begin();
     st = osp_layout_init(&layout, N_SENSORS, s);
@@ -101,6 +108,11 @@ int main(void)
     osp_estimator_init(&est, &layout, 1);
     end(C_ESTIMATOR_INIT);
     osp_estimator_init(&raw_est, &layout, 1);
+    /* Firmware that sends quaternions: no Euler angles per sample (est.with_euler = 0);
+     * est_e, the same with them, shows what they cost. */
+    est.with_euler = 0;
+    osp_estimator_init(&est_e, &layout, 1);
+    CHECK(osp_monitor_init(&monitor_e, &layout, &cfg) == OSP_OK);
     {
         double x;
         osp_gain g;
@@ -119,6 +131,7 @@ int main(void)
         osp_sample out, raw;
         osp_decision dec;
         double phi[3];
+        uint32_t row_insns;
         /* Rate: a random walk up to ~0.6 rad/s per axis at 1 kHz (1e-3 s per sample). */
         for (j = 0; j < 3; j++) {
             rate[j] += 2e-5 * lcg();
@@ -128,8 +141,8 @@ int main(void)
         }
         osp_layout_predict(&layout, phi, exact);
         for (j = 0; j < 2 * N_SENSORS; j++) {
-            /* noise ~0.35 counts (0.0009 mm at 393.7 counts/mm): a sum of uniforms */
-            total[j] += exact[j] + 0.35 * 1.7320508 * (lcg() + lcg()) / 1.4142136;
+            /* white noise of 0.35 counts (a sum of two uniforms), then whole counts */
+            total[j] += exact[j] + 0.35 * 2.4494897 * (lcg() + lcg());
             counts[j] = floor(total[j] + 0.5) - sent[j];
             sent[j] += counts[j];
         }
@@ -146,6 +159,20 @@ int main(void)
         begin();
         osp_update_monitored(&est, &monitor, counts, NULL, &out, &dec);
         end(C_MONITORED);
+        row_insns = last_insns;
+        {
+            osp_sample out_e;
+            osp_decision dec_e;
+            int a;
+            begin();
+            osp_update_monitored(&est_e, &monitor_e, counts, NULL, &out_e, &dec_e);
+            end(C_MONITORED_EULER);
+            for (a = 0; a < 4; a++) CHECK(out_e.quat[a] == out.quat[a] || out.quat[a] != out.quat[a]);
+            CHECK(dec_e.excluded == dec.excluded && dec_e.flags == dec.flags);
+            CHECK(out.euler_deg[0] != out.euler_deg[0]); /* not computed: NaN */
+            memcpy(out.euler_deg, out_e.euler_deg, sizeof out.euler_deg);
+            memcpy(out.sigma_euler_deg, out_e.sigma_euler_deg, sizeof out.sigma_euler_deg);
+        }
         begin();
         osp_update(&raw_est, counts, &raw);
         end(C_UPDATE);
@@ -155,7 +182,8 @@ int main(void)
         for (j = 0; j < 3; j++) hex(out.sigma_euler_deg[j]);
         for (j = 0; j < 3; j++) hex(out.phi_rad[j]);
         hex(dec.chi2);
-        printf(" %u %lu %lu %d\nraw %d", out.flags, (unsigned long)dec.excluded, (unsigned long)dec.used, dec.dof, k);
+        printf(" %u %lu %lu %d %lu\nraw %d", out.flags, (unsigned long)dec.excluded, (unsigned long)dec.used, dec.dof,
+               (unsigned long)row_insns, k);
         for (j = 0; j < 4; j++) hex(raw.quat[j]);
         for (j = 0; j < 3; j++) hex(raw.sigma_euler_deg[j]);
         printf(" %u\n", raw.flags);
