@@ -178,3 +178,59 @@ def test_stack_is_measured_and_bounded(target):
     name, t = target
     s = t["stack"]
     assert 0 < s["osp_update"] <= s["osp_update_monitored"] <= 4096, s
+
+
+# ---------------------------------------------------------------------- CMake, the firmware example
+
+EXAMPLE = ROOT / "examples" / "firmware"
+
+
+def _cmake_build(build: Path, *args: str) -> Path:
+    import os
+    import shutil
+
+    if shutil.which("cmake") is None:
+        missing("cmake is not installed (Debian package cmake)")
+    env = dict(os.environ, CFLAGS="-Werror")  # CMake adds $CFLAGS to the toolchain's flags
+    for cmd in (["cmake", "-S", str(EXAMPLE), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release", *args],
+                ["cmake", "--build", str(build)]):
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+        assert res.returncode == 0, f"{' '.join(cmd)}\n{res.stdout[-3000:]}{res.stderr[-3000:]}"
+        assert "warning" not in res.stdout + res.stderr, res.stdout + res.stderr
+    return build / "attitude"
+
+
+def _example_rows(text: str) -> np.ndarray:
+    return np.array([[float(v) for v in line.split()] for line in text.strip().splitlines()])
+
+
+@pytest.fixture(scope="module")
+def example_host(tmp_path_factory):
+    exe = _cmake_build(tmp_path_factory.mktemp("cmake") / "host")
+    res = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    return _example_rows(res.stdout)
+
+
+def test_firmware_example_builds_through_cmake_for_the_host(example_host):
+    """add_subdirectory(csrc): the same demo as the one-line build (tests/test_c_core.py)."""
+    assert [int(n) for n in example_host[:, 0]] == [100, 200, 300, 400, 450, 500, 600, 700, 800, 900]
+    assert example_host[-1, 5] == pytest.approx(90.0, abs=1.5e-3)
+
+
+def test_firmware_example_builds_through_cmake_and_runs_on_the_targets(example_host, target, tmp_path):
+    """The toolchain file and the board's CMake target: the example on each target gives the
+    host's output (to the printed digits; the M4F's fixed-point solve differs
+    by ~1e-12 rad per sample), the same decisions."""
+    name, _ = target
+    elf = _cmake_build(tmp_path / name, f"-DCMAKE_TOOLCHAIN_FILE={ROOT / 'targets' / 'arm-none-eabi.cmake'}",
+                       f"-DOSP_CPU={name}")
+    res = targets.run(name, elf)
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = _example_rows(res.stdout)
+    assert rows.shape == example_host.shape
+    ints = [0, 9, 10, 11, 13]  # sample, used, flags, excluded, dof
+    np.testing.assert_array_equal(rows[:, ints], example_host[:, ints])
+    np.testing.assert_allclose(rows[:, 1:5], example_host[:, 1:5], rtol=0, atol=1e-8)  # printed %.12f
+    np.testing.assert_allclose(rows[:, 5:8], example_host[:, 5:8], rtol=0, atol=1.5e-6)  # printed %.6f
+    np.testing.assert_allclose(rows[:, 12], example_host[:, 12], rtol=1e-3, atol=2e-3)  # chi2, float on the M4F

@@ -15,7 +15,8 @@
 
 #include "board.h"
 
-int main(void);
+/* Programs may declare main(void) or main(int, char **): both get argc = 1 here. */
+int main(int argc, char **argv);
 
 /* ------------------------------------------------------------------ semihosting */
 
@@ -142,7 +143,11 @@ void osp_reset_handler(void)
     TIMER0_RELOAD = 0xFFFFFFFFu;
     TIMER0_VALUE = 0xFFFFFFFFu;
     TIMER0_CTRL = 1u; /* enable, no interrupt */
-    exit(main()); /* flushes stdio, then _exit() */
+    {
+        static char name[] = "firmware";
+        static char *argv[] = {name, NULL};
+        exit(main(1, argv)); /* flushes stdio, then _exit() */
+    }
 }
 
 static void fault_handler(void)
