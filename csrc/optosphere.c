@@ -196,6 +196,12 @@ static int normalize3(const double v[3], double out[3])
 }
 
 #if OSP_SP_FPU
+int64_t osp_fixed_max_sum(double max_abs_entry)
+{
+    const double lim = OSP_FIXED_MAX_ERROR_RAD * 2147483648.0 / max_abs_entry;
+    return lim >= 1e15 ? (int64_t)1000000000000000 : (lim > 0.0 ? (int64_t)lim : 0);
+}
+
 /* A 3 x n matrix in fixed point: per row, the shift that puts its largest entry just below
  * 2^31 (M[k][j] ~ q[k][j] * 2^-shift[k], to 2^-32 of the row's largest entry). */
 static void to_fixed(double M[3][2 * OSP_MAX_SENSORS], int n, int32_t q[3][2 * OSP_MAX_SENSORS], int shift[3])
@@ -270,8 +276,20 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
             for (a = 0; a < 2; a++)
                 for (k = 0; k < 3; k++)
                     btw[k][2 * i + a] = lay->weight_per_count2[i] * lay->reading_counts_per_rad[i][a][k];
+        double worst = 0.0;
         to_fixed(lay->full.gain_rad_per_count, 2 * n_sensors, lay->full_gain_q, lay->full_gain_shift);
         to_fixed(btw, 2 * n_sensors, lay->btw_q, lay->btw_shift);
+        for (k = 0; k < 3; k++) {
+            double bl = 0.0, bg = 0.0;
+            for (j = 0; j < 2 * n_sensors; j++) {
+                bl = fmax(bl, fabs(lay->full.gain_rad_per_count[k][j]));
+                bg = fmax(bg, fabs(btw[k][j]));
+            }
+            lay->btw_max_abs[k] = bg;
+            worst = fmax(worst, bl);
+        }
+        /* |error| <= 2^-31 max|L_k| sum|c| (rounding to nearest of the 31-bit entries). */
+        lay->full_fixed_max_sum = osp_fixed_max_sum(worst);
     }
 #endif
     return lay->full.solved ? OSP_OK : OSP_EUNOBSERVABLE;
@@ -301,11 +319,14 @@ static int whole_count(double x, int32_t *out)
 int osp_solve_full_fixed(const osp_layout *lay, const double counts[], double phi_rad[3])
 {
     int32_t c[2 * OSP_MAX_SENSORS];
-    int64_t acc[3] = {0, 0, 0};
+    int64_t acc[3] = {0, 0, 0}, sum = 0;
     const int n = 2 * lay->n_sensors;
     int j, k;
-    for (j = 0; j < n; j++)
+    for (j = 0; j < n; j++) {
         if (!whole_count(counts[j], &c[j])) return 0;
+        sum += c[j] < 0 ? -(int64_t)c[j] : c[j];
+    }
+    if (sum > lay->full_fixed_max_sum) return 0; /* the error bound would exceed 1e-9 rad */
     /* |L_q| < 2^31, |c| < 2^20, at most 64 terms: |acc| < 2^57, no overflow. */
     for (j = 0; j < n; j++)
         for (k = 0; k < 3; k++) acc[k] += (int64_t)lay->full_gain_q[k][j] * c[j];
@@ -313,15 +334,17 @@ int osp_solve_full_fixed(const osp_layout *lay, const double counts[], double ph
     return 1;
 }
 
-int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, double btwc[3])
+int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, int64_t max_sum, double btwc[3])
 {
     int32_t c[2 * OSP_MAX_SENSORS];
-    int64_t acc[3] = {0, 0, 0};
+    int64_t acc[3] = {0, 0, 0}, sum = 0;
     int i, k;
     for (i = 0; i < lay->n_sensors; i++) {
         if (!((mask >> i) & 1u)) continue;
         if (!whole_count(counts[2 * i], &c[2 * i]) || !whole_count(counts[2 * i + 1], &c[2 * i + 1])) return 0;
+        sum += (c[2 * i] < 0 ? -(int64_t)c[2 * i] : c[2 * i]) + (c[2 * i + 1] < 0 ? -(int64_t)c[2 * i + 1] : c[2 * i + 1]);
     }
+    if (sum > max_sum) return 0;
     for (i = 0; i < lay->n_sensors; i++) {
         if (!((mask >> i) & 1u)) continue;
         for (k = 0; k < 3; k++)

@@ -65,14 +65,19 @@ extern "C" {
 
 /**
  * 1: the build's FPU has single precision only (Cortex-M4F), where every double operation
- * is ~60 emulated instructions. Then (a) a row whose counts are whole numbers below 2^20
- * and that has every sensor is solved in 32-bit fixed point (phi = L c with L scaled to 31
- * bits per row of the gain: error below 2^-31 of the largest gain entry times the sum of
- * |counts|, ~1e-11 rad per sample for 100 counts: far below the sensor noise, and below the
- * 1e-9 rad per sample this library allows), and (b) the monitor's statistics are float
- * (OSP_MONITOR_FLOAT in osp_monitor.h). The attitude chain and covariance stay double.
+ * is ~60 emulated instructions. Then (a) a row whose counts are whole numbers below 2^20 is
+ * solved in 32-bit fixed point (L c, or B^T W c for the monitor's patterns, with the
+ * matrix scaled to 31 bits per row: error at most 2^-31 of the row's largest entry times
+ * the sum of |counts|), only when that bound is within OSP_FIXED_MAX_ERROR_RAD (1e-9 rad
+ * per sample, far below the sensor noise; ~1e-13 rad measured at 0.5 rad/s), else in
+ * double; and (b) the monitor's statistics are float (OSP_MONITOR_FLOAT in osp_monitor.h).
+ * The attitude chain and covariance stay double.
  * Default: 1 where __ARM_FP says single precision only, else 0; define it to choose.
  */
+/** Bound of the fixed-point solve's error per sample and axis, rad (OSP_SP_FPU): a row whose
+ *  sum of |counts| could exceed it is solved in double instead. */
+#define OSP_FIXED_MAX_ERROR_RAD 1e-9
+
 #ifndef OSP_SP_FPU
 #if defined(__ARM_FP) && !(__ARM_FP & 8)
 #define OSP_SP_FPU 1
@@ -163,6 +168,11 @@ typedef struct osp_layout {
     /** B^T W in fixed point, the same way (any pattern's B^T W c, for the monitor). */
     int32_t btw_q[3][2 * OSP_MAX_SENSORS];
     int btw_shift[3];
+    /** Largest |entry| of each row of B^T W (bounds the fixed-point error of a pattern). */
+    double btw_max_abs[3];
+    /** Largest sum of |counts| whose fixed-point solve is within OSP_FIXED_MAX_ERROR_RAD;
+     *  a row beyond it is solved in double. */
+    int64_t full_fixed_max_sum;
 #endif
 } osp_layout;
 

@@ -35,8 +35,12 @@ int osp_layout_cov(const struct osp_layout *lay, uint32_t mask, double cov_rad2[
 int osp_solve_full_fixed(const struct osp_layout *lay, const double counts[], double phi_rad[3]);
 
 /* B^T W c over the sensors in mask, in fixed point (OSP_SP_FPU builds); the same
- * conditions as osp_solve_full_fixed. */
-int osp_btwc_fixed(const struct osp_layout *lay, const double counts[], uint32_t mask, double btwc[3]);
+ * conditions as osp_solve_full_fixed, with the pattern's own limit of sum |counts|. */
+int osp_btwc_fixed(const struct osp_layout *lay, const double counts[], uint32_t mask, int64_t max_sum,
+                   double btwc[3]);
+
+/* Largest sum of |counts| for which 2^-31 * max_abs_entry * sum <= OSP_FIXED_MAX_ERROR_RAD. */
+int64_t osp_fixed_max_sum(double max_abs_entry);
 
 /* The increment of a row solved elsewhere (by the monitor, whose row test solves it
  * anyway): the estimator then only chains it. cov_rad2 is the pattern's P. */

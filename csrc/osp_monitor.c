@@ -191,8 +191,20 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pat
     pat->solved = osp_layout_cov(mon->layout, mask, pat->cov_rad2);
     if (pat->solved) {
         int j, k;
+        double worst = 0.0;
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
+#if OSP_SP_FPU
+        /* |d phi_j| <= sum_k |P_jk| 2^-31 max|(B^T W)_k| sum|c| */
+        for (j = 0; j < 3; j++) {
+            double row = 0.0;
+            for (k = 0; k < 3; k++) row += fabs(pat->cov_rad2[j][k]) * mon->layout->btw_max_abs[k];
+            worst = fmax(worst, row);
+        }
+        pat->fixed_max_sum = osp_fixed_max_sum(worst);
+#else
+        (void)worst;
+#endif
     }
 }
 
@@ -314,7 +326,7 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double sc
 #if OSP_SP_FPU
     if (row && mask == lay->full_mask && osp_solve_full_fixed(lay, c, res->phi)) {
         /* solved in fixed point, as osp_update does it in this build */
-    } else if (row && osp_btwc_fixed(lay, c, mask, btwc_fx)) {
+    } else if (row && osp_btwc_fixed(lay, c, mask, p->fixed_max_sum, btwc_fx)) {
         for (k = 0; k < 3; k++)
             res->phi[k] = p->cov_rad2[k][0] * btwc_fx[0] + p->cov_rad2[k][1] * btwc_fx[1] + p->cov_rad2[k][2] * btwc_fx[2];
     } else

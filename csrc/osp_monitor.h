@@ -124,6 +124,9 @@ typedef struct osp_monitor_pattern {
     uint64_t stamp;    /**< last use (cache replacement); 64 bits: never wraps */
     double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
     osp_mreal cov_m[3][3]; /**< P in the statistics' precision (the window's solve) */
+#if OSP_SP_FPU
+    int64_t fixed_max_sum; /**< sum |counts| up to which B^T W c in fixed point keeps phi within 1e-9 rad */
+#endif
     /** C_j^-1 (pseudo-inverse, rcond 1e-9), 1/count^2, upper triangle {00, 01, 11} */
     osp_mreal cinv_per_count2[OSP_MAX_SENSORS][3];
 } osp_monitor_pattern;
