@@ -6,19 +6,26 @@ import warnings
 
 import numpy as np
 
-from ._common import EXIT_OK, Progress, check_output, load_layout
+from ..io._tables import CHUNK_ROWS
+from ._common import EXIT_OK, Progress, check_output, count, load_layout
 
 
 
 def add_parser(sub):
     e = sub.add_parser("estimate", help="attitude of the shell for every log row",
-                       description="Read LOG (CSV or CSV.gz, SPEC §3) with the layout, write the attitude CSV: "
+                       description="Read LOG (CSV, CSV.gz or Parquet, SPEC §3) with the layout, write the attitude file "
+                                   "(CSV, or Parquet for a .parquet name): "
                                    "t, quaternion, Euler Z-Y-X, their 1-sigma, sensors used and flags.")
     e.add_argument("log", metavar="LOG")
     e.add_argument("--layout", required=True, metavar="L.toml")
-    e.add_argument("--out", required=True, metavar="ATT.csv", help="attitude CSV (.gz compresses)")
+    e.add_argument("--out", required=True, metavar="ATT.csv", help="attitude file: .csv, .csv.gz or .parquet")
     e.add_argument("--no-uncertainty", action="store_true", help="skip the 1-sigma columns (faster)")
     e.add_argument("--quiet", action="store_true", help="no progress messages")
+    e.add_argument("--threads", type=count, default=None, metavar="T",
+                   help="threads of the C core (default: all cores; 1: the single-thread path)")
+    e.add_argument("--chunk-rows", type=count, default=CHUNK_ROWS, metavar="R",
+                   help=f"rows read, estimated and written at a time (default {CHUNK_ROWS}: bounded memory "
+                        "for logs of any length; the result does not depend on it)")
 
     e.add_argument("--no-monitor", action="store_true",
                    help="use every sensor with a reading (no fault detection or exclusion)")
@@ -30,29 +37,54 @@ def add_parser(sub):
 
 
 def run(a) -> int:
-    from ..estimation import estimate
-    from ..io.log import read_log
+    from ..estimation.stream import estimate_pieces
+    from ..io.attitude import attitude_writer
+    from ..io.log import iter_log
 
     prog = Progress(a.quiet)
     check_output(a.out)
     layout = load_layout(a.layout)
-    with prog.stage(f"reading {a.log}"):
-        log = read_log(a.log, layout)
-    silent = [s for s, v in zip(layout.names, log.valid.any(axis=0)) if not v]
+    # The log is read, estimated and written in pieces (bounded memory for logs of any
+    # length), with the estimator's state carried from piece to piece: the result is that of
+    # one estimate() of the whole log.
+    seen = np.zeros(layout.n_sensors, dtype=bool)
+    last = {}
+
+    def pieces():
+        seen[:] = False
+        for log in iter_log(a.log, layout, chunk_rows=a.chunk_rows):
+            seen[:] |= log.valid.any(axis=0)
+            yield log
+
+    def write(tracks):
+        writer = None
+        try:
+            for track in tracks:
+                cols, rows, decimals = track.rows()
+                if writer is None:
+                    writer = attitude_writer(a.out, cols, decimals)
+                writer.write(rows)
+                last["track"] = track
+            if writer is not None:
+                writer.close()
+                writer = None
+        finally:
+            if writer is not None:
+                writer.abort()
+
+    with prog.stage(f"estimating {a.log} -> {a.out}"):
+        summary = estimate_pieces(pieces, layout, write, uncertainty=not a.no_uncertainty,
+                                  monitor=_monitor_from_args(a), threads=a.threads)
+    silent = [s for s, v in zip(layout.names, seen) if not v]
     if silent:
         warnings.warn(f"{a.log}: sensor(s) {', '.join(silent)} gave no reading in any row; "
                       "the attitude comes from the others")
-    with prog.stage(f"estimating {len(log)} rows"):
-        track = estimate(log, layout, uncertainty=not a.no_uncertainty, monitor=_monitor_from_args(a))
-    with prog.stage(f"writing {a.out}"):
-        track.write_csv(a.out, progress=prog.rows(f"writing {a.out}"))
-    unsolved = int(track.gaps[-1])
-    msg = f"{len(track)} rows -> {a.out}"
-    if track.sigma_deg is not None:
-        msg += f"; final 1-sigma {track.sigma_deg[-1]:.4g} deg"
-    if unsolved:
-        msg += f"; {unsolved} row(s) could not be solved (too few sensors with a reading; flags = 1)"
-    msg += _monitor_summary(track, layout)
+    msg = f"{summary.rows} rows -> {a.out}"
+    if summary.last_sigma_deg is not None:
+        msg += f"; final 1-sigma {summary.last_sigma_deg:.4g} deg"
+    if summary.unsolved:
+        msg += f"; {summary.unsolved} row(s) could not be solved (too few sensors with a reading; flags = 1)"
+    msg += _monitor_summary(summary, layout)
     prog.say(msg)
     return EXIT_OK
 
@@ -70,17 +102,24 @@ def _monitor_from_args(a):
     return MonitorConfig(**kw) if kw else True
 
 
-def _monitor_summary(track, layout) -> str:
+def _monitor_summary(summary, layout) -> str:
+    """The monitor's part of the closing message, from a Track or a StreamSummary."""
     from ..estimation.track import FLAG_ALARM, FLAG_UNRESOLVED
 
-    if track.excluded is None:
-        return ""
-    alarms = int(np.count_nonzero(track.flags & FLAG_ALARM))
-    if not alarms and not track.excluded.any():
+    if hasattr(summary, "flags"):  # a Track
+        if summary.excluded is None:
+            return ""
+        alarms = int(np.count_nonzero(summary.flags & FLAG_ALARM))
+        excluded_any = int(np.bitwise_or.reduce(summary.excluded)) if len(summary) else 0
+        unresolved = int(np.count_nonzero(summary.flags & FLAG_UNRESOLVED))
+    else:
+        if not summary.monitored:
+            return ""
+        alarms, excluded_any, unresolved = summary.alarms, summary.excluded_any, summary.unresolved
+    if not alarms and not excluded_any:
         return "; no sensor fault detected"
-    hit = [name for i, name in enumerate(layout.names) if np.any((track.excluded >> i) & 1)]
+    hit = [name for i, name in enumerate(layout.names) if (excluded_any >> i) & 1]
     msg = f"; {alarms} alarm(s), excluded at times: {', '.join(hit) or 'none'}"
-    unresolved = int(np.count_nonzero(track.flags & FLAG_UNRESOLVED))
     if unresolved:
         msg += f"; {unresolved} row(s) still inconsistent after exclusion (flags & 4)"
     return msg

@@ -66,17 +66,13 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
     alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
     unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
-    if exclusion and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED:
+    if mismatch(exclusion, alarmed, unresolved):
         # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
         # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
         # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
         # uncalibrated octant: 0.54 deg of error with exclusion, 0.09 deg without), so the
         # log is monitored again without exclusion: detect and flag only.
-        warnings.warn(
-            f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
-            "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
-            "sensors were not excluded, every row uses all sensors and alarms are flagged",
-            RedundancyWarning, stacklevel=2)
+        warn_mismatch(unresolved, stacklevel=3)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RedundancyWarning)
             track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
@@ -92,6 +88,21 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
 #: monitored without exclusion.  Faults beyond max_excluded over half a log alarm in ~50 %.
 MISMATCH_ALARMED = 0.7
 MISMATCH_UNRESOLVED = 0.5
+
+
+def mismatch(exclusion: bool, alarmed: float, unresolved: float) -> bool:
+    """The log-level rule: a monitor that could exclude, rows alarmed and unresolved (fractions
+    of the log) this often -- the layout does not fit its sensors."""
+    return bool(exclusion) and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED
+
+
+def warn_mismatch(unresolved: float, stacklevel: int = 2) -> None:
+    """The warning of the log-level rule (``unresolved``: fraction of the rows)."""
+    warnings.warn(
+        f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
+        "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
+        "sensors were not excluded, every row uses all sensors and alarms are flagged",
+        RedundancyWarning, stacklevel=stacklevel + 1)
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,

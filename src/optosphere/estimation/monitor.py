@@ -515,8 +515,13 @@ def warn_unresolved(flags: np.ndarray, config: MonitorConfig, exclusion: bool, s
     """Warn when many rows stay unresolved: the faults outnumber what exclusion can fix, or
     the layout's noise or calibration is wrong.  (A layout that cannot isolate was warned
     about already: it flags every alarm unresolved.)"""
-    n = len(flags)
-    n_unresolved = int(np.count_nonzero(flags & FLAG_UNRESOLVED))
+    warn_unresolved_count(int(np.count_nonzero(flags & FLAG_UNRESOLVED)), len(flags), config, exclusion,
+                          stacklevel=stacklevel + 1)
+
+
+def warn_unresolved_count(n_unresolved: int, n: int, config: MonitorConfig, exclusion: bool,
+                          stacklevel: int = 3) -> None:
+    """:func:`warn_unresolved` from the counts: ``n_unresolved`` of ``n`` rows (a log in pieces)."""
     if exclusion and n_unresolved > max(10, 0.01 * n):
         warnings.warn(
             f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "

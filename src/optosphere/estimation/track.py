@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..io.attitude import write_attitude
+from ..io.attitude import attitude_rows, write_attitude
 
 __all__ = ["Track", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED", "FLAG_UNMONITORED", "FLAG_SLOW",
            "FLAG_AFTER_GAP"]
@@ -123,7 +123,15 @@ class Track:
             decimals += [6, 0, 0]
         return cols, np.hstack(parts).astype(float), decimals
 
-    def write_csv(self, path: str | os.PathLike, progress=None) -> None:
-        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
+    def write(self, path: str | os.PathLike, progress=None) -> None:
+        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags):
+        CSV (``.gz`` compresses), or Parquet for a ``.parquet`` path."""
         cols, data, decimals = self.extra_columns()
         write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress)
+
+    write_csv = write  # the name the contract gives it (the suffix picks the format)
+
+    def rows(self) -> tuple[list[str], np.ndarray, list[int]]:
+        """The attitude file's extra columns and all rows: (extra names, rows (n, 8 + k), extra decimals)."""
+        cols, data, decimals = self.extra_columns()
+        return cols, attitude_rows(self.t, self.quat, self.euler_deg, data), decimals

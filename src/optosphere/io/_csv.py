@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["write_csv", "atomic_write_text", "EXACT", "MAX_COUNT"]
+__all__ = ["write_csv", "atomic_write_text", "CsvTableWriter", "EXACT", "MAX_COUNT"]
 
 #: Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register
 #: (the C core's OSP_MAX_COUNT).  Anything larger is a corrupted value, refused before it
@@ -112,6 +112,74 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray,
     _atomic_write(path, fill)
 
 
+class CsvTableWriter:
+    """Write a numeric CSV table in pieces, atomically (the file appears only when complete).
+
+    Parameters
+    ----------
+    path : path, ``.gz`` compresses
+    columns : sequence of str, length k
+    decimals : int per column, as :func:`write_csv`
+
+    Use as a context manager: on an exception nothing is left behind.
+    """
+
+    def __init__(self, path, columns: Sequence[str], decimals: Sequence[int]):
+        self.path = Path(path)
+        if self.path.is_dir():
+            raise IsADirectoryError(21, "is a folder, not a file", str(self.path))
+        if len(decimals) != len(columns):
+            raise ValueError("columns and decimals do not match")
+        self.decimals = list(decimals)
+        self.k = len(columns)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        self.raw = os.fdopen(fd, "wb")
+        self.f = (gzip.GzipFile(fileobj=self.raw, mode="wb", compresslevel=6, mtime=0)
+                  if self.path.suffix == ".gz" else self.raw)
+        self.f.write((",".join(columns) + "\n").encode("ascii"))
+        self.rows = 0
+
+    def write(self, data: np.ndarray, chunk_rows: int = 200_000) -> None:
+        """Append rows ``data`` (n, k); NaN is written as an empty cell."""
+        data = np.asarray(data, dtype=float)
+        if data.ndim != 2 or data.shape[1] != self.k:
+            raise ValueError(f"data has shape {data.shape} for {self.k} columns")
+        for start in range(0, len(data), chunk_rows):
+            self.f.write(_format_rows(data[start:start + chunk_rows], self.decimals))
+        self.rows += len(data)
+
+    def close(self) -> None:
+        """Finish the file and move it into place."""
+        if self.f is not self.raw:
+            self.f.close()
+        self.raw.close()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o666 & ~umask)
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        """Drop everything written (the destination is untouched)."""
+        try:
+            self.raw.close()
+        finally:
+            try:
+                os.unlink(self.tmp)
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
 # ---------------------------------------------------------------------- reading
 
 
@@ -154,6 +222,34 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
         raise InputError("contains NUL bytes; it is not a text CSV file", path=path)
     if b"\n" not in raw and b"\r" in raw:
         raw = raw.replace(b"\r", b"\n")  # CR-only line ends (some serial terminals)
+    columns, header_line, end = _parse_header(path, raw, required)
+    body = raw[end + 1 :] if end >= 0 else b""
+    names, usecols = _pick_columns(columns, wanted)
+
+    def line_of_row(k: int) -> int:
+        return _line_of_row(body, header_line, k)
+
+    data = _parse_body(path, body, header_line, columns, usecols)
+    if data.shape[0] == 0:
+        raise InputError("has a header but no data rows", path=path)
+    return _Table(names, data, line_of_row)
+
+
+def _line_of_row(body: bytes, header_line: int, k: int) -> int:
+    # Only used for messages: count lines the same way the parser skips them.
+    n = -1
+    for ln, text in enumerate(body.split(b"\n"), start=header_line + 1):
+        s = text.strip()
+        if s and not s.startswith(b"#"):
+            n += 1
+            if n == k:
+                return ln
+    return header_line + 1 + k
+
+
+def _parse_header(path, raw: bytes, required: Sequence[str]) -> tuple[list[str], int, int]:
+    """The header of a CSV whose start is ``raw``: (column names, its 1-based line, offset of
+    its line end in ``raw``, -1 if none)."""
     # Header: the first line that is neither blank nor a comment.
     pos = 0
     header_line = 0
@@ -176,7 +272,6 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
             if sep in header_text:
                 raise InputError(f"the header is separated by {name}; SPEC §3 logs are comma-separated CSV",
                                  path=path, row=header_line)
-    body = raw[end + 1 :] if end >= 0 else b""
     seen: dict[str, int] = {}
     for j, c in enumerate(columns):
         if c == "" and j == len(columns) - 1 and j > 0:
@@ -190,22 +285,19 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
         raise InputError(f"missing column(s) {shown}", path=path, row=header_line)
+    return columns, header_line, end
+
+
+def _pick_columns(columns: list[str], wanted) -> tuple[list[str], list[int]]:
     if callable(wanted):
         wanted = wanted([c for c in columns if c])
     names = list(wanted) if wanted is not None else [c for c in columns if c]
-    usecols = [seen[c] for c in names]
+    index = {c: j for j, c in enumerate(columns) if c}
+    return names, [index[c] for c in names]
 
-    def line_of_row(k: int) -> int:
-        # Only used for messages: count lines the same way the parser skips them.
-        n = -1
-        for ln, text in enumerate(body.split(b"\n"), start=header_line + 1):
-            s = text.strip()
-            if s and not s.startswith(b"#"):
-                n += 1
-                if n == k:
-                    return ln
-        return header_line + 1 + k
 
+def _parse_body(path, body: bytes, header_line: int, columns: list[str], usecols: list[int]) -> np.ndarray:
+    """The rows of ``body`` (whole lines; its first line is line ``header_line + 1``)."""
     if _fastio is not None:
         max_rows = body.count(b"\n") + 1
         out = np.empty((max_rows, len(usecols)))
@@ -213,9 +305,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
             rows = _fastio.parse_table(body, len(columns), tuple(usecols), out, max_rows)
         except ValueError:
             _locate_bad_cell(path, body, header_line, columns, usecols)
-        if rows == 0:
-            raise InputError("has a header but no data rows", path=path)
-        return _Table(names, out[:rows], line_of_row)
+        return out[:rows]
     fast = body
     # Empty cells -> nan, so that the fast C parser of numpy takes the file.
     for pat, rep in ((b",,", b",nan,"), (b",\r", b",nan\r"), (b",\n", b",nan\n"), (b"\n,", b"\nnan,")):
@@ -227,7 +317,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
         fast += b"nan"
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "empty input file" is handled below
+            warnings.simplefilter("ignore")  # "empty input file" is handled by the caller
             data = np.loadtxt(io.BytesIO(fast), delimiter=",", comments="#", usecols=usecols, ndmin=2,
                               dtype=float, encoding="latin-1")
     except ValueError:
@@ -236,9 +326,96 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     # the commas tells whether every row has the header's width (comments may differ).
     if fast.count(b",") != (len(columns) - 1) * len(data):
         _locate_bad_cell(path, body, header_line, columns, usecols, raise_if_clean=False)
-    if data.shape[0] == 0:
-        raise InputError("has a header but no data rows", path=path)
-    return _Table(names, data, line_of_row)
+    return data.reshape(-1, len(usecols))
+
+
+#: Bytes of CSV text parsed at a time by :func:`_iter_table` (whole lines).
+CHUNK_BYTES = 32 << 20
+
+
+def _open_stream(path: Path):
+    """A binary stream of the file's text, gunzipped when it is gzip data."""
+    try:
+        f = open(path, "rb")
+    except FileNotFoundError:
+        raise InputError("no such file", path=path) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, not a CSV file", path=path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", path=path) from None
+    magic = f.peek(2)[:2] if hasattr(f, "peek") else b""
+    if magic == b"\x1f\x8b":
+        return gzip.GzipFile(fileobj=f, mode="rb")
+    if path.suffix == ".gz":
+        f.close()
+        raise InputError("named .gz but not gzip-compressed", path=path)
+    return f
+
+
+def _iter_table(path: Path, wanted, required: Sequence[str], chunk_bytes: int = CHUNK_BYTES):
+    """As :func:`_read_table`, in pieces of about ``chunk_bytes`` of text, for files larger
+    than memory: returns ``(names, iterator of (data (m, k), line_of_row))``.
+
+    The header is checked before the first piece is asked for.  Errors name the file's own
+    line numbers."""
+    f = _open_stream(path)
+    try:
+        first = f.read(chunk_bytes)
+    except (OSError, EOFError) as exc:
+        f.close()
+        raise InputError(f"damaged gzip data ({exc}); the file was probably cut short", path=path) from None
+    if first.startswith(b"\xef\xbb\xbf"):
+        first = first[3:]
+    if b"\x00" in first[:65536]:
+        f.close()
+        raise InputError("contains NUL bytes; it is not a text CSV file", path=path)
+    if b"\n" not in first and b"\r" in first:
+        # CR-only line ends (some serial terminals): rare and small, read whole.
+        f.close()
+        table = _read_table(path, wanted, required)
+        return table.columns, iter([(table.data, table.line_of_row)])
+    try:
+        columns, header_line, end = _parse_header(path, first, required)
+    except BaseException:
+        f.close()
+        raise
+    names, usecols = _pick_columns(columns, wanted)
+
+    def gen():
+        with f:
+            pending = first[end + 1:] if end >= 0 else b""
+            line0 = header_line  # the line before the pending text
+            eof = end < 0
+            total = 0
+            while True:
+                if not eof:
+                    try:
+                        more = f.read(chunk_bytes)
+                    except (OSError, EOFError) as exc:
+                        raise InputError(f"damaged gzip data ({exc}); the file was probably cut short",
+                                         path=path) from None
+                    eof = not more
+                    pending += more
+                if eof:
+                    body, pending = pending, b""
+                else:
+                    cut = pending.rfind(b"\n")
+                    if cut < 0:
+                        continue
+                    body, pending = pending[:cut + 1], pending[cut + 1:]
+                if body:
+                    data = _parse_body(path, body, line0, columns, usecols)
+                    if len(data):
+                        start = line0
+                        total += len(data)
+                        yield data, (lambda k, b=body, s=start: _line_of_row(b, s, k))
+                    line0 += body.count(b"\n")
+                if eof:
+                    break
+            if total == 0:
+                raise InputError("has a header but no data rows", path=path)
+
+    return names, gen()
 
 
 _NUMBER_RE = re.compile(r"^\s*[+-]?((\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?|nan|NaN|NAN|inf|Inf|INF)\s*$")

@@ -7,13 +7,15 @@ import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 from ..errors import InputError
-from ._csv import EXACT, MAX_COUNT, _check_finite_time, _read_table, write_csv
+from ._csv import EXACT, MAX_COUNT, _check_finite_time
+from ._tables import CHUNK_ROWS, iter_table, read_table, write_table
 
-__all__ = ["Log", "read_log"]
+__all__ = ["Log", "read_log", "iter_log", "log_columns"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,23 +107,39 @@ class Log:
         s = slice(start, stop)
         return Log(self.t[s], self.counts[s], None if self.squal is None else self.squal[s], self.names, self.source)
 
-    def write_csv(self, path: str | os.PathLike) -> None:
-        """Write the log in the format of SPEC §3 (``.gz`` compresses)."""
+    def write(self, path: str | os.PathLike) -> None:
+        """Write the log in the format of SPEC §3: CSV (``.gz`` compresses) or, for a
+        ``.parquet`` path, the same columns as Parquet (needs pyarrow)."""
+        cols, data, decimals = self.table()
+        write_table(path, cols, data, decimals)
+
+    write_csv = write  # the name the contract gives it (the suffix picks the format)
+
+    def table(self) -> tuple[list[str], np.ndarray, list[int]]:
+        """The log as a table: column names, data (n, k) and the CSV decimals of each column."""
         names = self.names or tuple(f"s{i + 1}" for i in range(self.n_sensors))
-        cols = ["t"]
-        data = [self.t[:, None]]
-        decimals = [9]
-        for i, s in enumerate(names):
-            cols += [f"{s}_dx", f"{s}_dy"]
-            data.append(self.counts[:, i, :])
-            integral = np.all(np.isnan(self.counts[:, i]) | (self.counts[:, i] == np.round(self.counts[:, i])))
-            decimals += [0 if integral else EXACT] * 2  # exact round trip of simulated counts
+        integral = [bool(np.all(np.isnan(self.counts[:, i]) | (self.counts[:, i] == np.round(self.counts[:, i]))))
+                    for i in range(self.n_sensors)]
+        cols, decimals = log_columns(names, self.squal is not None, integral)
+        data = [self.t[:, None], self.counts.reshape(len(self.t), -1)]
         if self.squal is not None:
-            for i, s in enumerate(names):
-                cols.append(f"{s}_squal")
-                data.append(self.squal[:, i : i + 1])
-                decimals.append(0)
-        write_csv(path, cols, np.hstack(data), decimals)
+            data.append(self.squal)
+        return cols, np.hstack(data), decimals
+
+
+def log_columns(names, squal: bool = False, integral=None) -> tuple[list[str], list[int]]:
+    """Columns of a log (SPEC §3) and their CSV decimals: ``t``, ``<name>_dx``, ``<name>_dy``
+    per sensor, then ``<name>_squal`` if ``squal``.  ``integral[i]``: sensor i's counts are whole
+    (0 decimals; else the exact round trip of simulated counts)."""
+    cols = ["t"]
+    decimals = [9]
+    for i, s in enumerate(names):
+        cols += [f"{s}_dx", f"{s}_dy"]
+        decimals += [0 if integral is None or integral[i] else EXACT] * 2
+    if squal:
+        cols += [f"{s}_squal" for s in names]
+        decimals += [0] * len(names)
+    return cols, decimals
 
 
 def read_log(path: str | os.PathLike, layout) -> Log:
@@ -129,7 +147,7 @@ def read_log(path: str | os.PathLike, layout) -> Log:
 
     Parameters
     ----------
-    path : path to ``.csv`` or ``.csv.gz``
+    path : path to ``.csv``, ``.csv.gz`` or ``.parquet`` (the same columns; needs pyarrow)
     layout : Layout
         Its sensor names select the columns ``<name>_dx``, ``<name>_dy`` (and
         ``<name>_squal`` where present); the log's counts follow the layout's order.
@@ -144,6 +162,42 @@ def read_log(path: str | os.PathLike, layout) -> Log:
         With the line and column at fault, for anything that is not a valid log.
     """
     path = Path(path)
+    pick, need, squal_cols = _picker(path, layout)
+    table = read_table(path, pick, need)
+    return _to_log(path, layout, table.data, table.line_of_row, squal_cols)
+
+
+def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS) -> Iterator[Log]:
+    """Read a sensor log in pieces of at most ``chunk_rows`` rows, for logs larger than memory.
+
+    The same checks as :func:`read_log` (time strictly increasing across pieces too), with
+    the file's own line numbers in errors; the pieces together are the log ``read_log``
+    returns.  The header (or Parquet schema) is checked when this is called.
+
+    Yields
+    ------
+    Log
+        Consecutive rows of the log.
+    """
+    path = Path(path)
+    pick, need, squal_cols = _picker(path, layout)
+    _, pieces = iter_table(path, pick, need, chunk_rows)
+
+    def gen():
+        last_t = None
+        for data, line_of_row, _ in pieces:
+            log = _to_log(path, layout, data, line_of_row, squal_cols)
+            if last_t is not None and not log.t[0] > last_t:
+                what = "repeats" if log.t[0] == last_t else "goes back"
+                raise InputError(f"t {what} ({log.t[0]:.9g} after {last_t:.9g}); time must increase strictly",
+                                 path=path, row=line_of_row(0), field="t")
+            last_t = log.t[-1]
+            yield log
+
+    return gen()
+
+
+def _picker(path: Path, layout):
     names = list(layout.names)
     need = ["t"] + [f"{s}_{a}" for s in names for a in ("dx", "dy")]
     squal_cols: list[str] = []
@@ -154,20 +208,23 @@ def read_log(path: str | os.PathLike, layout) -> Log:
         stray = sorted({c.rsplit("_", 1)[0] for c in head if re.fullmatch(r".+_(dx|dy)", c) and c not in known})
         if stray:
             warnings.warn(f"{path}: columns of sensor(s) {', '.join(stray)} are not in the layout and are ignored",
-                          stacklevel=3)
+                          stacklevel=4)
         return need + squal_cols
 
-    table = _read_table(path, pick, need)
-    d = table.data
+    return pick, need, squal_cols
+
+
+def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str]) -> Log:
+    names = list(layout.names)
     t = d[:, 0]
-    _check_finite_time(path, t, table.line_of_row)
+    _check_finite_time(path, t, line_of_row)
     counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
     huge = np.abs(counts) > MAX_COUNT
     if huge.any():
         k, i, a = np.argwhere(huge)[0]
         v = counts[k, i, a]
         what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's 32-bit register (|c| > 2^31)"
-        raise InputError(what, path=path, row=table.line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
+        raise InputError(what, path=path, row=line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
     squal = None
     if squal_cols:
         squal = np.full((len(d), len(names)), np.nan)

@@ -1,0 +1,70 @@
+"""``optosphere convert IN OUT``: a log or attitude file from CSV to Parquet or back, by suffix."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ._common import EXIT_OK, Progress, check_output
+
+#: Columns whose values are whole numbers in the formats (counts, surface quality, flags,
+#: sensor masks): stored as integers in Parquet when they are whole.
+_INTEGER = re.compile(r".+_(dx|dy|squal)|n_sensors|flags|chi2_dof|excluded")
+
+
+def add_parser(sub):
+    c = sub.add_parser("convert", help="a log or attitude file between CSV and Parquet",
+                       description="Copy the table IN to OUT, the format of each given by its name: .csv, "
+                                   ".csv.gz or .parquet (Parquet needs pyarrow: pip install \"optosphere[parquet]\"). "
+                                   "Columns and values are kept exactly (an empty CSV cell is a Parquet null); "
+                                   "the file is converted in pieces, so it may be larger than memory.")
+    c.add_argument("input", metavar="IN")
+    c.add_argument("output", metavar="OUT")
+    c.add_argument("--quiet", action="store_true", help="no progress messages")
+    return c
+
+
+def run(a) -> int:
+    from ..io import parquet
+    from ..io._csv import EXACT
+    from ..io._tables import iter_table, table_writer
+
+    prog = Progress(a.quiet)
+    src, dst = Path(a.input), Path(a.output)
+    check_output(dst, "OUT")
+    if dst.exists() and src.exists() and os.path.samefile(src, dst):
+        raise InputError("OUT is the same file as IN; give another name (IN is never overwritten)", path=dst)
+    if not parquet.is_parquet(src) and not parquet.is_parquet(dst):
+        raise InputError("neither IN nor OUT is a .parquet file; convert goes between CSV and Parquet", path=dst)
+    names, pieces = iter_table(src, None, [])
+    types = parquet.column_types(src) if parquet.is_parquet(src) else None
+    rows = 0
+    with prog.stage(f"converting {src} -> {dst}"):
+        writer = None
+        try:
+            for data, _, _ in pieces:
+                if writer is None:
+                    decimals = [_decimals(c, data[:, j], None if types is None else types[j], EXACT)
+                                for j, c in enumerate(names)]
+                    writer = table_writer(dst, names, decimals)
+                writer.write(data)
+                rows += len(data)
+            writer.close()
+            writer = None
+        finally:
+            if writer is not None:
+                writer.abort()
+    prog.say(f"{rows} rows x {len(names)} columns -> {dst}")
+    return EXIT_OK
+
+
+def _decimals(name: str, values: np.ndarray, integer_type: bool | None, exact: int) -> int:
+    """0 (a whole-number column) or exact (every digit) for one column."""
+    if integer_type is not None:  # from Parquet: the column's own type says
+        return 0 if integer_type else exact
+    ok = values[~np.isnan(values)]
+    return 0 if _INTEGER.fullmatch(name) and np.all(ok == np.round(ok)) else exact

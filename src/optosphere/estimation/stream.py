@@ -1,0 +1,164 @@
+"""Estimation of a log in pieces, for logs larger than memory: the same result as :func:`estimate`.
+
+The C engine's streaming :class:`~._engine_c.Estimator` carries everything a row needs from
+the rows before it (the attitude chain, its covariance, the monitor's exclusions, hold-off
+counters and window sums), so estimating a log piece by piece gives the rows, bit for bit,
+that one :func:`~._front.estimate` call on the whole log gives.  Memory is bounded by the
+piece size, whatever the length of the log.
+
+The one log-level rule of :func:`estimate` (a layout that does not fit its sensors: the
+residual test fails nearly everywhere even after exclusion, so the log is monitored again
+without exclusion) can only be decided after the last row: :func:`estimate_pieces` then runs
+a second pass over the pieces (the input is a file, read again) and the caller's sink gets
+the second pass's rows, which replace the first's.
+
+>>> import optosphere as osp
+>>> from optosphere.estimation.stream import estimate_pieces
+>>> sim = osp.simulate(osp.Layout.octant(), duration_s=2.0, dt_s=0.01, seed=1)
+>>> pieces = lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64))
+>>> tracks = []
+>>> summary = estimate_pieces(pieces, sim.layout, lambda ts: tracks.extend(ts))
+>>> summary.rows, len(tracks)
+(200, 4)
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from ..geometry.layout import Layout
+from ..io.log import Log
+from . import _engine_c
+from ._front import estimate, mismatch, warn_mismatch
+from .monitor import MonitorConfig, RedundancyWarning, warn_unresolved_count
+from .track import FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
+
+__all__ = ["estimate_pieces", "StreamSummary"]
+
+
+@dataclass
+class StreamSummary:
+    """What a streamed estimate found over the whole log.
+
+    Attributes
+    ----------
+    rows : int
+    unsolved : int
+        Rows whose increment could not be solved.
+    alarms, unresolved : int
+        Rows with FLAG_ALARM / FLAG_UNRESOLVED (0 without monitoring).
+    excluded_any : int
+        Bit mask of the sensors excluded in some row (0 without monitoring).
+    monitored : bool
+    last_sigma_deg : float or None
+        1-sigma of the total attitude error at the last row, deg (None without uncertainty).
+    relaxed : bool
+        The log-level rule fired: the rows were estimated again without exclusion.
+    """
+
+    rows: int = 0
+    unsolved: int = 0
+    alarms: int = 0
+    unresolved: int = 0
+    excluded_any: int = 0
+    monitored: bool = False
+    last_sigma_deg: float | None = None
+    relaxed: bool = False
+    exclusion: bool = False
+    passes: int = field(default=0, repr=False)
+
+    def add(self, track: Track) -> None:
+        self.rows += len(track)
+        self.unsolved += int(np.count_nonzero(track.flags & FLAG_UNSOLVED))
+        if track.excluded is not None:
+            self.alarms += int(np.count_nonzero(track.flags & FLAG_ALARM))
+            self.unresolved += int(np.count_nonzero(track.flags & FLAG_UNRESOLVED))
+            self.excluded_any |= int(np.bitwise_or.reduce(track.excluded)) if len(track) else 0
+        if track.cov_c is not None and len(track):
+            self.last_sigma_deg = float(track.sigma_deg[-1])
+
+
+def _config(monitor) -> MonitorConfig | None:
+    return None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
+
+
+def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, uncertainty: bool, threads,
+          summary: StreamSummary) -> Iterator[Track]:
+    est = _engine_c.Estimator(layout, uncertainty=uncertainty, monitor=False if config is None else config,
+                              _stacklevel=5)
+    if threads is not None:
+        est.threads = threads
+    summary.monitored = config is not None
+    summary.exclusion = est.exclusion
+    for log in pieces:
+        if log.names is not None and tuple(log.names) != tuple(layout.names):
+            raise ValueError("log and layout name the sensors differently; read the log with this layout")
+        track = est.batch(log.counts, log.t, squal=log.squal)
+        summary.add(track)
+        yield track
+
+
+def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
+                    consume: Callable[[Iterator[Track]], None], *, uncertainty: bool = True,
+                    monitor: bool | MonitorConfig = True, threads: int | None = None) -> StreamSummary:
+    """:func:`~optosphere.estimate` of a log given in pieces, handing the tracks to ``consume``.
+
+    Parameters
+    ----------
+    open_pieces : callable returning an iterable of Log
+        The log's consecutive pieces (e.g. ``lambda: iter_log(path, layout)``); called again
+        if the log-level rule needs a second pass.
+    layout : Layout
+    consume : callable taking an iterator of Track
+        Called once per pass with the pieces' tracks, in order (e.g. writes them to a file
+        that the second pass, if any, replaces).
+    uncertainty, monitor : as :func:`~optosphere.estimate`
+    threads : int, optional
+        Threads of the C core (default: as :func:`~optosphere.estimate`).
+
+    Returns
+    -------
+    StreamSummary
+        Of the pass whose tracks ``consume`` got last.
+
+    Notes
+    -----
+    Needs the compiled core for bounded memory (its streaming estimator carries the state
+    between pieces).  Without it, or with a monitor window longer than the core takes, the
+    pieces are joined and estimated at once by the NumPy engine (the same result, memory
+    proportional to the log).
+    """
+    config = _config(monitor)
+    if not _engine_c.supports(layout) or (config is not None and not _engine_c.supports_monitor(layout, config)):
+        summary = StreamSummary(passes=1)
+        pieces = list(open_pieces())
+        log = Log(np.concatenate([p.t for p in pieces]), np.concatenate([p.counts for p in pieces]),
+                  None if pieces[0].squal is None else np.concatenate([p.squal for p in pieces]),
+                  pieces[0].names, pieces[0].source)
+        track = estimate(log, layout, uncertainty=uncertainty, monitor=monitor)
+        summary.add(track)
+        summary.monitored = track.excluded is not None
+        consume(iter([track]))
+        return summary
+    summary = StreamSummary(passes=1)
+    with warnings.catch_warnings(record=True) as held:
+        warnings.simplefilter("always")
+        consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary))
+    n = max(summary.rows, 1)
+    if config is not None and mismatch(summary.exclusion, summary.alarms / n, summary.unresolved / n):
+        # The rule of estimate() (see _front.estimate): the layout does not fit the sensors.
+        warn_mismatch(summary.unresolved / n, stacklevel=2)
+        summary = StreamSummary(passes=2, relaxed=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RedundancyWarning)
+            consume(_pass(open_pieces(), layout, replace(config, max_excluded=0), uncertainty, threads, summary))
+        return summary
+    for w in held:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if config is not None:
+        warn_unresolved_count(summary.unresolved, summary.rows, config, summary.exclusion, stacklevel=2)
+    return summary

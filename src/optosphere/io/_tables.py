@@ -1,0 +1,92 @@
+"""Numeric tables by file suffix: CSV (``.csv``, ``.csv.gz``; NumPy only) or Parquet (``.parquet``;
+pyarrow, the ``parquet`` extra).  Whole or in pieces; writing is always atomic.
+
+In a Parquet file there are no lines: errors name a row by the line it has in the file's CSV
+form (header = line 1, first data row = line 2), which is what ``optosphere convert`` writes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from . import parquet
+from ._csv import EXACT, CsvTableWriter, _iter_table, _read_table, _Table, write_csv
+
+__all__ = ["read_table", "iter_table", "table_writer", "write_table", "is_parquet"]
+
+is_parquet = parquet.is_parquet
+
+#: Rows per piece when a table is read in pieces (about 60 MB of arrays for 8 sensors).
+CHUNK_ROWS = 262_144
+
+
+def _parquet_line(k: int) -> int:
+    return k + 2
+
+
+def read_table(path, wanted, required: Sequence[str]) -> _Table:
+    """The columns ``wanted`` (names, a callable picking them from the header, or None for all)."""
+    if is_parquet(path):
+        names, data = parquet.read_table(path, wanted, required)
+        if len(data) == 0:
+            from ..errors import InputError
+
+            raise InputError("has columns but no data rows", path=path)
+        return _Table(names, data, _parquet_line)
+    return _read_table(Path(path), wanted, required)
+
+
+def iter_table(path, wanted, required: Sequence[str], chunk_rows: int = CHUNK_ROWS
+               ) -> tuple[list[str], Iterator[tuple[np.ndarray, callable, int]]]:
+    """As :func:`read_table` in pieces: ``(names, iterator of (data, line_of_row, first_row))``,
+    ``first_row`` the index of the piece's first row in the whole table."""
+    if is_parquet(path):
+        names, it = parquet.iter_table(path, wanted, required, chunk_rows)
+
+        def gen_pq():
+            start = 0
+            for data in it:
+                yield data, (lambda k, s=start: _parquet_line(s + k)), start
+                start += len(data)
+            if start == 0:
+                from ..errors import InputError
+
+                raise InputError("has columns but no data rows", path=path)
+
+        return names, gen_pq()
+    # CSV text: about chunk_rows lines of the header's width per piece (~12 bytes a cell).
+    names, it = _iter_table(Path(path), wanted, required)
+
+    def gen_csv():
+        start = 0
+        for data, line_of_row in it:
+            # Pieces of the parser's own size are split further to keep memory bounded.
+            for s in range(0, len(data), chunk_rows):
+                yield data[s:s + chunk_rows], (lambda k, f=line_of_row, o=s: f(o + k)), start
+                start += min(chunk_rows, len(data) - s)
+
+    return names, gen_csv()
+
+
+def table_writer(path, columns: Sequence[str], decimals: Sequence[int]):
+    """A writer with ``write(data)`` and context-manager commit, CSV or Parquet by suffix.
+    ``decimals`` as :func:`write_csv`; in Parquet, columns of 0 decimals are integers."""
+    if is_parquet(path):
+        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals])
+    return CsvTableWriter(path, columns, decimals)
+
+
+def write_table(path, columns: Sequence[str], data: np.ndarray, decimals: Sequence[int] | int = EXACT,
+                progress=None) -> None:
+    """Write a whole numeric table, CSV or Parquet by suffix."""
+    if isinstance(decimals, int):
+        decimals = [decimals] * len(columns)
+    if is_parquet(path):
+        parquet.write_table(path, columns, data, [d == 0 for d in decimals])
+        if progress is not None:
+            progress(len(data), len(data))
+        return
+    write_csv(path, columns, data, decimals, progress=progress)

@@ -1,0 +1,255 @@
+"""Apache Parquet tables through pyarrow (the optional extra ``optosphere[parquet]``).
+
+The package's one Parquet helper: sensor logs, attitude files and study tables use it.
+Columns are named as in the CSV formats (docs: the log and attitude formats), one numeric
+column each; "no value" (an empty CSV cell, NaN in the arrays) is a Parquet null, so Pandas,
+Polars, DuckDB and Dask see a missing value.  Columns written with 0 decimals in the CSV
+(counts, squal, flags, sensor masks) are 64-bit integers when every value is whole, else
+float64.  Reading gives float64 with NaN for null, whatever the column type was.
+
+Everything here is written atomically (a temporary file, renamed when complete), like the
+CSV files.  The CSV path never imports pyarrow.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "read_table", "iter_table",
+           "ParquetTableWriter", "column_types"]
+
+#: File name endings taken as Parquet (anything else is CSV).
+SUFFIXES = (".parquet", ".pq")
+#: Rows per Parquet row group when writing (bounded memory for readers that stream).
+ROW_GROUP_ROWS = 262_144
+
+
+def is_parquet(path) -> bool:
+    """True if ``path`` names a Parquet file (by its suffix, ``.parquet`` or ``.pq``)."""
+    return str(path).lower().endswith(SUFFIXES)
+
+
+def available() -> bool:
+    """True if pyarrow is installed."""
+    try:
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def require(path=None):
+    """The ``pyarrow`` and ``pyarrow.parquet`` modules, or an InputError telling how to get them."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise InputError('Parquet files need pyarrow: pip install "optosphere[parquet]" (or use a .csv file)',
+                         path=path) from None
+    return pa, pq
+
+
+def _column(pa, values: np.ndarray, integer: bool):
+    """One Arrow array of float64 values; NaN -> null; whole values -> int64 if ``integer``."""
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    nan = np.isnan(v)
+    mask = nan if nan.any() else None
+    if integer:
+        ok = ~nan
+        if np.all(np.abs(v[ok]) < 2.0**62) and np.all(v[ok] == np.round(v[ok])):
+            return pa.array(np.where(nan, 0, v).astype(np.int64), mask=mask)
+    return pa.array(v, mask=mask)
+
+
+def _batch(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]):
+    data = np.asarray(data, dtype=np.float64)
+    if data.ndim != 2 or data.shape[1] != len(columns):
+        raise ValueError(f"data has shape {data.shape} for {len(columns)} columns")
+    arrays = [_column(pa, data[:, j], integer[j]) for j in range(len(columns))]
+    return pa.RecordBatch.from_arrays(arrays, names=list(columns))
+
+
+class ParquetTableWriter:
+    """Write a numeric table to a Parquet file in pieces, atomically.
+
+    Parameters
+    ----------
+    path : path of the ``.parquet`` file (replaced only when :meth:`close` completes)
+    columns : sequence of str, length k
+    integer : sequence of bool, length k
+        Columns to store as int64 (when every value of the first piece is whole; later
+        pieces are cast to the same type).
+
+    Use as a context manager: on an exception nothing is left behind.
+    """
+
+    def __init__(self, path, columns: Sequence[str], integer: Sequence[bool]):
+        self.pa, self.pq = require(path)
+        self.path = Path(path)
+        if self.path.is_dir():
+            raise IsADirectoryError(21, "is a folder, not a file", str(self.path))
+        self.columns = list(columns)
+        self.integer = list(integer)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        os.close(fd)
+        self.writer = None
+        self.schema = None
+        self.rows = 0
+
+    def write(self, data: np.ndarray) -> None:
+        """Append rows ``data`` (n, k) float (NaN: null)."""
+        batch = _batch(self.pa, self.columns, data, self.integer)
+        if self.writer is None:
+            self.schema = batch.schema
+            # Floats do not compress by dictionary; snappy is fast and what every reader takes.
+            self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression="snappy", use_dictionary=False)
+        elif batch.schema != self.schema:
+            # A later piece's column has fractions where the first was whole (or the reverse).
+            batch = self.pa.RecordBatch.from_arrays(
+                [self._cast(batch.column(j), self.schema.field(j).type) for j in range(len(self.columns))],
+                schema=self.schema)
+        self.writer.write_batch(batch, row_group_size=ROW_GROUP_ROWS)
+        self.rows += len(data)
+
+    def _cast(self, arr, typ):
+        if arr.type == typ:
+            return arr
+        if self.pa.types.is_integer(typ):
+            raise InputError(f"column values are not whole numbers where the first rows were; "
+                             f"cannot append to {self.path}", path=self.path)
+        return arr.cast(typ)
+
+    def close(self) -> None:
+        """Finish the file and move it into place."""
+        if self.writer is None:  # no rows: still a valid file with the columns
+            self.schema = self.pa.schema([(c, self.pa.float64()) for c in self.columns])
+            self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression="snappy")
+        self.writer.close()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o666 & ~umask)
+        os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        """Drop everything written (the destination is untouched)."""
+        try:
+            if self.writer is not None:
+                self.writer.close()
+        finally:
+            try:
+                os.unlink(self.tmp)
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+def write_table(path, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool] | None = None) -> None:
+    """Write a numeric table ``data`` (n, k) as Parquet, atomically; NaN is written as null.
+
+    ``integer``: per column, store as int64 when every value is whole (default: none).
+    """
+    data = np.asarray(data, dtype=np.float64)
+    integer = [False] * len(columns) if integer is None else list(integer)
+    with ParquetTableWriter(path, columns, integer) as w:
+        for start in range(0, max(len(data), 1), ROW_GROUP_ROWS):
+            if len(data):
+                w.write(data[start:start + ROW_GROUP_ROWS])
+
+
+def _open(path):
+    pa, pq = require(path)
+    p = Path(path)
+    if p.is_dir():
+        raise InputError("is a directory, not a Parquet file", path=p)
+    try:
+        return pa, pq.ParquetFile(p)
+    except FileNotFoundError:
+        raise InputError("no such file", path=p) from None
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(f"not a readable Parquet file ({exc})", path=p) from None
+
+
+def _select(path, pf, wanted, required: Sequence[str]) -> list[str]:
+    head = list(pf.schema_arrow.names)
+    missing = [c for c in required if c not in head]
+    if missing:
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        raise InputError(f"missing column(s) {shown}", path=path)
+    if callable(wanted):
+        wanted = wanted(head)
+    names = list(wanted) if wanted is not None else head
+    for c in names:
+        typ = pf.schema_arrow.field(c).type
+        import pyarrow as pa
+
+        if not (pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_null(typ)):
+            raise InputError(f"column {c!r} has type {typ}, not numbers", path=path, field=c)
+    return names
+
+
+def _to_numpy(pa, table_or_batch, names: Sequence[str]) -> np.ndarray:
+    n = table_or_batch.num_rows
+    out = np.empty((n, len(names)))
+    for j, c in enumerate(names):
+        col = table_or_batch.column(c)
+        if isinstance(col, pa.ChunkedArray):
+            col = col.combine_chunks() if col.num_chunks != 1 else col.chunk(0)
+        if not pa.types.is_float64(col.type):
+            col = col.cast(pa.float64())
+        v = col.to_numpy(zero_copy_only=False)  # null -> NaN for float64
+        out[:, j] = v
+    return out
+
+
+def column_types(path) -> list[bool]:
+    """Per column of a Parquet file: True if it holds integers."""
+    pa, pf = _open(path)
+    return [pa.types.is_integer(f.type) for f in pf.schema_arrow]
+
+
+def read_table(path, wanted=None, required: Sequence[str] = ()) -> tuple[list[str], np.ndarray]:
+    """Read numeric columns of a Parquet file: ``(names, data (n, k) float64)``, null -> NaN.
+
+    ``wanted``: the columns, a callable that picks them from the file's column names, or
+    None for all.  ``required`` columns missing raise InputError.
+    """
+    pa, pf = _open(path)
+    names = _select(path, pf, wanted, required)
+    try:
+        table = pf.read(columns=names)
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(f"damaged Parquet data ({exc})", path=path) from None
+    return names, _to_numpy(pa, table, names)
+
+
+def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int = ROW_GROUP_ROWS
+               ) -> tuple[list[str], Iterator[np.ndarray]]:
+    """As :func:`read_table`, in pieces of at most ``chunk_rows`` rows: ``(names, iterator)``."""
+    pa, pf = _open(path)
+    names = _select(path, pf, wanted, required)
+
+    def gen():
+        try:
+            for batch in pf.iter_batches(batch_size=chunk_rows, columns=names):
+                yield _to_numpy(pa, batch, names)
+        except (OSError, pa.ArrowException) as exc:
+            raise InputError(f"damaged Parquet data ({exc})", path=path) from None
+
+    return names, gen()
