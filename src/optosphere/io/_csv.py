@@ -352,12 +352,13 @@ def _open_stream(path: Path):
     return f
 
 
-def _iter_table(path: Path, wanted, required: Sequence[str], chunk_bytes: int = CHUNK_BYTES):
+def _iter_table(path: Path, wanted, required: Sequence[str], chunk_bytes: int | None = None):
     """As :func:`_read_table`, in pieces of about ``chunk_bytes`` of text, for files larger
     than memory: returns ``(names, iterator of (data (m, k), line_of_row))``.
 
     The header is checked before the first piece is asked for.  Errors name the file's own
     line numbers."""
+    chunk_bytes = chunk_bytes or CHUNK_BYTES
     f = _open_stream(path)
     try:
         first = f.read(chunk_bytes)

@@ -1,0 +1,185 @@
+"""Logs larger than memory (estimate in pieces = estimate at once) and Parquet files (issue 13)."""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+import optosphere as osp
+from optosphere.cli import main
+from optosphere.errors import InputError
+from optosphere.estimation.stream import estimate_pieces
+from optosphere.io import parquet
+from optosphere.io.log import iter_log
+from optosphere.simulation.faults import Fault
+
+TRACK_FIELDS = ("t", "quat", "euler_deg", "phi_c", "cov_c", "sigma_euler_deg", "n_used", "flags", "chi2",
+                "chi2_dof", "excluded")
+
+
+def need_pyarrow():
+    """pyarrow is the optional extra 'parquet': a user without it skips, CI (test extra) must run."""
+    if not parquet.available():
+        if os.environ.get("CI") == "true":
+            pytest.fail("pyarrow is missing in CI: the test extra installs it")
+        pytest.skip('pyarrow is not installed (pip install "optosphere[parquet]")')
+
+
+@pytest.fixture(scope="module")
+def faulty():
+    """A log with what carries state across rows: a stuck sensor (exclusion, hold-off,
+    re-admission), a lost one (missing readings: other patterns, the window test's run
+    lengths) and a gap where too few sensors read (unsolved rows, FLAG_AFTER_GAP)."""
+    layout = osp.Layout.octant()
+    faults = [Fault("stuck", ("s3",), 3.0, 2.0), Fault("nan", ("s5",), 6.0, 1.0),
+              Fault("nan", ("s1", "s2", "s4", "s6", "s7", "s8"), 8.0, 0.03)]
+    sim = osp.simulate(layout, duration_s=12.0, dt_s=0.01, rounding=True, seed=5, faults=faults)
+    return sim
+
+
+def concat(tracks):
+    out = {}
+    for f in TRACK_FIELDS:
+        parts = [getattr(t, f) for t in tracks]
+        out[f] = None if parts[0] is None else np.concatenate(parts)
+    return out
+
+
+def assert_same(whole: osp.Track, parts: dict):
+    for f in TRACK_FIELDS:
+        a, b = getattr(whole, f), parts[f]
+        assert (a is None) == (b is None), f
+        if a is not None:
+            # Bit for bit: the same C code, state carried between pieces.
+            np.testing.assert_array_equal(a, b, err_msg=f)
+
+
+@pytest.mark.parametrize("piece", [1, 37, 500])
+def test_estimate_in_pieces_is_estimate_at_once(faulty, piece):
+    log = faulty.log
+    whole = osp.estimate(log, faulty.layout)
+    assert (whole.flags & osp.estimation.FLAG_UNSOLVED).any() and whole.excluded.any()  # the state matters
+    tracks = []
+    summary = estimate_pieces(lambda: (log.slice(i, i + piece) for i in range(0, len(log), piece)),
+                              faulty.layout, tracks.extend)
+    assert_same(whole, concat(tracks))
+    assert summary.rows == len(log) and summary.unsolved == int(whole.gaps[-1])
+    assert summary.excluded_any == int(np.bitwise_or.reduce(whole.excluded))
+
+
+def test_log_level_rule_runs_a_second_pass():
+    # A layout that does not fit its sensors: estimate() monitors again without exclusion,
+    # which only the last row can tell; in pieces, the second pass's rows replace the first's.
+    design = osp.Layout.octant()
+    truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
+    sim = osp.simulate(design, truth_layout=truth, noise=False, duration_s=10.0, seed=2)
+    with pytest.warns(osp.estimation.RedundancyWarning, match="calibration does not fit"):
+        whole = osp.estimate(sim.log, design)
+    passes = []
+    with pytest.warns(osp.estimation.RedundancyWarning, match="calibration does not fit"):
+        summary = estimate_pieces(lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64)),
+                                  design, lambda ts: passes.append(list(ts)))
+    assert summary.relaxed and len(passes) == 2
+    assert_same(whole, concat(passes[1]))
+
+
+def test_unmonitored_and_without_uncertainty_in_pieces(faulty):
+    log = faulty.log
+    for kw in ({"monitor": False}, {"uncertainty": False}):
+        whole = osp.estimate(log, faulty.layout, **kw)
+        tracks = []
+        estimate_pieces(lambda: (log.slice(i, i + 100) for i in range(0, len(log), 100)), faulty.layout,
+                        tracks.extend, **kw)
+        assert_same(whole, concat(tracks))
+
+
+def test_iter_log_pieces_are_the_log(tmp_path, faulty, monkeypatch):
+    from optosphere.io import _csv
+
+    path = tmp_path / "log.csv.gz"
+    faulty.log.write_csv(path)
+    whole = osp.read_log(path, faulty.layout)
+    monkeypatch.setattr(_csv, "CHUNK_BYTES", 4096)  # many text pieces, cut mid-line
+    pieces = list(iter_log(path, faulty.layout, chunk_rows=333))
+    assert len(pieces) > 10 and max(len(p) for p in pieces) <= 333
+    np.testing.assert_array_equal(np.concatenate([p.t for p in pieces]), whole.t)
+    np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), whole.counts)
+    np.testing.assert_array_equal(np.concatenate([p.squal for p in pieces]), whole.squal)
+
+
+def test_iter_log_errors_name_the_files_line(tmp_path, faulty, monkeypatch):
+    from optosphere.io import _csv
+
+    monkeypatch.setattr(_csv, "CHUNK_BYTES", 2048)
+    path = tmp_path / "log.csv"
+    faulty.log.slice(0, 400).write_csv(path)
+    lines = path.read_text().splitlines()
+    bad = list(lines)
+    bad[300] = bad[300].replace(",", ",x", 1)  # line 301 of the file
+    path.write_text("\n".join(bad) + "\n")
+    with pytest.raises(InputError, match="line 301"):
+        list(iter_log(path, faulty.layout, chunk_rows=50))
+    back = list(lines)
+    back[250] = back[100]  # time goes back at line 251, in a later piece than line 101
+    path.write_text("\n".join(back) + "\n")
+    with pytest.raises(InputError, match="line 25[12].*t"):
+        list(iter_log(path, faulty.layout, chunk_rows=50))
+
+
+def test_parquet_log_round_trip(tmp_path, faulty):
+    need_pyarrow()
+    log = faulty.log
+    log.write(tmp_path / "log.parquet")
+    back = osp.read_log(tmp_path / "log.parquet", faulty.layout)
+    np.testing.assert_array_equal(back.t, log.t)
+    np.testing.assert_array_equal(back.counts, log.counts)  # NaN (no reading) is a null and back
+    np.testing.assert_array_equal(back.squal, log.squal)
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "log.parquet")
+    assert table.column_names[:3] == ["t", "s1_dx", "s1_dy"]  # the CSV log's columns
+    assert str(table.schema.field("s5_dx").type) == "int64" and table.column("s5_dx").null_count > 0
+    pieces = list(iter_log(tmp_path / "log.parquet", faulty.layout, chunk_rows=100))
+    np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), log.counts)
+
+
+def test_cli_parquet_and_csv_give_the_same_attitude(tmp_path, faulty, capsys):
+    need_pyarrow()
+    layout_path = tmp_path / "layout.toml"
+    faulty.layout.to_toml(layout_path)
+    faulty.log.write_csv(tmp_path / "log.csv")
+    assert main(["convert", str(tmp_path / "log.csv"), str(tmp_path / "log.parquet"), "--quiet"]) == 0
+    assert main(["estimate", str(tmp_path / "log.parquet"), "--layout", str(layout_path), "--out",
+                 str(tmp_path / "att.parquet"), "--chunk-rows", "250", "--quiet"]) == 0
+    whole = osp.estimate(osp.read_log(tmp_path / "log.csv", faulty.layout), faulty.layout)
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "att.parquet")
+    np.testing.assert_array_equal(table.column("qw").to_numpy(zero_copy_only=False), whole.quat[:, 0])
+    np.testing.assert_array_equal(table.column("excluded").to_numpy(), whole.excluded)
+    osp.io.write_attitude(tmp_path / "truth.parquet", faulty.t, faulty.quat, faulty.euler_deg)
+    t, q = osp.io.read_attitude(tmp_path / "truth.parquet")  # a reference for calibrate, as Parquet
+    np.testing.assert_array_equal(t, faulty.t)
+    np.testing.assert_allclose(q, faulty.quat * np.sign(faulty.quat[:, :1]), rtol=0, atol=1e-15)
+    # Parquet -> CSV -> Parquet keeps every value (floats with all their digits).
+    assert main(["convert", str(tmp_path / "att.parquet"), str(tmp_path / "att.csv"), "--quiet"]) == 0
+    assert main(["convert", str(tmp_path / "att.csv"), str(tmp_path / "att2.parquet"), "--quiet"]) == 0
+    again = pq.read_table(tmp_path / "att2.parquet")
+    assert again.schema == table.schema and again.equals(table)
+    # Never onto its own input.
+    assert main(["convert", str(tmp_path / "att.csv"), str(tmp_path / "att.csv")]) == 2
+    assert "same file" in capsys.readouterr().err
+
+
+def test_without_pyarrow_parquet_is_a_user_error(tmp_path, monkeypatch, faulty):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow -> ImportError
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    with pytest.raises(InputError, match=r'pip install "optosphere\[parquet\]"'):
+        faulty.log.write(tmp_path / "log.parquet")
+    assert not (tmp_path / "log.parquet").exists()
+    faulty.log.slice(0, 10).write(tmp_path / "log.csv")  # the CSV path needs no pyarrow
