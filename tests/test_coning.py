@@ -214,3 +214,27 @@ def test_motion_model_is_explicit_and_recorded(tmp_path):
     assert lines[1].startswith("# motion_model: continuous") and lines[2].startswith("# decimate: 5")
     t, q = osp.read_attitude(tmp_path / "att.csv")
     assert len(t) == 10
+
+
+def test_calibration_with_a_reference_is_not_biased_by_coning():
+    # The reference gives rotation vectors, the sensors integrated rates: under a 5 Hz, 3 deg
+    # cone (on slow turns that excite every axis) the paper's model biases the misalignments;
+    # the continuous model identifies them as well as under the paper's steps (errors in units
+    # of their own 1-sigma).  Measured RMS z over 3 seeds x 8 sensors: paper steps 0.83,
+    # cone 1.31, cone with the fixed-axis model 3.9.
+    design = osp.Layout.octant()
+    mis = np.linspace(3.1, 3.8, 8)
+    built = design.with_errors(misalignment_deg=mis)
+    z = {"paper": [], "continuous": [], "fixed-axis": []}
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        cone = Compose(*[Turn(rng.standard_normal(3), 20, 3 * k, 3.0) for k in range(10)],
+                       Coning(5.0, 3.0, axis=rng.standard_normal(3)))
+        for name, kind in (("paper", "paper"), ("continuous", cone), ("fixed-axis", cone)):
+            sim = osp.simulate(design, truth_layout=built, duration_s=30.0, seed=seed, motion_kind=kind)
+            res = osp.calibrate(sim.log, design, reference=(sim.t, sim.quat), full_output=True,
+                                motion_model=None if name == "paper" else name)
+            z[name].append((res.layout.misalignment_deg - mis) / res.sigma_misalignment_deg)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in z.items()}
+    assert rms["paper"] < 1.6 and rms["continuous"] < 1.6, rms  # 24 values of a unit normal
+    assert rms["fixed-axis"] > 2 * rms["continuous"], rms

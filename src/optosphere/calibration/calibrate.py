@@ -47,6 +47,7 @@ from ..geometry.layout import Layout
 from ..io._csv import EXACT, write_csv
 from ..io.attitude import read_attitude
 from ..io.log import Log
+from ..estimation import coning
 from .reference import reference_increments
 from .rls import rls_run
 from .selfcal import MODELS, PARAM_KINDS, prefix_history, self_calibrate
@@ -278,7 +279,7 @@ def _check_inputs(log: Log, layout: Layout):
 
 
 def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: str = "misalignment",
-                         source: str | None = None):
+                         source: str | None = None, motion_model: str = "fixed-axis"):
     """The per-sensor linear regression the recursive method solves (module docstring).
 
     Parameters
@@ -295,7 +296,7 @@ def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: st
     (0 where there is no reading or no reference increment); x0 : (N, p); P0 : (N, p, p).
     ``p = 2`` (``a, b``) or 4 (row-major ``E``).
     """
-    phi, phi_ok = reference_increments(log, t_ref, q_ref, source=source)
+    phi, phi_ok = reference_increments(log, t_ref, q_ref, source=source, motion_model=motion_model)
     N = layout.n_sensors
     H = layout.sensitivity_mm()
     m = np.einsum("iak,nk->nia", H, np.where(phi_ok[:, None], phi, 0.0))  # ideal readings, mm
@@ -314,9 +315,10 @@ def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: st
     return A, y, w, x0, P0
 
 
-def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg):
+def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg, motion_model):
     t_ref, q_ref, src = ref
-    A, y, w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, w, model=model, source=src)
+    A, y, w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, w, model=model, source=src,
+                                           motion_model=motion_model)
     N = layout.n_sensors
     p = x0.shape[1]
     stride = max(1, -(-len(log) // MAX_HISTORY))
@@ -393,7 +395,8 @@ def _self_history(y, w, layout, model, max_sigma, points, final, log) -> Calibra
 def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "misalignment",
                      forgetting: float = 1.0, squal_full: float = SQUAL_FULL, squal_min: float = SQUAL_MIN,
                      max_sigma: float = 0.01, settle_band_deg: float | None = None,
-                     max_iter: int = 25, self_history: int = 0) -> CalibrationResult:
+                     max_iter: int = 25, self_history: int = 0,
+                     motion_model: str | None = None) -> CalibrationResult:
     """Identify the sensors' installation errors; everything that was found.
 
     Parameters
@@ -426,6 +429,13 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         with those rows, :func:`~optosphere.calibration.selfcal.prefix_history`; about one more
         iteration's cost), hence a history over time and settling times like the
         recursive method's.  0 (the default) records the Gauss-Newton iterations only.
+    motion_model : {"continuous", "fixed-axis"}, optional
+        With a reference: how the reference's rotation vectors relate to what the sensors
+        measure (their integrated rates, docs/motion.md); ``"continuous"`` removes the coning
+        term, so that continuous motion does not bias the identification.  Default: the
+        log's own model (``"fixed-axis"`` for a simulation of the paper's steps), else
+        ``"continuous"``.  Without a reference every sensor sees the same integrated rate
+        and the model does not matter.
 
     Returns
     -------
@@ -443,7 +453,9 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     unobservable: list[str] = []
     extra = {}
     if ref is not None:
-        r = _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg)
+        mm = motion_model or getattr(log, "motion_model", None) or "continuous"
+        coning.motion_code(mm)  # a clear error for an unknown model
+        r = _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg, mm)
         th, s_th, scale, s_scale = r["theta"], r["sigma_theta"], r["scale"], r["sigma_scale"]
         # Parameters the log cannot tell (a sensor whose surface hardly moved): keep the layout's.
         bad_t = ~(s_th <= max_sigma)

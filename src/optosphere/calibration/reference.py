@@ -7,6 +7,13 @@ a simulation): ``phi_n = rotvec(q_n ⊗ q_(n-1)*)`` (SPEC §1), with the referen
 interpolated (slerp) to the ends of the log's intervals.  A constant offset of the
 reference's shell frame (``q_ref = q ⊗ q_off``) cancels in that product, so the reference
 need not share the log's zero attitude.
+
+The sensors measure the integral of the angular velocity over each interval, not its
+rotation vector (SPEC §1-2): under continuous motion they differ by the coning term, which
+would bias the identification (docs/motion.md).  With ``motion_model="continuous"`` the
+reference's rotation vectors are turned into integrated rates by the inverse of the
+estimator's correction, ``d_n = phi_n - phi_n x (c . phi_history)`` (the same coefficients,
+:mod:`optosphere.estimation.coning`; the difference from the exact inverse is of third order).
 """
 
 from __future__ import annotations
@@ -15,9 +22,30 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.rotation import quat_as_rotvec, quat_canonical, quat_conjugate, quat_from_rotvec, quat_multiply
+from ..estimation import coning
 from ..io.log import Log
 
-__all__ = ["slerp", "reference_increments"]
+__all__ = ["slerp", "reference_increments", "integrated_rates"]
+
+
+def integrated_rates(phi: np.ndarray, valid: np.ndarray, restart: np.ndarray | None = None) -> np.ndarray:
+    """The integrated rates ``d`` (n, 3) whose coning-corrected increments are ``phi`` (n, 3):
+    ``d_n = phi_n - phi_n x (c_1 phi_(n-1) + ... )``, the history restarting after an invalid
+    row or at ``restart`` (as :func:`optosphere.estimation.coning.fold`); NaN where not valid."""
+    valid = np.asarray(valid, bool)
+    p = np.where(valid[:, None], np.asarray(phi, float), 0.0)
+    n = len(p)
+    brk = np.zeros(n, bool) if restart is None else np.asarray(restart, bool).copy()
+    if n:
+        brk[0] = True
+        brk[1:] |= ~valid[:-1]
+    idx = np.arange(n)
+    last = np.maximum.accumulate(np.where(brk, idx, 0)) if n else idx
+    c = coning.CONING_COEFFICIENTS[np.minimum(idx - last, coning.ORDER)]
+    v = np.zeros((n, 3))
+    for j in range(coning.ORDER):
+        v = v + c[:, j:j + 1] * np.concatenate([np.zeros((j + 1, 3)), p[: max(n - j - 1, 0)]])[:n]
+    return np.where(valid[:, None], p - np.cross(p, v), np.nan)
 
 
 def slerp(t_ref: np.ndarray, q_ref: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -47,7 +75,7 @@ def slerp(t_ref: np.ndarray, q_ref: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def reference_increments(log: Log, t_ref, q_ref, *, source: str | None = None,
-                         time_tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+                         time_tol: float = 1e-9, motion_model: str = "fixed-axis") -> tuple[np.ndarray, np.ndarray]:
     """True increment of every log interval from a reference attitude.
 
     Parameters
@@ -63,6 +91,9 @@ def reference_increments(log: Log, t_ref, q_ref, *, source: str | None = None,
         The reference's file name, for messages.
     time_tol : float
         Relative tolerance (of the log's interval) on the reference's coverage.
+    motion_model : {"fixed-axis", "continuous"}
+        ``"continuous"``: return what the sensors measure, the integrated rates of the
+        intervals (:func:`integrated_rates`); ``"fixed-axis"``: the rotation vectors.
 
     Returns
     -------
@@ -97,8 +128,11 @@ def reference_increments(log: Log, t_ref, q_ref, *, source: str | None = None,
     q = slerp(t_ref, q_ref, np.clip(ends, t_ref[0], t_ref[-1]))
     phi_inner = quat_as_rotvec(quat_multiply(q[1:], quat_conjugate(q[:-1])))
     if have_start:
-        return phi_inner, np.ones(len(t), bool)
-    phi = np.vstack([np.full((1, 3), np.nan), phi_inner])
-    valid = np.ones(len(t), bool)
-    valid[0] = False
+        phi, valid = phi_inner, np.ones(len(t), bool)
+    else:
+        phi = np.vstack([np.full((1, 3), np.nan), phi_inner])
+        valid = np.ones(len(t), bool)
+        valid[0] = False
+    if coning.motion_code(motion_model):
+        phi = integrated_rates(phi, valid, coning.restarts(t))
     return phi, valid

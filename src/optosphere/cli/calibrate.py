@@ -26,6 +26,9 @@ def add_parser(sub):
                    help="misalignment: theta only (the paper's); full: theta, kx, ky (default misalignment)")
     c.add_argument("--forgetting", type=positive, default=1.0, metavar="LAMBDA",
                    help="RLS forgetting factor in (0, 1] for a drifting mount (with --reference; default 1)")
+    c.add_argument("--motion-model", choices=["continuous", "fixed-axis"], default=None,
+                   help="with --reference: how the reference's rotations relate to the sensors' integrated rates "
+                        "(continuous: coning removed; default: the log's own, else continuous; docs/motion.md)")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
     return c
 
@@ -47,6 +50,7 @@ def run(a) -> int:
     how = "with the reference" if a.reference else "from the sensors' redundancy"
     with prog.stage(f"calibrating {len(log)} rows {how} ({a.model} model)"):
         res = calibrate_report(log, layout, a.reference, model=a.model, forgetting=a.forgetting,
+                               motion_model=a.motion_model,
                                self_history=200 if a.report else 0)
     if not res.identified.any():
         raise InputError(f"{a.log}: the log determines none of the installation errors (1σ of the angles "

@@ -34,10 +34,16 @@ def add_parser(sub):
     s.add_argument("--scale", default=None, metavar="KX1,KY1,..",
                    help="true per-axis scale factors of each sensor (2 per sensor)")
     s.add_argument("--layout", default=None, metavar="L.toml", help="design your own instrument (default: octant)")
-    s.add_argument("--motion", default="paper", choices=["paper", "smooth", "spin"],
-                   help="paper: random steps of up to --max-step-deg; smooth: band-limited rates; spin: constant rate")
+    s.add_argument("--motion", default="paper", choices=["paper", "spin", "smooth", "coning", "vibration", "manoeuvre"],
+                   help="paper: random fixed-axis steps of up to --max-step-deg (the log says motion_model: fixed-axis); "
+                        "spin: constant rate; continuous motion, the rate integrated exactly over each interval: "
+                        "smooth (band-limited rotation), coning (a cone of --cone-deg at --cone-hz), vibration "
+                        "(flat spectrum to 10 x --cone-hz, --cone-deg RMS), manoeuvre (turns plus a cone)")
     s.add_argument("--max-step-deg", type=positive, default=0.573, help="paper motion: largest step, deg (default 0.573)")
     s.add_argument("--rate-dps", type=positive, default=10.0, help="smooth/spin motion: rate, deg/s (default 10)")
+    s.add_argument("--cone-hz", type=positive, default=1.0, help="coning/vibration/manoeuvre: frequency, Hz (default 1)")
+    s.add_argument("--cone-deg", type=float, default=1.0,
+                   help="coning/manoeuvre: half-angle; vibration: RMS per axis, deg (default 1)")
     s.add_argument("--rounding", action="store_true",
                    help="report whole counts (the sensor keeps its sub-count remainder)")
     s.add_argument("--gzip", action="store_true", help="write log.csv.gz instead of log.csv")
@@ -87,6 +93,7 @@ def run(a) -> int:
     with prog.stage("simulating"):
         sim = simulate(design, truth_layout=truth, duration_s=a.duration, dt_s=a.dt, seed=a.seed,
                        motion_kind=a.motion, max_step_deg=a.max_step_deg, rate_dps=a.rate_dps,
+                       cone_hz=a.cone_hz, cone_deg=a.cone_deg,
                        noise=a.noise_mm != 0, rounding=a.rounding, faults=_faults_from_args(a, design))
     with prog.stage(f"writing {out}"):
         # All four files are written into a temporary folder first and moved only when all

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..io.attitude import write_attitude
+from ..io.attitude import attitude_rows, write_attitude
 
 __all__ = ["Track", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED", "FLAG_UNMONITORED", "FLAG_SLOW",
            "FLAG_AFTER_GAP"]
@@ -108,6 +108,18 @@ class Track:
         return cls(*(cat(f) for f in ("t", "quat", "euler_deg", "phi_c", "cov_c", "sigma_euler_deg", "n_used", "flags",
                                        "chi2", "chi2_dof", "excluded")), tracks[0].motion_model, tracks[0].decimate)
 
+    def header_comments(self) -> list[str]:
+        """How the track was computed, for the attitude file's ``#`` comment lines."""
+        out = []
+        if self.motion_model == "continuous":
+            out.append("motion_model: continuous (increments corrected for coning from the integrated rates, "
+                       "docs/motion.md)")
+        elif self.motion_model == "fixed-axis":
+            out.append("motion_model: fixed-axis (increment = integrated rate, the paper's model, docs/motion.md)")
+        if self.decimate != 1:
+            out.append(f"decimate: {self.decimate} (log rows folded into each row)")
+        return out
+
     @property
     def sigma_deg(self) -> np.ndarray | None:
         """1-sigma of the total attitude error angle, ``sqrt(trace P_C)``, degrees (n,)."""
@@ -139,20 +151,16 @@ class Track:
             decimals += [6, 0, 0]
         return cols, np.hstack(parts).astype(float), decimals
 
-    def write_csv(self, path: str | os.PathLike, progress=None) -> None:
-        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
+    def write(self, path: str | os.PathLike, progress=None) -> None:
+        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags):
+        CSV (``.gz`` compresses), or Parquet for a ``.parquet`` path."""
         cols, data, decimals = self.extra_columns()
         write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress,
                        comments=self.header_comments())
 
-    def header_comments(self) -> list[str]:
-        """How the track was computed, for the attitude file's ``#`` comment lines."""
-        out = []
-        if self.motion_model == "continuous":
-            out.append("motion_model: continuous (increments corrected for coning from the integrated rates, "
-                       "docs/motion.md)")
-        elif self.motion_model == "fixed-axis":
-            out.append("motion_model: fixed-axis (increment = integrated rate, the paper's model, docs/motion.md)")
-        if self.decimate != 1:
-            out.append(f"decimate: {self.decimate} (log rows folded into each row)")
-        return out
+    write_csv = write  # the name the contract gives it (the suffix picks the format)
+
+    def rows(self) -> tuple[list[str], np.ndarray, list[int]]:
+        """The attitude file's extra columns and all rows: (extra names, rows (n, 8 + k), extra decimals)."""
+        cols, data, decimals = self.extra_columns()
+        return cols, attitude_rows(self.t, self.quat, self.euler_deg, data), decimals

@@ -24,6 +24,8 @@ __all__ = ["Section", "section_41", "section_42", "reproduce", "euler_error_deg"
 #: Paper, Section 4.1 / Fig. 5: "the errors of the roll angle, yaw angle and pitch angle are
 #: not more than 0.04°".
 PAPER_ATTITUDE_BOUND_DEG = 0.04
+#: The paper's model of the increments (fixed axis within each step), used throughout.
+MOTION_MODEL = "fixed-axis"
 
 
 @dataclass
@@ -44,7 +46,9 @@ def section_41(out: Path, *, seed: int = 0, monte_carlo: int = 100) -> Section:
     """Section 4.1: attitude from the octant layout, Fig. 4 and Fig. 5, and their statistics."""
     layout = Layout.octant(radius_mm=100.0)
     sim = simulate(layout, seed=seed)
-    track = estimate(sim.log, layout)
+    # The paper's motion turns about a fixed axis within each step: its model of the
+    # increments (docs/motion.md), not the coning-corrected default for physical motion.
+    track = estimate(sim.log, layout, motion_model=MOTION_MODEL)
     err = euler_error_deg(track.euler_deg, sim.euler_deg)
     max_err = np.abs(err).max(axis=0)
     save_png(plot_attitude(sim.t, sim.euler_deg, track.euler_deg,
@@ -57,7 +61,7 @@ def section_41(out: Path, *, seed: int = 0, monte_carlo: int = 100) -> Section:
     z_final = np.empty((monte_carlo, 3))
     for k in range(monte_carlo):
         s = simulate(layout, seed=10_000 + k)
-        tr = estimate(s.log, layout)
+        tr = estimate(s.log, layout, motion_model=MOTION_MODEL)
         e = euler_error_deg(tr.euler_deg, s.euler_deg)
         worst[k] = np.abs(e).max()
         z_final[k] = e[-1] / tr.sigma_euler_deg[-1]
@@ -78,7 +82,8 @@ def section_41(out: Path, *, seed: int = 0, monte_carlo: int = 100) -> Section:
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     console = "\n".join(
-        [f"Section 4.1, attitude (octant layout, r = 100 mm, 20 ms, 100 s, seed {seed})",
+        [f"Section 4.1, attitude (octant layout, r = 100 mm, 20 ms, 100 s, seed {seed}; "
+         f"motion model {MOTION_MODEL}, as the paper's simulation)",
          f"  {'':<{w0}}  {'paper':<{w1}}  optosphere"]
         + [f"  {a:<{w0}}  {b:<{w1}}  {c}" for a, b, c in rows]
     )
@@ -87,7 +92,10 @@ def section_41(out: Path, *, seed: int = 0, monte_carlo: int = 100) -> Section:
             "## Section 4.1: attitude",
             "",
             "Octant layout of 8 sensors at r = 100 mm, 10000 CPI, 20 ms steps for 100 s, each step a turn "
-            "about a random axis by an angle uniform in ±0.573°, Gaussian noise σ = 0.0009 mm per axis per sample.",
+            "about a random axis by an angle uniform in ±0.573°, Gaussian noise σ = 0.0009 mm per axis per sample. "
+            "Increments with the paper's motion model, `fixed-axis` (the axis is fixed within each step, so the "
+            "rotation of a step is the sensors' integrated rate; physical motion needs the coning-corrected "
+            "`continuous` model, the default of `estimate`: docs/motion.md).",
             "",
             "| quantity | paper | optosphere |",
             "| --- | --- | --- |",
