@@ -238,3 +238,39 @@ def test_calibration_with_a_reference_is_not_biased_by_coning():
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in z.items()}
     assert rms["paper"] < 1.6 and rms["continuous"] < 1.6, rms  # 24 values of a unit normal
     assert rms["fixed-axis"] > 2 * rms["continuous"], rms
+
+
+def test_command_line_motion_model_and_decimation(tmp_path, capsys):
+    from optosphere.cli import main
+
+    def run(args):
+        status = main([str(a) for a in args])
+        return status, capsys.readouterr()
+
+    d = tmp_path / "sim"
+    assert run(["simulate", "--out", d, "--motion", "coning", "--cone-hz", 5, "--cone-deg", 1, "--duration", 20,
+                "--noise-mm", 0, "--quiet"])[0] == 0
+    assert "motion_model" not in (d / "log.csv").read_text()[:2000]  # physical motion: nothing to say
+    _, q0 = osp.read_attitude(d / "truth.csv")
+    errs = {}
+    for model in ("continuous", "fixed-axis"):
+        assert run(["estimate", d / "log.csv", "--layout", d / "layout.toml", "--out", d / f"{model}.csv",
+                    "--motion-model", model, "--quiet"])[0] == 0
+        _, q = osp.read_attitude(d / f"{model}.csv")
+        errs[model] = np.degrees(np.linalg.norm(err_c(q[-1], q0[-1])))
+        assert (d / f"{model}.csv").read_text().splitlines()[1].startswith(f"# motion_model: {model}")
+    assert errs["continuous"] * 100 < errs["fixed-axis"]
+    assert run(["estimate", d / "log.csv", "--layout", d / "layout.toml", "--out", d / "dec.csv", "--decimate", 4,
+                "--chunk-rows", 150, "--quiet"])[0] == 0  # pieces that do not divide by 4
+    t, q = osp.read_attitude(d / "dec.csv")
+    np.testing.assert_allclose(t, osp.read_attitude(d / "truth.csv")[0][3::4])
+    _, qc = osp.read_attitude(d / "continuous.csv")
+    assert np.degrees(np.linalg.norm(err_c(q, qc[3::4]), axis=1)).max() < 1e-9
+    # The paper's simulation says how it was made, and estimate takes that model by default.
+    p = tmp_path / "paper"
+    assert run(["simulate", "--out", p, "--duration", 2, "--quiet"])[0] == 0
+    assert run(["estimate", p / "log.csv", "--layout", p / "layout.toml", "--out", p / "a.csv", "--quiet"])[0] == 0
+    assert (p / "a.csv").read_text().splitlines()[1].startswith("# motion_model: fixed-axis")
+    status, (_, err) = run(["estimate", p / "log.csv", "--layout", p / "layout.toml", "--out", p / "b.csv",
+                            "--motion-model", "coning"])
+    assert status == 2 and "--motion-model" in err

@@ -637,7 +637,8 @@ static PyMethodDef Estimator_methods[] = {
      "    Attitude ``(w, x, y, z)``, ``w >= 0`` (SPEC §1); all NaN if the sensors with a\n"
      "    reading cannot observe all three axes (then ``flags & 1``; the next sample\n"
      "    carries on as if the shell had not turned). Euler angles, flags and\n"
-     "    uncertainty of the sample are in the properties.\n"
+     "    uncertainty of the sample are in the properties. None while decimating, until the\n"
+     "    sample that completes the output interval.\n"
      "squal : array_like, shape (N,), optional\n"
      "    Surface quality of the row, for the monitor's gate (NaN: not logged).\n"},
     {"_set_monitor", (PyCFunction)Estimator_set_monitor, METH_VARARGS,

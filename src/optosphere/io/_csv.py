@@ -120,7 +120,10 @@ def _header(columns: Sequence[str], comments: Sequence[str] = ()) -> bytes:
 
 def leading_comments(path) -> list[str]:
     """Text of the ``#`` comment lines before the first data row of a CSV file (without ``#``);
-    how the file was made (``write_csv(comments=...)``).  Reads at most the first 64 KB."""
+    how the file was made (``write_csv(comments=...)``).  Reads at most the first 64 KB, of a
+    regular file only: a pipe can be read once, by the parser (its comments are not seen)."""
+    if not Path(path).is_file():
+        return []
     try:
         f = _open_stream(Path(path))
     except InputError:
