@@ -36,10 +36,13 @@
  *   }
  * @endcode
  *
- * Bounded time and memory: a row costs two residual tests (row and window, O(N) each)
- * without faults; with faults at most (max_excluded + 1) re-tests, each of which may set
- * up a pattern (one 3x3 LDL^T and N 2x2 inverses; the isolation candidates N more 3x3
- * LDL^T), all in the struct's fixed-size pattern cache.
+ * Bounded time and memory: without an alarm a row costs the row test (the increment's solve,
+ * which the estimator then chains, and the weighted residuals) and the window test (its
+ * sums are running differences); t_j and C_j^-1 are formed only for the sensors a decision
+ * needs (isolation after an alarm, excluded sensors' re-admission). With faults at most
+ * (max_excluded + 1) re-tests, each of which may set up a pattern (one 3x3 LDL^T; C_j^-1 on
+ * demand, a 2x2 each), all in the struct's fixed-size pattern cache. docs/c-core.md gives
+ * the instruction counts on a Cortex-M4F and M7.
  */
 #ifndef OSP_MONITOR_H
 #define OSP_MONITOR_H
