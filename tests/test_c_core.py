@@ -56,11 +56,13 @@ UNITS = {
 
 
 @pytest.mark.parametrize("unit", UNITS)
-@pytest.mark.parametrize("opt", ["-O0", "-O2"])
+@pytest.mark.parametrize("opt", ["-O0", "-O2", "-O2 -DOSP_SP_FPU=1"])
 def test_c_unit_tests(tmp_path, opt, unit):
+    """Also in the Cortex-M4F configuration (OSP_SP_FPU: fixed-point solve, float monitor
+    statistics), on the host: the same decisions, the statistics to their stated bound."""
     cc = _compiler()
     exe = tmp_path / f"test_{unit}"
-    _build(cc, UNITS[unit], exe, STRICT + [opt])
+    _build(cc, UNITS[unit], exe, STRICT + opt.split())
     res = _run(exe)
     assert res.returncode == 0, res.stdout + res.stderr
     m = re.search(r"(\d+) checks, 0 failures", res.stdout)

@@ -14,6 +14,14 @@
 
 #include "check.h"
 
+/* The statistics' tolerance: double rounding, or (OSP_MONITOR_FLOAT, the Cortex-M4F build)
+ * float residuals of counts up to ~500: 2^-24 * 500 / sigma, relative, with margin. */
+#if OSP_MONITOR_FLOAT
+#define CHI2_REL 1e-3
+#else
+#define CHI2_REL 1e-9
+#endif
+
 
 static osp_layout lay;
 static osp_monitor mon;
@@ -143,7 +151,7 @@ static void test_statistic_over_many_patterns(void)
             for (k = 0; k < 8; k++) popc += (valid >> k) & 1;
             CHECK(d.dof == 2 * popc - 3);
             CHECK(d.flags == (d.dof < 1 ? OSP_FLAG_UNMONITORED : 0u));
-            CHECK_CLOSE(d.chi2, chi2_explicit(c, valid), 1e-9 * (1 + d.chi2));
+            CHECK_CLOSE(d.chi2, chi2_explicit(c, valid), CHI2_REL * (1 + d.chi2));
             for (k = 0; k < seen && masks_seen[k] != valid; k++) {}
             if (k == seen && seen < 64) masks_seen[seen++] = valid;
         }
@@ -172,7 +180,7 @@ static void test_spike_exclusion_hold_off_and_readmission(void)
         CHECK(out.n_used == (d.excluded ? 7 : 8) && out.flags == d.flags);
         CHECK(d.flags == (n == 10 ? OSP_FLAG_ALARM : 0u));
         CHECK(d.dof == (d.excluded ? 11 : 13));
-        if (n == 10) CHECK_CLOSE(d.chi2, chi2_explicit(c, 0xF7u), 1e-9);
+        if (n == 10) CHECK_CLOSE(d.chi2, chi2_explicit(c, 0xF7u), CHI2_REL * (1 + d.chi2));
         /* with s4 out, the increment is that of the healthy sensors */
         CHECK_CLOSE(out.phi_rad[0], phi[0], 1e-5);
     }
