@@ -18,7 +18,7 @@ Floated Inertial Platform".
 
 from .calibration import CalibrationResult, calibrate, calibrate_report, rls_update_batch
 from .errors import InputError
-from .estimation import Estimator, IncrementSolver, MonitorConfig, Track, estimate
+from .estimation import Estimator, IncrementSolver, MonitorConfig, Prediction, Track, estimate, predict
 from .geometry import Layout
 from .io import Log, read_attitude, read_log
 from .simulation import Fault, Simulation, simulate
@@ -39,6 +39,8 @@ __all__ = [
     "calibrate",
     "calibrate_report",
     "estimate",
+    "predict",
+    "Prediction",
     "read_attitude",
     "read_log",
     "simulate",

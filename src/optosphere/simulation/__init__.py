@@ -5,6 +5,6 @@ Takes a :class:`~optosphere.geometry.Layout` (designed and as built) and a motio
 """
 
 from .faults import Fault, parse_fault
-from .simulator import Simulation, readings_counts, simulate
+from .simulator import MOTIONS, Simulation, motion_moment, readings_counts, simulate
 
-__all__ = ["simulate", "Simulation", "Fault", "parse_fault", "readings_counts"]
+__all__ = ["simulate", "Simulation", "Fault", "parse_fault", "readings_counts", "motion_moment", "MOTIONS"]

@@ -17,7 +17,7 @@ from ..geometry.rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rot
 from ..io.log import Log
 from .faults import Fault, apply_faults
 
-__all__ = ["Simulation", "simulate", "motion", "readings_counts", "MOTIONS"]
+__all__ = ["Simulation", "simulate", "motion", "motion_moment", "readings_counts", "MOTIONS"]
 
 MOTIONS = ("paper", "smooth", "spin")
 
@@ -62,6 +62,23 @@ def motion(kind: str, n: int, dt_s: float, rng: np.random.Generator, *, max_step
         return phi
     if kind == "spin":
         return np.tile(_random_axes(rng, 1)[0] * np.radians(rate_dps) * dt_s, (n, 1))
+    raise ValueError(f"unknown motion {kind!r}; choose one of {', '.join(MOTIONS)}")
+
+
+def motion_moment(kind: str, dt_s: float, *, max_step_deg: float = 0.573, rate_dps: float = 10.0) -> np.ndarray:
+    """Second moment ``E[phi phi^T]`` of one interval's increment of :func:`motion`, rad^2, (3, 3).
+
+    ``paper``: axis uniform on the sphere, angle uniform in ``±a``: ``a^2/9 I``.  ``smooth``:
+    per axis three sinusoids of amplitude ``rate/3 U(0.5, 1)``: ``7/72 (rate dt)^2 I`` (to
+    first order in ``2 pi f dt``).  ``spin``: ``(rate dt)^2 / 3 I`` averaged over the random
+    axis (one run is turned about one axis only: rank 1).
+    """
+    if kind == "paper":
+        return np.radians(max_step_deg) ** 2 / 9.0 * np.eye(3)
+    if kind == "smooth":
+        return 7.0 / 72.0 * (np.radians(rate_dps) * dt_s) ** 2 * np.eye(3)
+    if kind == "spin":
+        return (np.radians(rate_dps) * dt_s) ** 2 / 3.0 * np.eye(3)
     raise ValueError(f"unknown motion {kind!r}; choose one of {', '.join(MOTIONS)}")
 
 
