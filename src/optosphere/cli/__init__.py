@@ -15,7 +15,7 @@ import warnings
 
 from .. import __version__
 from ..errors import InputError
-from . import calibrate, design, estimate, faults, reproduce, simulate
+from . import calibrate, design, estimate, faults, reproduce, simulate, study
 from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError
 
 __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
@@ -28,6 +28,7 @@ COMMANDS = (
     ("reproduce", reproduce),
     ("faults", faults),
     ("design", design),
+    ("study", study),
 )
 
 
