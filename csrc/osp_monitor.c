@@ -18,13 +18,37 @@
 
 /* ------------------------------------------------------------------ chi-square quantile */
 
-/* Regularised upper incomplete gamma Q(a, x) (Numerical Recipes' gser / gcf). */
-static double gamma_q(double a, double x)
+/* log Gamma(dof / 2), re-entrant: libm's lgamma writes the global `signgam` (a data race
+ * when two threads compute thresholds; C99 has no lgamma_r). Half the dof is a whole or a
+ * half-integer, so Gamma is a product: (m-1)! or sqrt(pi) (1/2)(3/2)...(m-1/2), exact to
+ * ~1e-14 relative; beyond a = 100 (where the product would near overflow) Stirling's
+ * series, whose first omitted term is < 1e-20 there. */
+static double lgamma_half_dof(int dof)
+{
+    const double a = 0.5 * dof;
+    if (a <= 100.0) {
+        double g = (dof % 2 == 0) ? 1.0 : 1.7724538509055160273; /* Gamma(1) or Gamma(1/2) */
+        double f;
+        for (f = (dof % 2 == 0) ? 1.0 : 0.5; f < a - 0.25; f += 1.0) g *= f; /* Gamma(f + 1) = f Gamma(f) */
+        return log(g);
+    } else {
+        const double r = 1.0 / a, r2 = r * r;
+        return (a - 0.5) * log(a) - a + 0.91893853320467274178 /* log(2 pi) / 2 */ +
+               r * (1.0 / 12.0 - r2 * (1.0 / 360.0 - r2 * (1.0 / 1260.0 - r2 * (1.0 / 1680.0 - r2 / 1188.0))));
+    }
+}
+
+/* Regularised incomplete gammas P(a, x) and Q(a, x) = 1 - P (Numerical Recipes' gser /
+ * gcf: the series where it converges fast and gives P to full relative precision, the
+ * continued fraction where it gives Q so), and the density x^(a-1) e^-x / Gamma(a).
+ * lg = log Gamma(a). */
+static void gamma_pq(double a, double x, double lg, double *P, double *Q, double *dens)
 {
     const double eps = 1e-16, tiny = 1e-300;
-    const double lead = -x + a * log(x) - lgamma(a);
+    const double lead = -x + a * log(x) - lg;
+    const double e = exp(lead);
     int n;
-    if (x <= 0.0) return 1.0;
+    *dens = e / x;
     if (x < a + 1.0) {
         double ap = a, del = 1.0 / a, sum = del;
         for (n = 0; n < 1000; n++) {
@@ -33,7 +57,8 @@ static double gamma_q(double a, double x)
             sum += del;
             if (fabs(del) < fabs(sum) * eps) break;
         }
-        return 1.0 - sum * exp(lead);
+        *P = sum * e;
+        *Q = 1.0 - *P;
     } else {
         /* Modified Lentz continued fraction. */
         double b = x + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
@@ -50,30 +75,59 @@ static double gamma_q(double a, double x)
             h *= del;
             if (fabs(del - 1.0) < eps) break;
         }
-        return exp(lead) * h;
+        *Q = e * h;
+        *P = 1.0 - *Q;
     }
+}
+
+/* Upper quantile of the standard normal law to ~4.5e-4 (Abramowitz & Stegun 26.2.23):
+ * only the starting point of the Newton iteration below. */
+static double normal_isf_rough(double p)
+{
+    const double q = p < 0.5 ? p : 1.0 - p;
+    const double t = sqrt(-2.0 * log(q));
+    const double z = t - (2.515517 + t * (0.802853 + t * 0.010328)) / (1.0 + t * (1.432788 + t * (0.189269 + t * 0.001308)));
+    return p < 0.5 ? z : -z;
 }
 
 double osp_chi2_isf(double p, int dof)
 {
-    const double a = 0.5 * dof;
-    double lo = 0.0, hi = dof > 1 ? (double)dof : 1.0;
-    int k;
-    if (!(p > 0.0 && p < 1.0) || dof < 1) return NAN;
-    /* Q(a, x/2) falls from 1 to 0: bracket, then bisect to the last bit. */
-    while (gamma_q(a, 0.5 * hi) > p) {
-        lo = hi;
-        hi *= 2.0;
+    double a, lg, x, lo = 0.0, hi = OSP_INF, target;
+    int k, upper;
+    if (!(p > 0.0 && p < 1.0) || dof < 1) return OSP_NAN;
+    a = 0.5 * dof;
+    lg = lgamma_half_dof(dof);
+    /* Solve log Q(a, x/2) = log p (or, for p > 1/2, log P = log(1 - p), exact by Sterbenz:
+     * the tail that is small is the one known to full relative precision) by Newton's
+     * method on x, kept inside a bracket that every step narrows (bisection if a step
+     * leaves it). Start: Wilson-Hilferty's cube-root normal approximation, or the
+     * small-x law P ~ (x/2)^a / Gamma(a + 1) where that fails. About 5 evaluations
+     * instead of the ~60 of plain bisection. */
+    upper = p <= 0.5;
+    target = upper ? log(p) : log(1.0 - p);
+    {
+        const double h = 2.0 / (9.0 * dof), c = 1.0 - h + normal_isf_rough(p) * sqrt(h);
+        x = dof * c * c * c;
+        if (!(c > 0.3) && !upper) x = 2.0 * exp((target + lg + log(a)) / a);
+        if (!(x > 0.0) || !isfinite(x)) x = dof;
     }
     for (k = 0; k < 200; k++) {
-        const double mid = 0.5 * (lo + hi);
-        if (mid <= lo || mid >= hi) break;
-        if (gamma_q(a, 0.5 * mid) > p)
-            lo = mid;
+        double P, Q, dens, f, df, xn;
+        gamma_pq(a, 0.5 * x, lg, &P, &Q, &dens);
+        /* f rises with x in both forms: f = log p - log Q, or log P - log(1 - p). */
+        f = upper ? target - log(Q) : log(P) - target;
+        df = 0.5 * dens / (upper ? Q : P);
+        if (f == 0.0) return x;
+        if (f < 0.0)
+            lo = x;
         else
-            hi = mid;
+            hi = x;
+        xn = x - f / df;
+        if (!(xn > lo && xn < hi)) xn = isfinite(hi) ? 0.5 * (lo + hi) : 2.0 * x; /* also catches NaN */
+        if (fabs(xn - x) <= 2e-16 * x || xn == lo || xn == hi) return xn;
+        x = xn;
     }
-    return 0.5 * (lo + hi);
+    return x;
 }
 
 int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, double p_consistent)
@@ -82,7 +136,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     if (cfg == NULL || !(p_false_alarm > 0.0 && p_false_alarm < 1.0) || !(p_consistent > 0.0 && p_consistent < 1.0))
         return OSP_EINVAL;
     memset(cfg, 0, sizeof *cfg);
-    cfg->chi2_threshold[0] = INFINITY;
+    cfg->chi2_threshold[0] = OSP_INF;
     for (d = 1; d < 2 * OSP_MAX_SENSORS; d++) cfg->chi2_threshold[d] = osp_chi2_isf(p_false_alarm, d);
     cfg->fault_threshold_2dof = osp_chi2_isf(p_false_alarm, 2);
     cfg->consistent_threshold_2dof = osp_chi2_isf(p_consistent, 2);
@@ -90,7 +144,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     cfg->readmit_after = 25;
     cfg->max_excluded = 2;
     cfg->window = OSP_MONITOR_MAX_WINDOW < 50 ? OSP_MONITOR_MAX_WINDOW : 50;
-    cfg->min_squal = -INFINITY;
+    cfg->min_squal = -OSP_INF;
     return OSP_OK;
 }
 
@@ -130,42 +184,62 @@ static void pinv2(double a, double b, double c, double out[3])
 
 static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pattern *pat)
 {
-    const osp_layout *lay = mon->layout;
-    osp_gain g;
-    int j, a, b, k;
-    osp_layout_gain(lay, mask, &g);
     memset(pat, 0, sizeof *pat);
     pat->mask = mask;
-    pat->solved = g.solved;
     pat->dof = 2 * osp_popcount32(mask) - 3;
-    if (!g.solved) return;
-    memcpy(pat->cov_rad2, g.cov_rad2, sizeof pat->cov_rad2);
-    for (j = 0; j < lay->n_sensors; j++) {
-        const double(*B)[3] = lay->reading_counts_per_rad[j];
-        const double sign = ((mask >> j) & 1u) ? -1.0 : 1.0, var = mon->var_count2[j];
-        double BP[2][3], S[2][2];
-        for (a = 0; a < 2; a++)
-            for (k = 0; k < 3; k++)
-                BP[a][k] = B[a][0] * g.cov_rad2[0][k] + B[a][1] * g.cov_rad2[1][k] + B[a][2] * g.cov_rad2[2][k];
-        for (a = 0; a < 2; a++)
-            for (b = 0; b < 2; b++) S[a][b] = BP[a][0] * B[b][0] + BP[a][1] * B[b][1] + BP[a][2] * B[b][2];
-        /* C_j = sigma_j^2 I - B_j P B_j^T (used: residual) or + (not used: prediction). */
-        pinv2(var + sign * S[0][0], sign * 0.5 * (S[0][1] + S[1][0]), var + sign * S[1][1], pat->cinv_per_count2[j]);
+    /* P only; each C_j^-1 when a t_j is first needed (pattern_cinv). */
+    pat->solved = osp_layout_cov(mon->layout, mask, pat->cov_rad2);
+    if (pat->solved) {
+        int j, k;
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
     }
 }
 
-/* Used sensors of the pattern whose exclusion leaves an observable set with dof >= 1. */
+/* C_j^-1 of sensor j in the pattern: C_j = sigma_j^2 I - B_j P B_j^T (used: the residual's
+ * covariance) or + (not used: the prediction error's). */
+static const osp_mreal *pattern_cinv(const osp_monitor *mon, osp_monitor_pattern *pat, int j)
+{
+    const uint32_t bit = (uint32_t)1 << j;
+    if (!(pat->cinv_done & bit)) {
+        const double(*B)[3] = mon->layout->reading_counts_per_rad[j];
+        const double(*P)[3] = (const double(*)[3])pat->cov_rad2;
+        const double sign = (pat->mask & bit) ? -1.0 : 1.0, var = mon->var_count2[j];
+        double BP[2][3], S[2][2], ci[3];
+        int a, b, k;
+        for (a = 0; a < 2; a++)
+            for (k = 0; k < 3; k++) BP[a][k] = B[a][0] * P[0][k] + B[a][1] * P[1][k] + B[a][2] * P[2][k];
+        for (a = 0; a < 2; a++)
+            for (b = 0; b < 2; b++) S[a][b] = BP[a][0] * B[b][0] + BP[a][1] * B[b][1] + BP[a][2] * B[b][2];
+        pinv2(var + sign * S[0][0], sign * 0.5 * (S[0][1] + S[1][0]), var + sign * S[1][1], ci);
+        for (k = 0; k < 3; k++) pat->cinv_per_count2[j][k] = (osp_mreal)ci[k];
+        pat->cinv_done |= bit;
+    }
+    return pat->cinv_per_count2[j];
+}
+
+/* Used sensors of the pattern whose exclusion leaves an observable set with dof >= 1.
+ * With at most one sensor missing the layout's redundancy tables answer; else a test solve
+ * per candidate (patterns with two or more sensors out: rare, and cached). */
 static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pat)
 {
     if (!pat->isolable_done) {
-        osp_gain g;
+        const uint32_t full = mon->layout->full_mask, missing = full & ~pat->mask;
         int j;
         pat->isolable = 0;
-        for (j = 0; j < mon->layout->n_sensors; j++) {
-            const uint32_t bit = (uint32_t)1 << j, m2 = pat->mask & ~bit;
-            if (!(pat->mask & bit) || 2 * osp_popcount32(m2) - 3 < 1) continue;
-            osp_layout_gain(mon->layout, m2, &g);
-            if (g.solved) pat->isolable |= bit;
+        if (2 * osp_popcount32(pat->mask) - 5 >= 1) { /* dof after one more exclusion */
+            if (missing == 0) {
+                pat->isolable = full & ~mon->undetectable;
+            } else if ((missing & (missing - 1u)) == 0) {
+                int i = 0;
+                while (!((missing >> i) & 1u)) i++;
+                pat->isolable = mon->pair_solvable[i] & pat->mask;
+            } else {
+                for (j = 0; j < mon->layout->n_sensors; j++) {
+                    const uint32_t bit = (uint32_t)1 << j;
+                    if ((pat->mask & bit) && osp_layout_cov(mon->layout, pat->mask & ~bit, NULL)) pat->isolable |= bit;
+                }
+            }
         }
         pat->isolable_done = 1;
     }
@@ -192,43 +266,124 @@ static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask)
     return slot;
 }
 
-/* One residual test: chi2 of the sensors in `mask` and every sensor's t_j. */
+/* One residual test: chi2 of the sensors in `mask`; each sensor's t_j on demand (test_t).
+ * `scale` multiplies both (1 for a row; 1/W for the window, whose counts are the plain
+ * sums: chi2 of sums / sqrt(W) is chi2 of the sums / W). A row test solves its increment
+ * in double (the estimator chains it); the residuals, the statistics and the window's
+ * solve are in osp_mreal. */
 typedef struct {
-    osp_monitor_pattern *pat; /* valid until the next get_pattern() */
+    osp_monitor_pattern *pat; /* valid until the next get_pattern() but one (cache >= 2) */
+    double scale;
     int solved, dof;
     double x2;
+    double phi[3];
+    uint32_t r_done, t_done;
+    osp_mreal c[2 * OSP_MAX_SENSORS];
+    osp_mreal phi_m[3];
+    osp_mreal r[OSP_MAX_SENSORS][2];
     double t[OSP_MAX_SENSORS];
 } test_result;
 
-static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_result *res)
+static void residual(const osp_monitor *mon, test_result *res, int j)
+{
+    const osp_mreal(*B)[3] = mon->reading_m[j];
+    const osp_mreal *phi = res->phi_m;
+    res->r[j][0] = res->c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
+    res->r[j][1] = res->c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
+    res->r_done |= (uint32_t)1 << j;
+}
+
+static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double scale, int row, test_result *res)
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
     osp_monitor_pattern *p = get_pattern(mon, mask);
-    double btwc[3] = {0.0, 0.0, 0.0}, phi[3];
+    osp_mreal x2 = 0;
     int j, k;
+#if OSP_SP_FPU
+    double btwc_fx[3];
+#endif
     res->pat = p;
+    res->scale = scale;
     res->solved = p->solved;
     res->dof = p->solved ? p->dof : 0;
-    res->x2 = NAN;
+    res->x2 = OSP_NAN;
+    res->r_done = res->t_done = 0;
     if (!p->solved) return;
-    /* phi = P B^T W c over the used sensors (paper eq. 7). */
+    for (j = 0; j < 2 * N; j++) res->c[j] = (osp_mreal)c[j];
+#if OSP_SP_FPU
+    if (row && mask == lay->full_mask && osp_solve_full_fixed(lay, c, res->phi)) {
+        /* solved in fixed point, as osp_update does it in this build */
+    } else if (row && osp_btwc_fixed(lay, c, mask, btwc_fx)) {
+        for (k = 0; k < 3; k++)
+            res->phi[k] = p->cov_rad2[k][0] * btwc_fx[0] + p->cov_rad2[k][1] * btwc_fx[1] + p->cov_rad2[k][2] * btwc_fx[2];
+    } else
+#endif
+    if (row && mask == lay->full_mask) {
+        /* phi = L c with the layout's precomputed gain (paper eq. 7), as osp_update. */
+        const osp_gain *g = &lay->full;
+        res->phi[0] = res->phi[1] = res->phi[2] = 0.0;
+        for (j = 0; j < N; j++)
+            for (k = 0; k < 3; k++)
+                res->phi[k] += g->gain_rad_per_count[k][2 * j] * c[2 * j] + g->gain_rad_per_count[k][2 * j + 1] * c[2 * j + 1];
+    } else if (row) {
+        /* phi = P B^T W c over the used sensors. */
+        double btwc[3] = {0.0, 0.0, 0.0};
+        for (j = 0; j < N; j++) {
+            if (!((mask >> j) & 1u)) continue;
+            for (k = 0; k < 3; k++)
+                btwc[k] += lay->weight_per_count2[j] * (lay->reading_counts_per_rad[j][0][k] * c[2 * j] +
+                                                         lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
+        }
+        for (k = 0; k < 3; k++)
+            res->phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
+    }
+    if (row) {
+        for (k = 0; k < 3; k++) res->phi_m[k] = (osp_mreal)res->phi[k];
+    } else {
+        /* The window's increment only serves its statistic: solved in osp_mreal. */
+        osp_mreal btwc[3] = {0, 0, 0};
+        for (j = 0; j < N; j++) {
+            if (!((mask >> j) & 1u)) continue;
+            for (k = 0; k < 3; k++)
+                btwc[k] += mon->weight_m[j] * (mon->reading_m[j][0][k] * res->c[2 * j] + mon->reading_m[j][1][k] * res->c[2 * j + 1]);
+        }
+        for (k = 0; k < 3; k++) res->phi_m[k] = p->cov_m[k][0] * btwc[0] + p->cov_m[k][1] * btwc[1] + p->cov_m[k][2] * btwc[2];
+        for (k = 0; k < 3; k++) res->phi[k] = (double)res->phi_m[k];
+    }
     for (j = 0; j < N; j++) {
         if (!((mask >> j) & 1u)) continue;
-        for (k = 0; k < 3; k++)
-            btwc[k] += lay->weight_per_count2[j] *
-                       (lay->reading_counts_per_rad[j][0][k] * c[2 * j] + lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
+        residual(mon, res, j);
+        x2 += mon->weight_m[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
     }
-    for (k = 0; k < 3; k++) phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
-    res->x2 = 0.0;
-    for (j = 0; j < N; j++) {
-        const double(*B)[3] = lay->reading_counts_per_rad[j];
-        const double *ci = p->cinv_per_count2[j];
-        const double r0 = c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
-        const double r1 = c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
-        if ((mask >> j) & 1u) res->x2 += lay->weight_per_count2[j] * (r0 * r0 + r1 * r1);
-        res->t[j] = r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1);
+    res->x2 = (double)x2 * scale;
+}
+
+/* The row test's increment, for the estimator (its P stays valid: the row's pattern is
+ * the one fetched last but the window's, and the cache keeps two). */
+static void to_solution(const test_result *res, osp_solution *sol)
+{
+    sol->solved = res->solved;
+    sol->cov_rad2 = (const double(*)[3])res->pat->cov_rad2;
+    sol->phi_rad[0] = res->phi[0];
+    sol->phi_rad[1] = res->phi[1];
+    sol->phi_rad[2] = res->phi[2];
+}
+
+/* t_j = r_j^T C_j^-1 r_j of a solved test (computed once, when a decision needs it). */
+static double test_t(osp_monitor *mon, test_result *res, int j)
+{
+    const uint32_t bit = (uint32_t)1 << j;
+    if (!(res->t_done & bit)) {
+        const osp_mreal *ci = pattern_cinv(mon, res->pat, j);
+        osp_mreal r0, r1;
+        if (!(res->r_done & bit)) residual(mon, res, j);
+        r0 = res->r[j][0];
+        r1 = res->r[j][1];
+        res->t[j] = (double)(r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1)) * res->scale;
+        res->t_done |= bit;
     }
+    return res->t[j];
 }
 
 /* ------------------------------------------------------------------ monitor */
@@ -236,7 +391,6 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_resu
 int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_config *cfg)
 {
     int i, j, d, N;
-    osp_gain g;
     if (mon == NULL || lay == NULL || cfg == NULL) return OSP_EINVAL;
     if (cfg->hold_off < 0 || cfg->readmit_after < 0 || cfg->max_excluded < 0 || cfg->window < 0 ||
         cfg->window > OSP_MONITOR_MAX_WINDOW)
@@ -248,23 +402,34 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     memset(mon, 0, sizeof *mon);
     mon->layout = lay;
     mon->cfg = *cfg;
-    mon->cfg.chi2_threshold[0] = INFINITY;
-    for (i = 0; i < N; i++) mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
+    mon->cfg.chi2_threshold[0] = OSP_INF;
+    for (i = 0; i < N; i++) {
+        int a, k;
+        mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
+        mon->weight_m[i] = (osp_mreal)lay->weight_per_count2[i];
+        for (a = 0; a < 2; a++)
+            for (k = 0; k < 3; k++) mon->reading_m[i][a][k] = (osp_mreal)lay->reading_counts_per_rad[i][a][k];
+    }
     /* Redundancy (monitor.redundancy): j is undetectable if the others do not observe all
      * axes; i and j are inseparable if the sensors other than both do not. */
     mon->can_isolate = 2 * N - 3 >= 1;
     for (j = 0; j < N; j++) {
         const uint32_t m = lay->full_mask & ~((uint32_t)1 << j);
-        osp_layout_gain(lay, m, &g);
-        if (!g.solved) mon->undetectable |= (uint32_t)1 << j;
+        if (!osp_layout_cov(lay, m, NULL)) mon->undetectable |= (uint32_t)1 << j;
         for (i = j + 1; i < N; i++) {
-            osp_layout_gain(lay, m & ~((uint32_t)1 << i), &g);
-            if (!g.solved) mon->can_isolate = 0;
+            if (osp_layout_cov(lay, m & ~((uint32_t)1 << i), NULL)) {
+                mon->pair_solvable[j] |= (uint32_t)1 << i;
+                mon->pair_solvable[i] |= (uint32_t)1 << j;
+            } else {
+                mon->can_isolate = 0;
+            }
         }
     }
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
+    mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
     pattern_setup(mon, lay->full_mask, &mon->full);
+    for (j = 0; j < N; j++) (void)pattern_cinv(mon, &mon->full, j); /* the fault-onset row's */
     osp_monitor_reset(mon);
     return OSP_OK;
 }
@@ -280,12 +445,15 @@ void osp_monitor_reset(osp_monitor *mon)
     memset(mon->ring, 0, sizeof mon->ring);
 }
 
-unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec)
+/* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator. */
+static unsigned monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
+                             osp_solution *sol)
 {
     const osp_layout *lay = mon->layout;
     const osp_monitor_config *cfg = &mon->cfg;
     const double *T = cfg->chi2_threshold;
     const int N = lay->n_sensors, W = cfg->window;
+    const double inv_w = mon->inv_window;
     double c[2 * OSP_MAX_SENSORS], cw[2 * OSP_MAX_SENSORS];
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
@@ -303,11 +471,10 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
      * reference's cumsum); a sensor joins the window test once it read W rows in a row. */
     if (W > 0) {
-        const double sw = sqrt((double)W);
         double *old = mon->ring[mon->ring_pos];
         for (j = 0; j < 2 * N; j++) {
             mon->cum_counts[j] += c[j];
-            cw[j] = (mon->cum_counts[j] - old[j]) / sw;
+            cw[j] = mon->cum_counts[j] - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
             old[j] = mon->cum_counts[j];
         }
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
@@ -322,11 +489,11 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     if (!mon->exclusion) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_test(mon, c, key_valid, &r);
+        run_test(mon, c, key_valid, 1.0, 1, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (key_win) {
-            run_test(mon, cw, key_win, &rw);
+            run_test(mon, cw, key_win, inv_w, 0, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
         if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | (fail_row ? OSP_FLAG_UNRESOLVED : OSP_FLAG_SLOW);
@@ -335,14 +502,15 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         dec->chi2 = r.x2;
         dec->dof = r.dof;
         dec->flags = flags;
+        to_solution(&r, sol);
         return flags;
     }
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_test(mon, c, key, &r);
+    run_test(mon, c, key, 1.0, 1, &r);
     have_w = key_win != 0;
-    if (have_w) run_test(mon, cw, key & key_win, &rw);
+    if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
     } else if (r.dof < 1) {
@@ -351,10 +519,10 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         for (;;) {
             const int fail_row = r.x2 > T[r.dof];
             const int fail_win = have_w && rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
-            const test_result *src = fail_row ? &r : &rw;
+            test_result *src = fail_row ? &r : &rw;
             uint32_t iso, key2;
             unsigned stuck_here;
-            double best = -INFINITY;
+            double best = -OSP_INF;
             int jbest = -1;
             test_result r2;
             if (!(fail_row || fail_win)) break;
@@ -363,7 +531,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
              * statistic most (the first of equal ones, as numpy.argmax). */
             iso = pattern_isolable(mon, src->pat);
             for (j = 0; j < N; j++)
-                if (((iso >> j) & 1u) && src->t[j] > best) {
+                if (((iso >> j) & 1u) && test_t(mon, src, j) > best) {
                     best = src->t[j];
                     jbest = j;
                 }
@@ -373,7 +541,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_test(mon, c, key2, &r2);
+            run_test(mon, c, key2, 1.0, 1, &r2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= stuck_here;
                 break;
@@ -384,7 +552,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) run_test(mon, cw, key & key_win, &rw);
+            if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
         }
     }
     row_excluded = mon->excluded;
@@ -394,8 +562,8 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
         const uint32_t bit = (uint32_t)1 << j;
         if (!(row_excluded & bit) || (newly & bit)) continue;
         if ((key_valid & bit) && r.solved) {
-            const double tj = r.t[j];
-            const double twj = (have_w && rw.solved && (key_win & bit)) ? rw.t[j] : NAN;
+            const double tj = test_t(mon, &r, j);
+            const double twj = (have_w && rw.solved && (key_win & bit)) ? test_t(mon, &rw, j) : OSP_NAN;
             int ok;
             if (tj > cfg->fault_threshold_2dof || twj > cfg->fault_threshold_2dof) {
                 mon->hold[j] = cfg->hold_off;
@@ -414,7 +582,14 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     dec->chi2 = r.x2;
     dec->dof = r.dof;
     dec->flags = flags;
+    to_solution(&r, sol);
     return flags;
+}
+
+unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec)
+{
+    osp_solution sol;
+    return monitor_step(mon, counts, squal, dec, &sol);
 }
 
 unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double counts[], const double squal[],
@@ -424,8 +599,9 @@ unsigned osp_update_monitored(osp_estimator *est, osp_monitor *mon, const double
     osp_sample o_s;
     osp_decision *d = dec != NULL ? dec : &d_s;
     osp_sample *o = out != NULL ? out : &o_s;
-    osp_monitor_step(mon, counts, squal, d);
-    osp_update_masked(est, counts, d->used, o);
+    osp_solution sol;
+    monitor_step(mon, counts, squal, d, &sol);
+    osp_update_solved(est, counts, d->used, &sol, o);
     o->flags |= d->flags;
     return o->flags;
 }

@@ -694,18 +694,13 @@ def _write_table(table: dict, out: Path) -> list:
                     for v in row])
     atomic_write_text(out / "results.csv", buf.getvalue())
     files = [out / "results.csv"]
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
+    from ..io import parquet
+
+    if not parquet.available():
         import warnings
         warnings.warn("pyarrow is not installed: wrote results.csv only (pip install 'optosphere[parquet]')")
         return files
-    tab = pa.table({k: pa.array(v) for k, v in table.items()})
-
-    def fill(f):
-        pq.write_table(tab, f)
-    _atomic_write(out / "results.parquet", fill)
+    parquet.write_columns(out / "results.parquet", table)
     return files + [out / "results.parquet"]
 
 
