@@ -2,11 +2,15 @@
 and the Monte Carlo spread where the closed-form predictor says it is."""
 
 import math
+import os
 
 import numpy as np
 import pytest
 
-distributed = pytest.importorskip("dask.distributed")  # in the test extra: CI installs it
+if os.environ.get("CI") == "true":
+    from dask import distributed  # the test extra installs it: missing in CI is a failure, not a skip
+else:
+    distributed = pytest.importorskip("dask.distributed", reason="needs dask[distributed] (the test extra)")
 
 from optosphere.cli import main  # noqa: E402
 from optosphere.reports.study import load_study, run_study  # noqa: E402
@@ -169,3 +173,33 @@ def test_study_cli_writes_table_and_figures(study_file, tmp_path, capsys):
     small.write_text(_smaller(STUDY, 13, 6, 6))
     assert main(["study", str(small), "--out", str(out), "--workers", "0", "--quiet"]) == 2
     assert "different study" in capsys.readouterr().err
+
+
+def test_estimate_many_logs_in_process_and_on_a_local_cluster(tmp_path, capsys, monkeypatch):
+    import optosphere as osp
+
+    lay = osp.Layout.octant()
+    layout_path = tmp_path / "layout.toml"
+    lay.to_toml(layout_path)
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for s in (1, 2, 3):
+        osp.simulate(lay, duration_s=4.0, seed=s).log.write_csv(runs / f"r{s}.csv")
+    # One log, one output: the ordinary command.
+    assert main(["estimate", str(runs / "r2.csv"), "--layout", str(layout_path), "--out", str(tmp_path / "one.csv"),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path)
+    assert main(["estimate", "runs/r*.csv", "--layout", str(layout_path), "--out", "serial", "--workers", "0",
+                 "--quiet"]) == 0
+    summary = capsys.readouterr().out.splitlines()
+    assert summary[0].startswith("log,attitude,rows,final_sigma_deg")
+    assert [line.split(",")[0] for line in summary[1:]] == ["runs/r1.csv", "runs/r2.csv", "runs/r3.csv"]
+    assert all(line.split(",")[2] == "200" for line in summary[1:])
+    assert (tmp_path / "serial" / "summary.csv").read_text().splitlines() == summary
+    assert (tmp_path / "serial" / "r2-attitude.csv").read_bytes() == (tmp_path / "one.csv").read_bytes()
+    assert main(["estimate", "runs/r1.csv", "runs/r2.csv", "runs/r3.csv", "--layout", str(layout_path),
+                 "--out", "cluster", "--workers", "2", "--quiet"]) == 0
+    for s in (1, 2, 3):
+        assert ((tmp_path / "cluster" / f"r{s}-attitude.csv").read_bytes()
+                == (tmp_path / "serial" / f"r{s}-attitude.csv").read_bytes())

@@ -719,10 +719,11 @@ def _figures(study: Study, per_point: list, out: Path) -> list:
     for i, (agg, ax) in enumerate(zip(per_point, axes.ravel())):
         t, e, pr = agg["t_s"], agg["err_deg"], agg["prediction"]
         with np.errstate(all="ignore"):
-            ax.fill_between(t, np.nanmin(e, axis=0), np.nanmax(e, axis=0), color="C0", alpha=0.15, lw=0,
-                            label="min..max")
+            ax.fill_between(t, np.nanpercentile(e, 5, axis=0), np.nanpercentile(e, 95, axis=0), color="C0",
+                            alpha=0.15, lw=0, label="5..95 % (MC)")
             ax.plot(t, np.nanmedian(e, axis=0), "C0-", lw=1.8, label="median (MC)")
             ax.plot(t, np.nanpercentile(e, 95, axis=0), "C3-", lw=1.4, label="95 % (MC)")
+            ax.plot(t, np.nanmax(e, axis=0), "C3-", lw=0.6, alpha=0.6, label="max (MC)")
         ax.plot(t, pr.median_angle_deg, "k--", lw=1.0, label="median (predicted)")
         ax.plot(t, pr.p95_angle_deg, "k:", lw=1.2, label="95 % (predicted)")
         ax.set_xscale("log")
@@ -759,31 +760,44 @@ def _tradeoff(study: Study, per_point: list, out: Path) -> Path:
             groups.setdefault(tuple(_fmt(p[o]) for o in others), []).append(i)
         numeric = all(isinstance(study.points[i][k], (int, float)) for i in range(len(study.points)))
         cats = sorted({_fmt(p[k]) for p in study.points}) if not numeric else None
+        from matplotlib.lines import Line2D
+
+        handles = []
         for g, (gkey, idx) in enumerate(groups.items()):
             xs = [study.points[i][k] if numeric else cats.index(_fmt(study.points[i][k])) for i in idx]
             order = np.argsort(xs)
             xs = np.asarray(xs, float)[order]
             idx = [idx[j] for j in order]
-            p95 = [np.nanpercentile(per_point[i]["err_deg"][:, -1], 95) for i in idx]
-            sig = [np.sqrt(np.nanmean(per_point[i]["err_deg"][:, -1] ** 2) / 3.0) for i in idx]
+            with np.errstate(all="ignore"):
+                p95 = [np.nanpercentile(per_point[i]["err_deg"][:, -1], 95) for i in idx]
+                sig = [np.sqrt(np.nanmean(per_point[i]["err_deg"][:, -1] ** 2) / 3.0) for i in idx]
             pred = [per_point[i]["prediction"].sigma_axis_deg[-1] for i in idx]
-            lab = ", ".join(f"{o}={v}" for o, v in zip(others, gkey))
             c = f"C{g % 10}"
-            ax.plot(xs, p95, "o-", color=c, lw=1.6, label=f"95 % (MC){': ' + lab if lab else ''}")
-            ax.plot(xs, sig, "s--", color=c, lw=1.0, ms=4, label=f"1σ per axis (MC){': ' + lab if lab else ''}")
-            ax.plot(xs, pred, "k:", lw=1.0, label="1σ predicted" if g == 0 else None)
+            ax.plot(xs, p95, "o-", color=c, lw=1.6)
+            ax.plot(xs, sig, "s--", color=c, lw=1.0, ms=4)
+            ax.plot(xs, pred, ":", color="k", lw=1.0)
+            if others:
+                handles.append(Line2D([], [], color=c, lw=3, label=", ".join(f"{o}={v}" for o, v in zip(others, gkey))))
+        handles += [Line2D([], [], color="0.3", marker="o", lw=1.6, label="95 % of the error angle (MC)"),
+                    Line2D([], [], color="0.3", marker="s", ls="--", lw=1.0, ms=4, label="1σ per axis (MC)"),
+                    Line2D([], [], color="k", ls=":", lw=1.0, label="1σ per axis (predicted)")]
         if numeric:
             vals = np.array([p[k] for p in study.points], float)
             if vals.min() > 0 and vals.max() / vals.min() >= 4:
+                from matplotlib.ticker import NullFormatter, ScalarFormatter
+
                 ax.set_xscale("log")
+                ax.set_xticks(sorted(set(vals.tolist())))
+                ax.xaxis.set_major_formatter(ScalarFormatter())
+                ax.xaxis.set_minor_formatter(NullFormatter())
         else:
             ax.set_xticks(range(len(cats)), cats, rotation=20, fontsize=8)
         ax.set_yscale("log")
         ax.set_xlabel(k)
-        ax.set_ylabel(f"attitude error at the end of the run, deg")
+        ax.set_ylabel("attitude error, deg")
         ax.grid(True, which="both", alpha=0.25)
-        ax.legend(fontsize=7)
-    fig.suptitle(f"{study.name}: accuracy against the swept parameters", fontsize=11)
+        ax.legend(handles=handles, fontsize=7)
+    fig.suptitle(f"{study.name}: accuracy at the end of the run against the swept parameters", fontsize=11)
     fig.tight_layout()
     save_png(fig, out / "tradeoff.png")
     return out / "tradeoff.png"
