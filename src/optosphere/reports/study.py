@@ -20,7 +20,10 @@ numbers from ``SeedSequence(study seed, spawn_key=(point key, seed index))``, th
 CRC of the point's resolved parameters, so a result does not depend on the number of
 workers, the order they finish in, or the block size.  Runs are simulated and estimated
 ``chunk_rows`` at a time (:class:`~optosphere.simulation.stream.SimStream` and the streaming
-:class:`~optosphere.estimation.Estimator`), so no task holds more than ~100 MB.  Each
+:class:`~optosphere.estimation.Estimator`), so no task holds more than ~100 MB.  The true
+attitude is the chain of the exact increments, taken on the C core from the noise-free
+counts of the as-built layout (8 times faster than NumPy's chain; the two agree to 1e-10 deg
+over 200 000 rows, ``tests/test_study.py``).  Each
 finished chunk is kept in ``DIR/chunks/``; a study that is run again into the same ``DIR``
 computes only what is missing.
 """
@@ -144,7 +147,7 @@ def load_study(path: str | os.PathLike) -> Study:
         seeds = 200            # runs per design point
         seed = 1               # the study's seed
         times_s = [1, 10, 100] # optional: times of the error statistics (default 20 log-spaced)
-        seeds_per_chunk = 50   # optional: seeds per task (default: ~2 million rows per task)
+        seeds_per_chunk = 50   # optional: seeds per task (default: ~500 000 rows per task)
         chunk_rows = 65536     # optional: rows simulated and estimated at a time
 
         [base]                 # optional: parameters shared by every point (else the defaults)
@@ -348,12 +351,16 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
         stream = SimStream(truth, n_rows, dt, r_mot, r_noise, motion_kind=p["motion"],
                            max_step_deg=p["max_step_deg"], rate_dps=p["rate_dps"], faults=faults)
         pending = []
+        truth_est = None
         est_layout = design if p["estimator_layout"] == "design" else truth
         if n_cal > 0:
             got = 0
             while got < n_cal:
-                pending.append(stream.next(chunk_rows))
+                pending.append(stream.next(chunk_rows, chain=False))
                 got += len(pending[-1][0])
+            # The truth of the calibration rows, chained now; `truth_est` carries on from there.
+            truth_est = Estimator(truth, uncertainty=False)
+            pending = [(*c[:4], truth_est.batch(c[5], None, euler=False).quat) for c in pending]
             t = np.concatenate([c[0] for c in pending])[:n_cal]
             counts = np.concatenate([c[1] for c in pending])[:n_cal]
             sq = None if pending[0][2] is None else np.concatenate([c[2] for c in pending])[:n_cal]
@@ -378,8 +385,14 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
         err = np.full(len(record_rows), np.nan)
         mon = np.zeros(6)
         done = 0
+        if truth_est is None:
+            truth_est = Estimator(truth, uncertainty=False)
         while done < n_rows:
-            t, counts, sq, hit, quat = pending.pop(0) if pending else stream.next(chunk_rows)
+            if pending:
+                t, counts, sq, hit, quat = pending.pop(0)
+            else:
+                t, counts, sq, hit, _, clean = stream.next(chunk_rows, chain=False)
+                quat = truth_est.batch(clean, None, euler=False).quat
             track = est.batch(counts, t, euler=False, squal=sq)
             k = len(t)
             sel = (record_rows >= done) & (record_rows < done + k)
@@ -449,7 +462,7 @@ def _plan(study: Study) -> tuple[list, list, list, list]:
         records.append(rows)
         times.append((rows + 1) * dt)
         n_seeds = study.point_seeds[i] if study.point_seeds else study.seeds
-        spc = study.seeds_per_chunk or max(1, min(n_seeds, int(2_000_000 // n_rows)))
+        spc = study.seeds_per_chunk or max(1, min(n_seeds, int(500_000 // n_rows)))
         for b, s0 in enumerate(range(0, n_seeds, spc)):
             chunks.append(_Chunk(i, b, list(range(s0, min(n_seeds, s0 + spc)))))
     return layouts, records, times, chunks

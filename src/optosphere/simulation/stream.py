@@ -94,8 +94,15 @@ class SimStream:
                     np.sin(w[ax, j] * t1 + self._phase[ax, j]) - np.sin(w[ax, j] * t0 + self._phase[ax, j]))
         return phi
 
-    def next(self, k: int):
+    def next(self, k: int, *, chain: bool = True):
         """The next ``min(k, remaining)`` rows.
+
+        Parameters
+        ----------
+        k : int
+        chain : bool
+            Chain the true attitude (``quat``); False leaves it to the caller (None is
+            returned), who can chain ``clean`` faster, e.g. on the C core.
 
         Returns
         -------
@@ -103,21 +110,24 @@ class SimStream:
         counts : (k, N, 2) counts as logged (NaN = no reading)
         squal : (k, N) or None (surface quality, with faults only)
         hit : (k, N) bool or None (where a fault changed the report)
-        quat : (k, 4) true attitude after each interval
+        quat : (k, 4) true attitude after each interval, or None
+        clean : (k, N, 2) the noise-free, fault-free counts of the true motion
         """
         k = min(int(k), self.remaining)
         t = self.dt_s * np.arange(self.done + 1, self.done + k + 1)
         phi = self._motion(k)
-        counts = readings_counts(self.truth, phi)
-        if self.noise:
-            counts += self._nrng.standard_normal(counts.shape) * self._sigma_counts[None, :, None]
-        quat = quat_chain(quat_from_rotvec(phi), self.quat)
-        self.quat = quat[-1].copy()
+        clean = readings_counts(self.truth, phi)
+        counts = clean + self._nrng.standard_normal(clean.shape) * self._sigma_counts[None, :, None] if self.noise \
+            else clean.copy()
+        quat = None
+        if chain:
+            quat = quat_chain(quat_from_rotvec(phi), self.quat)
+            self.quat = quat[-1].copy()
         squal = hit = None
         if self.faults:
             counts, squal, hit = self._apply_faults(t, counts)
         self.done += k
-        return t, counts, squal, hit, quat
+        return t, counts, squal, hit, quat, clean
 
     def _apply_faults(self, t, clean):
         names = self.truth.names
