@@ -5,6 +5,9 @@
   instrument and for Python.
 - ``optosphere.io._fastio`` parses and formats numeric CSV (the package's file path, not
   firmware).
+- ``optosphere.io._link`` compiles the link protocol's encoder and decoder, csrc/osp_link.c
+  (the code firmware links), with its glue src/optosphere/io/_link.c: a module of its own
+  because the link belongs to io/ and needs nothing of the estimator core.
 
 Both use only CPython's stable ABI and the buffer protocol, so the build needs nothing but
 a C compiler (no NumPy headers, no Cython/pybind11), and one compiled module serves every
@@ -25,6 +28,15 @@ setup(
             # 32 sensors: the most the 32-bit pattern mask takes (firmware builds default to 16);
             # window tests of up to 256 rows (firmware default 64).
             define_macros=[("OSP_MAX_SENSORS", "32"), ("OSP_MONITOR_MAX_WINDOW", "256"), LIMITED_API],
+            py_limited_api=True,
+        ),
+        Extension(
+            "optosphere.io._link",
+            sources=["src/optosphere/io/_link.c", "csrc/osp_link.c"],
+            include_dirs=["csrc"],
+            depends=["csrc/osp_link.h"],
+            define_macros=[LIMITED_API],
+            extra_compile_args=["-std=c99"],
             py_limited_api=True,
         ),
         Extension(
