@@ -15,7 +15,7 @@ import warnings
 
 from .. import __version__
 from ..errors import InputError
-from . import calibrate, estimate, faults, reproduce, simulate
+from . import calibrate, emulate, estimate, faults, record, replay, reproduce, simulate
 from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError
 
 __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
@@ -27,6 +27,9 @@ COMMANDS = (
     ("calibrate", calibrate),
     ("reproduce", reproduce),
     ("faults", faults),
+    ("record", record),
+    ("replay", replay),
+    ("emulate", emulate),
 )
 
 
