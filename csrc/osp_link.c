@@ -144,7 +144,10 @@ size_t osp_link_encode_data(const osp_link_data *d, uint8_t *out, size_t cap)
     uint8_t raw[OSP_LINK_MAX_PAYLOAD + 4];
     int i;
     uint8_t *p;
-    if (d == NULL || out == NULL || d->n_sensors == 0 || d->n_sensors > OSP_LINK_MAX_SENSORS) return 0;
+    if (d == NULL || out == NULL || d->n_sensors == 0) return 0;
+#if OSP_LINK_MAX_SENSORS < 255
+    if (d->n_sensors > OSP_LINK_MAX_SENSORS) return 0;
+#endif
     raw[0] = (uint8_t)((OSP_LINK_VERSION << 4) | OSP_LINK_TYPE_DATA);
     raw[1] = d->n_sensors;
     put_u32(raw + 2, d->seq);

@@ -7,4 +7,8 @@ attitude: attitude.c $(SRC) ../../csrc/optosphere.h ../../csrc/osp_monitor.h
 	$(CC) $(CFLAGS) -I../../csrc attitude.c $(SRC) -lm -o $@
 
 clean:
-	rm -f attitude
+	rm -f attitude link_stream
+
+# Streaming link frames (docs/link.md): the example and the link codec.
+link_stream: link_stream.c ../../csrc/osp_link.c ../../csrc/osp_link.h
+	$(CC) $(CFLAGS) -I../../csrc link_stream.c ../../csrc/osp_link.c -o $@

@@ -177,6 +177,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
                 raise InputError(f"the header is separated by {name}; SPEC §3 logs are comma-separated CSV",
                                  path=path, row=header_line)
     body = raw[end + 1 :] if end >= 0 else b""
+    body = _drop_partial_last_line(path, body, len(columns), header_line)
     seen: dict[str, int] = {}
     for j, c in enumerate(columns):
         if c == "" and j == len(columns) - 1 and j > 0:
@@ -239,6 +240,22 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     if data.shape[0] == 0:
         raise InputError("has a header but no data rows", path=path)
     return _Table(names, data, line_of_row)
+
+
+def _drop_partial_last_line(path, body: bytes, n_columns: int, header_line: int) -> bytes:
+    """A last line without its newline and with fewer fields than the header was cut short
+    (a recorder killed, power lost): skip it, with a warning.  A whole last line without a
+    newline (a hand-edited file) is kept."""
+    if not body or body.endswith(b"\n"):
+        return body
+    cut = body.rfind(b"\n") + 1
+    last = body[cut:]
+    if not last.strip() or last.lstrip().startswith(b"#") or last.count(b",") >= n_columns - 1:
+        return body
+    line = header_line + 1 + body.count(b"\n")
+    warnings.warn(f"{path}: line {line} was cut short (no newline, {last.count(b',') + 1} of {n_columns} fields): "
+                  "skipped, as the end of a recording that was interrupted", stacklevel=4)
+    return body[:cut]
 
 
 _NUMBER_RE = re.compile(r"^\s*[+-]?((\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?|nan|NaN|NAN|inf|Inf|INF)\s*$")
