@@ -182,22 +182,24 @@ class Processor:
 
     # ------------------------------------------------------------------ events
 
-    def _event(self, host_time: float, kind: str, value="") -> None:
+    def _event(self, host_time: float, kind: str, value="") -> float:
+        # Host times as the events file holds them (us), so that replay computes the same summary.
+        host_time = float(f"{host_time:.6f}")
         self.files.events.write(f"{self.offset},{host_time:.6f},{kind},{value}\n".encode())
+        return host_time
 
     def connect(self, host_time: float, source: str) -> None:
         """The link came up (``source``: the port or URL)."""
+        host_time = self._event(host_time, "connect", source)
         if self.t_start is None:
             self.t_start, self.source = host_time, source
-        self._event(host_time, "connect", source)
         gap = None if self.down_since is None else host_time - self.down_since
         self.down_since = None
         self.decoder.reset()
         self.asm.connect(gap)
 
     def disconnect(self, host_time: float, why: str = "") -> None:
-        self._event(host_time, "disconnect", why.replace(",", ";").replace("\n", " ")[:200])
-        self.down_since = host_time
+        self.down_since = self._event(host_time, "disconnect", why.replace(",", ";").replace("\n", " ")[:200])
 
     def drop(self, host_time: float, n_bytes: int) -> None:
         """The reader dropped ``n_bytes`` (its queue was full): they are not in raw.bin."""
@@ -223,8 +225,7 @@ class Processor:
         return len(rows)
 
     def end(self, host_time: float) -> None:
-        self._event(host_time, "end")
-        self.t_end = host_time
+        self.t_end = self._event(host_time, "end")
         self.complete = True
 
     # ------------------------------------------------------------------ files

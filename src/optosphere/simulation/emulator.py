@@ -160,11 +160,13 @@ class Emulator:
             out.append(frame.tobytes())
         return b"".join(out)
 
-    def stream(self, link, realtime: bool = True, chunk_s: float = 0.005, progress=None) -> None:
+    def stream(self, link, realtime: bool = True, chunk_s: float = 0.005, progress=None, stop=None) -> None:
         """Send every frame through ``link`` (``write(bytes)``, ``reopen()``), in real time
-        (paced by the sensor timestamps) or as fast as the reader takes them."""
+        (paced by the sensor timestamps) or as fast as the reader takes them; ``stop`` (a
+        threading.Event) ends it early."""
         n = len(self)
         f = self.faults
+        stop_event = stop
         down_at = set()
         if f.disconnect_every_s > 0:
             period = f.disconnect_every_s * 1e6
@@ -175,7 +177,7 @@ class Emulator:
         t0 = time.monotonic()
         t_origin = 0
         batch = max(1, int(round(self.rate_mhz / 1000.0 * chunk_s)))
-        while k < n:
+        while k < n and not (stop_event is not None and stop_event.is_set()):
             stop = min(n, k + batch)
             nxt = [d for d in down_at if k < d < stop]
             if nxt:
