@@ -63,6 +63,24 @@ extern "C" {
 #error "optosphere needs NaN and inf: do not build it with -ffast-math or -ffinite-math-only"
 #endif
 
+/**
+ * 1: the build's FPU has single precision only (Cortex-M4F), where every double operation
+ * is ~60 emulated instructions. Then (a) a row whose counts are whole numbers below 2^20
+ * and that has every sensor is solved in 32-bit fixed point (phi = L c with L scaled to 31
+ * bits per row of the gain: error below 2^-31 of the largest gain entry times the sum of
+ * |counts|, ~1e-11 rad per sample for 100 counts: far below the sensor noise, and below the
+ * 1e-9 rad per sample this library allows), and (b) the monitor's statistics are float
+ * (OSP_MONITOR_FLOAT in osp_monitor.h). The attitude chain and covariance stay double.
+ * Default: 1 where __ARM_FP says single precision only, else 0; define it to choose.
+ */
+#ifndef OSP_SP_FPU
+#if defined(__ARM_FP) && !(__ARM_FP & 8)
+#define OSP_SP_FPU 1
+#else
+#define OSP_SP_FPU 0
+#endif
+#endif
+
 /** Largest parameter count of the recursive least-squares step, osp_rls_update(). */
 #define OSP_RLS_MAX_PARAMS 8
 
@@ -138,6 +156,14 @@ typedef struct osp_layout {
     double info_max_rad2inv;
     uint32_t full_mask;  /**< all sensors */
     osp_gain full;       /**< gain of the full pattern */
+#if OSP_SP_FPU
+    /** The full gain in fixed point: L[k][j] = full_gain_q[k][j] * 2^-full_gain_shift[k]. */
+    int32_t full_gain_q[3][2 * OSP_MAX_SENSORS];
+    int full_gain_shift[3];
+    /** B^T W in fixed point, the same way (any pattern's B^T W c, for the monitor). */
+    int32_t btw_q[3][2 * OSP_MAX_SENSORS];
+    int btw_shift[3];
+#endif
 } osp_layout;
 
 /**
@@ -151,6 +177,12 @@ typedef struct osp_estimator {
     uint64_t n_samples;      /**< samples processed since init/reset */
     uint64_t n_unsolved;     /**< unsolved samples since init/reset (gaps in the chain) */
     osp_gain last;           /**< memo of the last pattern other than the full one */
+    /** 1 (the default of osp_estimator_init): osp_update* fill euler_deg and
+     *  sigma_euler_deg. 0: they are left NaN and not computed, which saves the trigonometry
+     *  (about a third of a monitored sample on a Cortex-M4F); osp_quat_to_euler_zyx_deg()
+     *  gives the angles of out.quat when they are wanted. osp_run() decides by its
+     *  euler_deg / sigma_euler_deg pointers instead. */
+    int with_euler;
 } osp_estimator;
 
 /** Result of one sample. */
@@ -173,8 +205,9 @@ int osp_max_sensors(void);
 void osp_quat_multiply(const double p[4], const double q[4], double out[4]);
 
 /** Quaternion of a rotation vector (paper eq. 8): {cos(a/2), phi/a sin(a/2)}, a = |phi|.
- *  For a < 1e-4 rad, sin(a/2)/a is replaced by its series 1/2 - a^2/48 (as Python's
- *  quat_from_rotvec), which is exact to double precision there. */
+ *  For a < 0.1 rad (per sample: 100 rad/s at 1 kHz) cos(a/2) and sin(a/2)/a are their
+ *  Taylor series to the a^8 term, whose remainder is below 1e-19: exact to double precision,
+ *  without sqrt, sin or cos (a tenth of the cost where double is emulated). */
 void osp_quat_from_rotvec(const double phi_rad[3], double q[4]);
 
 /** Rotation matrix R (row-major 3x3) of a unit quaternion, v_C = R v_S. */
