@@ -137,13 +137,25 @@ def test_kill_9_mid_stream_leaves_every_file_readable(tmp_path, capsys):
     finally:
         if proc.poll() is None:
             proc.kill()
-    # A new recording into another folder, from the same (still streaming) instrument.
-    status, cap = _record(capsys, lnk.url, lp, b, "--duration", "0.6")
+    # A new recording into another folder, from the same (still streaming) instrument, ended
+    # by Ctrl-C (SIGINT): cleanly, with its summary.
+    proc = subprocess.Popen([sys.executable, "-m", "optosphere", "record", lnk.url, "--layout", str(lp), "--out", str(b),
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and proc.poll() is None and not (b / "log.csv").exists():
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
     stop.set()
     th.join(10)
-    assert status == 0, cap.err
+    assert proc.returncode == 0, err
     sb = json.loads((b / "summary.json").read_text())
-    assert sb["joined_at_seq"] is not None and sb["rows"] > 0
+    assert sb["joined_at_seq"] is not None and sb["rows"] > 0 and sb["complete"] is True
+    assert f"{sb['rows']} rows of 8 sensors" in out
     # estimate on the first folder, and every one of its files reads.
     assert main(["estimate", str(a / "log.csv"), "--layout", str(a / "layout.toml"), "--out", str(tmp_path / "att.csv"),
                  "--quiet"]) == 0
@@ -227,3 +239,35 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, ca
     assert lines[0].startswith("optosphere record: error:")
     assert {"version": "protocol version 2", "count": "reports 6 sensors", "layout_id": "layout identifier"}[case] in lines[0]
     assert not out.exists()
+
+
+def test_the_port_reader_drops_and_counts_rather_than_wait_for_the_disk():
+    """Nobody takes from the queue (a stalled disk): the reader keeps reading the port, drops what
+    does not fit in its bound, counts it and reports the drop as an event."""
+    from optosphere.io.recorder import PortReader
+
+    class Port:
+        def __init__(self):
+            self.reads = 0
+
+        def read(self, n):
+            self.reads += 1
+            return bytes(1000) if self.reads <= 50 else b""
+
+        def close(self):
+            pass
+
+    port = Port()
+    r = PortReader(port, "fake://", max_queued_bytes=10_000)
+    r.start()
+    t_end = time.monotonic() + 10
+    while port.reads <= 50 and time.monotonic() < t_end:
+        time.sleep(0.01)
+    r.stop_event.set()
+    r.join(5)
+    items = []
+    while not r.q.empty():
+        items.append(r.q.get_nowait())
+    data = sum(len(v) for k, _, v in items if k == "data")
+    drops = sum(v for k, _, v in items if k == "drop")
+    assert data == 10_000 and r.dropped == drops == 40_000

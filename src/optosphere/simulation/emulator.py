@@ -167,6 +167,7 @@ class Emulator:
         n = len(self)
         f = self.faults
         stop_event = stop
+        link.stop = stop
         down_at = set()
         if f.disconnect_every_s > 0:
             period = f.disconnect_every_s * 1e6
@@ -191,8 +192,11 @@ class Emulator:
             try:
                 link.write(data)
             except LinkClosed:  # the reader left: wait for the next one, then go on
-                link.reopen()
-                link.write(b"\x00" + self.header(stop))
+                try:
+                    link.reopen()
+                    link.write(b"\x00" + self.header(stop))
+                except LinkClosed:
+                    break  # told to stop while waiting
             self.sent = stop
             k = stop
             if progress:
@@ -205,9 +209,15 @@ class Emulator:
                 k += lost
                 if realtime:
                     time.sleep(lost * 1e9 / self.rate_mhz / 1e6)
-                link.reopen()
-                link.write(b"\x00" + self.header(k))
-        link.write(self.header(n))
+                try:
+                    link.reopen()
+                    link.write(b"\x00" + self.header(k))
+                except LinkClosed:
+                    break
+        try:
+            link.write(self.header(n))
+        except LinkClosed:
+            pass
 
 
 class TcpLink:
@@ -222,8 +232,18 @@ class TcpLink:
     def url(self) -> str:
         return f"socket://{self.host}:{self.port}"
 
+    stop = None  # a threading.Event: give up waiting for a client
+
     def accept(self) -> None:
-        self.conn, _ = self.server.accept()
+        self.server.settimeout(0.2)
+        while True:
+            try:
+                self.conn, _ = self.server.accept()
+                break
+            except (socket.timeout, TimeoutError):
+                if self.stop is not None and self.stop.is_set():
+                    raise LinkClosed("stopped") from None
+        self.conn.settimeout(None)
         self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def write(self, data: bytes) -> None:
