@@ -76,7 +76,7 @@ def test_what_microcontrollers_write(tmp_path):
         (HEADER + "\n0.1,1,2,3,4\n0.1,1,2,3,4\n", ["line 3", "t repeats"]),
         (HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4\n0.15,1,2,3,4\n", ["line 4", "t goes back"]),
         (HEADER + "\n0.1,1,2,3,4\n,1,2,3,4\n", ["line 3", "column t", "not finite"]),
-        (HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4\n0.3,1,2", ["line 4", "3 fields", "cut short"]),
+        (HEADER + "\n0.1,1,2,3,4\n0.2,1,2\n0.3,1,2,3,4\n", ["line 3", "3 fields"]),
         (HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4,5\n0.3,1,2,3,4\n", ["line 3", "6 fields"]),
         (HEADER + "\n0.1,1,2,3,4\n" + HEADER + "\n0.2,1,2,3,4\n", ["line 3", "header appears again"]),
         (HEADER + "\n0.1,1,2,inf,4\n", ["line 2", "b_dx", "infinite"]),
@@ -95,6 +95,17 @@ def test_bad_logs_name_line_and_column(tmp_path, text, words):
     assert msg.startswith(str(p)) and "\n" not in msg
     for w in words:
         assert w in msg, msg
+
+
+def test_a_cut_short_last_line_is_skipped_with_a_warning(tmp_path):
+    """A recorder killed (or the power lost) mid-line leaves a last line without newline and with
+    fewer fields: it is skipped, with a warning naming it; a whole last line without newline is kept."""
+    p = write(tmp_path, HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4\n0.3,1,2")
+    with pytest.warns(UserWarning, match=r"line 4 was cut short \(no newline, 3 of 5 fields\)"):
+        log = osp.read_log(p, L2)
+    np.testing.assert_array_equal(log.t, [0.1, 0.2])
+    p = write(tmp_path, HEADER + "\n0.1,1,2,3,4\n0.2,1,2,3,4")
+    assert len(osp.read_log(p, L2)) == 2
 
 
 def test_binary_and_damaged_files(tmp_path):
