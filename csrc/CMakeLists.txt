@@ -30,3 +30,14 @@ endif()
 if(NOT MSVC)
   target_link_libraries(optosphere PUBLIC m)
 endif()
+
+# The link protocol's encoder and decoder (docs/link.md): a library of its own, since firmware
+# that only streams frames needs nothing of the estimator.
+set(OSP_LINK_MAX_SENSORS 32 CACHE STRING "Most sensors a link data frame carries here (1..255): sets the struct sizes")
+add_library(optosphere_link STATIC osp_link.c)
+target_include_directories(optosphere_link PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(optosphere_link PUBLIC OSP_LINK_MAX_SENSORS=${OSP_LINK_MAX_SENSORS})
+set_target_properties(optosphere_link PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(optosphere_link PRIVATE -Wall -Wextra -pedantic -Wshadow -Wconversion -Wdouble-promotion)
+endif()

@@ -98,3 +98,24 @@ def test_firmware_example_frames_decode_on_the_host(tmp_path):
     assert np.array_equal(rows.counts, want, equal_nan=True)
     assert np.allclose(rows.t, (k[:, 0] + 1) * 1e-3, rtol=0, atol=1e-12)
     assert np.array_equal(rows.squal[0], 40 + np.arange(8.0))
+
+
+def test_firmware_example_link_stream_builds_through_cmake(tmp_path):
+    """csrc/CMakeLists.txt's optosphere_link library and the example's CMake build give the same frames."""
+    import shutil
+
+    if shutil.which("cmake") is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("cmake is not installed on CI (Debian package cmake)")
+        pytest.skip("cmake is not installed (Debian package cmake)")
+    build = tmp_path / "build"
+    for cmd in (["cmake", "-S", str(ROOT / "examples" / "firmware"), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release"],
+                ["cmake", "--build", str(build), "--target", "link_stream"]):
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "warning" not in res.stdout.lower() + res.stderr.lower(), res.stdout + res.stderr
+    direct = tmp_path / "direct"
+    _build(_compiler(), [ROOT / "examples" / "firmware" / "link_stream.c", LINK], direct, STRICT + ["-O2"], libs=())
+    a = subprocess.run([str(build / "link_stream"), "250"], capture_output=True, timeout=60).stdout
+    b = subprocess.run([str(direct), "250"], capture_output=True, timeout=60).stdout
+    assert a == b and len(a) > 250 * 90

@@ -14,6 +14,16 @@ target_link_libraries(attitude PRIVATE optosphere)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(attitude PRIVATE -Wall -Wextra -pedantic)
 endif()
+if(NOT CMAKE_SYSTEM_NAME STREQUAL "Generic")
+  # Link frames from the sensors' totals (docs/link.md); on a PC with its simulated HAL (on a
+  # board, build it with -DOSP_HAL_PMW3360 and the board functions it declares).
+  add_executable(link_stream link_stream.c)
+  set_target_properties(link_stream PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+  target_link_libraries(link_stream PRIVATE optosphere_link)
+  if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(link_stream PRIVATE -Wall -Wextra -pedantic -Wconversion)
+  endif()
+endif()
 if(CMAKE_SYSTEM_NAME STREQUAL "Generic")
   # A bare-metal build: the MPS2 board support (QEMU) provides startup and the console.
   add_subdirectory(${CMAKE_CURRENT_LIST_DIR}/../../targets/mps2 mps2)
