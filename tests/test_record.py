@@ -198,7 +198,7 @@ class _maybe_warns:
         return False
 
 
-@pytest.mark.parametrize("case", ["no_port", "version", "count", "layout_id", "not_empty"])
+@pytest.mark.parametrize("case", ["no_port", "version", "count", "layout_id", "not_empty", "no_header"])
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, case):
     lp = tmp_path / "layout.toml"
     osp.Layout.octant().to_toml(lp)
@@ -218,7 +218,8 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, ca
     names = [f"s{i + 1}" for i in range(8)]
     hdr = {"version": link.encode_header(8, 50_000, link.layout_id(names), 1, 0, version=2),
            "count": link.encode_header(6, 50_000, 0, 1, 0),
-           "layout_id": link.encode_header(8, 50_000, link.layout_id(names[::-1]), 1, 0)}[case]
+           "layout_id": link.encode_header(8, 50_000, link.layout_id(names[::-1]), 1, 0),
+           "no_header": bytes(range(1, 200)) * 5}[case]
     lnk = TcpLink("127.0.0.1", 0)
 
     def serve():
@@ -232,12 +233,13 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, ca
 
     th = threading.Thread(target=serve, daemon=True)
     th.start()
-    status, cap = _record(capsys, lnk.url, lp, out)
+    status, cap = _record(capsys, lnk.url, lp, out, "--header-timeout", "0.5")
     th.join(5)
     lines = [ln for ln in cap.err.splitlines() if ln.strip()]
     assert status == 2 and len(lines) == 1, cap.err
     assert lines[0].startswith("optosphere record: error:")
-    assert {"version": "protocol version 2", "count": "reports 6 sensors", "layout_id": "layout identifier"}[case] in lines[0]
+    assert {"version": "protocol version 2", "count": "reports 6 sensors", "layout_id": "layout identifier",
+            "no_header": "no header frame"}[case] in lines[0]
     assert not out.exists()
 
 

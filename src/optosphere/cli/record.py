@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, load_layout, positive
+from ._common import EXIT_OK, load_layout, positive
 
 
 def add_parser(sub):
@@ -83,7 +83,6 @@ class _Status:
 def run(a) -> int:
     from ..io.recorder import PortReader, Processor, open_port, probe
 
-    prog = Progress(a.quiet)
     layout = load_layout(a.layout)
     out = check_new_folder(a.out)
     port = open_port(a.source)
@@ -154,7 +153,6 @@ def run(a) -> int:
           f"CRC errors {s['crc_errors']}, resyncs {s['resyncs']}, reconnects {s['reconnects']}, resets {s['resets']}"
           + (f", {s['queue_dropped_bytes']} bytes dropped (disk too slow)" if s["queue_dropped_bytes"] else ""),
           flush=True)
-    del prog
     return EXIT_OK
 
 
