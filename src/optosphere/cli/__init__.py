@@ -15,7 +15,7 @@ import warnings
 
 from .. import __version__
 from ..errors import InputError
-from . import calibrate, convert, design, estimate, faults, reproduce, simulate, study
+from . import calibrate, convert, design, emulate, estimate, faults, record, replay, reproduce, simulate, study
 from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError
 
 __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
@@ -30,6 +30,9 @@ COMMANDS = (
     ("convert", convert),
     ("design", design),
     ("study", study),
+    ("record", record),
+    ("replay", replay),
+    ("emulate", emulate),
 )
 
 
