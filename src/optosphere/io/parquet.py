@@ -22,8 +22,8 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "read_table", "iter_table",
-           "ParquetTableWriter", "column_types"]
+__all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "write_columns", "read_table",
+           "iter_table", "ParquetTableWriter", "column_types"]
 
 #: File name endings taken as Parquet (anything else is CSV).
 SUFFIXES = (".parquet", ".pq")
@@ -171,6 +171,41 @@ def write_table(path, columns: Sequence[str], data: np.ndarray, integer: Sequenc
         for start in range(0, max(len(data), 1), ROW_GROUP_ROWS):
             if len(data):
                 w.write(data[start:start + ROW_GROUP_ROWS])
+
+
+def write_columns(path, columns: dict) -> None:
+    """Write a table of named columns of mixed kinds (a results table), atomically.
+
+    ``columns``: name -> sequence, all of one length; a column of strings is a Parquet
+    string, of ints (bool excluded) int64, of other numbers float64 with NaN as null.
+    """
+    pa, pq = require(path)
+    arrays = {}
+    for name, values in columns.items():
+        vals = list(values)
+        if vals and all(isinstance(v, str) for v in vals):
+            arrays[name] = pa.array(vals, type=pa.string())
+        elif vals and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in vals):
+            arrays[name] = pa.array(np.asarray(vals, dtype=np.int64))
+        else:
+            arrays[name] = _column(pa, np.asarray(vals, dtype=np.float64), False)
+    table = pa.table(arrays)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="snappy")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def _open(path):

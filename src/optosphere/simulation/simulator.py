@@ -18,7 +18,8 @@ from ..io.log import Log
 from .faults import Fault, apply_faults
 from .motion import Coning, Compose, Motion, Turn, Vibration, vibration_spectrum
 
-__all__ = ["Simulation", "simulate", "motion", "continuous_motion", "readings_counts", "MOTIONS", "FIXED_AXIS_MOTIONS"]
+__all__ = ["Simulation", "simulate", "motion", "continuous_motion", "motion_moment", "readings_counts", "MOTIONS",
+           "FIXED_AXIS_MOTIONS"]
 
 MOTIONS = ("paper", "smooth", "spin", "coning", "vibration", "manoeuvre")
 #: Motions whose axis is fixed within every interval (increment = integrated rate).
@@ -87,6 +88,23 @@ def continuous_motion(kind: str, duration_s: float, rng: np.random.Generator, *,
         if cone_deg > 0:
             turns.append(Coning(cone_hz, cone_deg, axis=_random_axes(rng, 1)[0], phase_rad=rng.uniform(0, 2 * np.pi)))
         return Compose(*turns)
+    raise ValueError(f"unknown motion {kind!r}; choose one of {', '.join(MOTIONS)}")
+
+
+def motion_moment(kind: str, dt_s: float, *, max_step_deg: float = 0.573, rate_dps: float = 10.0) -> np.ndarray:
+    """Second moment ``E[phi phi^T]`` of one interval's increment of :func:`motion`, rad^2, (3, 3).
+
+    ``paper``: axis uniform on the sphere, angle uniform in ``±a``: ``a^2/9 I``.  ``smooth``:
+    per axis three sinusoids of amplitude ``rate/3 U(0.5, 1)``: ``7/72 (rate dt)^2 I`` (to
+    first order in ``2 pi f dt``).  ``spin``: ``(rate dt)^2 / 3 I`` averaged over the random
+    axis (one run is turned about one axis only: rank 1).
+    """
+    if kind == "paper":
+        return np.radians(max_step_deg) ** 2 / 9.0 * np.eye(3)
+    if kind == "smooth":
+        return 7.0 / 72.0 * (np.radians(rate_dps) * dt_s) ** 2 * np.eye(3)
+    if kind == "spin":
+        return (np.radians(rate_dps) * dt_s) ** 2 / 3.0 * np.eye(3)
     raise ValueError(f"unknown motion {kind!r}; choose one of {', '.join(MOTIONS)}")
 
 
