@@ -36,7 +36,7 @@ def test_truth_chained_on_the_c_core_equals_the_numpy_chain():
     lay = osp.Layout.octant().with_errors(misalignment_deg=np.linspace(-1, 1, 8))
     for kind in ("paper", "smooth", "spin"):
         s = _stream(lay, 20_000, kind=kind)
-        est = osp.Estimator(lay, uncertainty=False)
+        est = osp.Estimator(lay, uncertainty=False, motion_model="fixed-axis")  # the stream's steps
         while s.remaining:
             _, _, _, _, q_numpy, clean = s.next(4096)
             q_c = est.batch(clean, None, euler=False).quat

@@ -53,6 +53,10 @@ from ..io._csv import _atomic_write, atomic_write_text
 __all__ = ["PARAMS", "Study", "load_study", "run_study", "run_block", "StudyResult", "resolve_layout",
            "TABLE_COLUMNS", "make_client"]
 
+#: The streamed motions (simulation/stream.py) turn about a fixed axis within each interval,
+#: so the truth is chained, and the instrument estimated, with the paper's model (docs/motion.md).
+STREAM_MODEL = "fixed-axis"
+
 #: The parameters of a design point, with their defaults (the paper's Section 4.1 set-up).
 PARAMS: dict[str, object] = {
     "layout": "octant",          # "octant", "design" (A-optimal for `sensors`), or a layout file
@@ -114,7 +118,7 @@ def _check_param(key, value, where, path):
         if key == "estimator_layout" and value not in _ESTIMATOR_LAYOUTS:
             raise InputError(f"{where}: estimator_layout must be one of {', '.join(_ESTIMATOR_LAYOUTS)}", path=path, field=key)
         if key == "motion":
-            from ..simulation import MOTIONS
+            from ..simulation.stream import STREAM_MOTIONS as MOTIONS  # the streamed, fixed-axis motions
             if value not in MOTIONS:
                 raise InputError(f"{where}: motion must be one of {', '.join(MOTIONS)}", path=path, field=key)
     elif key == "monitor":
@@ -359,7 +363,7 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
                 pending.append(stream.next(chunk_rows, chain=False))
                 got += len(pending[-1][0])
             # The truth of the calibration rows, chained now; `truth_est` carries on from there.
-            truth_est = Estimator(truth, uncertainty=False)
+            truth_est = Estimator(truth, uncertainty=False, motion_model=STREAM_MODEL)
             pending = [(*c[:4], truth_est.batch(c[5], None, euler=False).quat) for c in pending]
             t = np.concatenate([c[0] for c in pending])[:n_cal]
             counts = np.concatenate([c[1] for c in pending])[:n_cal]
@@ -368,7 +372,7 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
             log = Log(t, counts, sq, design.names)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                ref = calibrate_report(log, design, (t, quat), model=model)
+                ref = calibrate_report(log, design, (t, quat), model=model, motion_model=STREAM_MODEL)
                 slf = calibrate_report(log, design, None, model=model)
             out["cal_ref_err_deg"].append(ref.misalignment_deg - truth.misalignment_deg)
             out["cal_self_err_deg"].append(slf.misalignment_deg - truth.misalignment_deg)
@@ -381,12 +385,12 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
         monitor = MonitorConfig() if p["monitor"] else False
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            est = Estimator(est_layout, uncertainty=False, monitor=monitor)
+            est = Estimator(est_layout, uncertainty=False, monitor=monitor, motion_model=STREAM_MODEL)
         err = np.full(len(record_rows), np.nan)
         mon = np.zeros(6)
         done = 0
         if truth_est is None:
-            truth_est = Estimator(truth, uncertainty=False)
+            truth_est = Estimator(truth, uncertainty=False, motion_model=STREAM_MODEL)
         while done < n_rows:
             if pending:
                 t, counts, sq, hit, quat = pending.pop(0)

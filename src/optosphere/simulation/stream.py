@@ -7,9 +7,10 @@ faults' memory across chunk boundaries, and gives each chunk's counts (as the lo
 and the true attitude.  For a given chunk length the result is a pure function of the
 generators' seeds, so a run is reproduced exactly wherever it is computed.
 
-The motions are :data:`~optosphere.simulation.simulator.MOTIONS`; ``smooth`` draws its
-sinusoids once per run and integrates them exactly over every interval, as
-:func:`~optosphere.simulation.simulator.motion` does.
+The motions are ``paper``, ``smooth`` and ``spin`` (:data:`STREAM_MOTIONS`), each turning
+about a fixed axis within every interval (estimate them with ``motion_model="fixed-axis"``);
+``smooth`` draws its sinusoids once per run and integrates each axis's rate exactly over every
+interval (the simulator's ``smooth`` is a continuous motion instead, docs/motion.md).
 """
 
 from __future__ import annotations
@@ -21,9 +22,12 @@ import numpy as np
 from ..geometry.layout import Layout
 from ..geometry.rotation import quat_chain, quat_from_rotvec
 from .faults import Fault, NOMINAL_SQUAL, apply_faults
-from .simulator import MOTIONS, _random_axes, readings_counts
+from .simulator import _random_axes, readings_counts
 
 __all__ = ["SimStream"]
+
+#: The motions a stream draws, all fixed-axis within each interval.
+STREAM_MOTIONS = ("paper", "smooth", "spin")
 
 
 class SimStream:
@@ -50,8 +54,8 @@ class SimStream:
     def __init__(self, truth: Layout, n_rows: int, dt_s: float, motion_rng: np.random.Generator,
                  noise_rng: np.random.Generator, *, motion_kind: str = "paper", max_step_deg: float = 0.573,
                  rate_dps: float = 10.0, noise: bool = True, faults: Sequence[Fault] = ()):
-        if motion_kind not in MOTIONS:
-            raise ValueError(f"unknown motion {motion_kind!r}; choose one of {', '.join(MOTIONS)}")
+        if motion_kind not in STREAM_MOTIONS:
+            raise ValueError(f"unknown motion {motion_kind!r}; choose one of {', '.join(STREAM_MOTIONS)}")
         self.truth = truth
         self.n_rows = int(n_rows)
         self.dt_s = float(dt_s)
