@@ -152,9 +152,12 @@ def test_cli_parquet_and_csv_give_the_same_attitude(tmp_path, faulty, capsys):
     faulty.layout.to_toml(layout_path)
     faulty.log.write_csv(tmp_path / "log.csv")
     assert main(["convert", str(tmp_path / "log.csv"), str(tmp_path / "log.parquet"), "--quiet"]) == 0
+    # A Parquet file has no comment lines: the CSV log's "# motion_model: fixed-axis" (the
+    # paper's steps) does not survive the conversion, so the model is given (docs/motion.md).
     assert main(["estimate", str(tmp_path / "log.parquet"), "--layout", str(layout_path), "--out",
-                 str(tmp_path / "att.parquet"), "--chunk-rows", "250", "--quiet"]) == 0
+                 str(tmp_path / "att.parquet"), "--chunk-rows", "250", "--motion-model", "fixed-axis", "--quiet"]) == 0
     whole = osp.estimate(osp.read_log(tmp_path / "log.csv", faulty.layout), faulty.layout)
+    assert whole.motion_model == "fixed-axis"
     import pyarrow.parquet as pq
 
     table = pq.read_table(tmp_path / "att.parquet")
