@@ -4,11 +4,14 @@
 
 The study: the octant at 1 kHz, 1-hour runs of the paper's random motion, as many seeds as
 make ``--rows`` rows (28 seeds x 3.6 M rows = 1.008e8 by default), each run simulated and
-estimated in streaming chunks (65 536 rows, ~20 MB per task).  It is run twice from empty
-output folders: in this process (``workers=0``: no Dask, one core), on ``--baseline-rows`` of
-it (default all), and on a local cluster of ``--workers`` processes (default: the cores).
-Prints rows/s of each, the speed-up, and the throughput per core, so a user can size a
-cluster: rows/s per core x cores = what a study of that many rows takes.
+estimated in streaming chunks (65 536 rows, ~20 MB per task).  It is run from empty output
+folders in this process (``workers=0``: no Dask, one core) on ``--baseline-rows`` of it
+(default all), then whole on a local cluster of ``--workers`` processes (default: the
+cores), then in this process again (the one-process figure is the better of the two, so a
+busy spell during one of them does not make the cluster look better than it is).  Prints
+rows/s of each, the speed-up, the throughput per core (so a user can size a cluster: rows/s
+per core x cores = what a study of that many rows takes), and the load average around each
+phase: above the number of cores, something else was running and the figures are not valid.
 
 Not a test: timings depend on the machine and on what else runs on it.
 """
@@ -48,6 +51,11 @@ def _run(text: str, out: Path, **kw) -> tuple[float, int]:
     return time.perf_counter() - t0, res.rows
 
 
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.1f} (1 min), {five:.1f} (5 min) on {os.cpu_count()} cores"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=float, default=1e8, help="rows of the cluster study (default 1e8)")
@@ -65,19 +73,23 @@ def main() -> None:
         d = Path(a.keep or tmp)
         d.mkdir(parents=True, exist_ok=True)
         print(f"study: {seeds} seeds x {rows_per_seed} rows x 8 sensors = {seeds * rows_per_seed:.4g} rows")
-        s1, r1 = _run(STUDY.format(seeds=base_seeds, duration=a.duration), d / "one-process", workers=0)
-        print(f"one process: {r1:.4g} rows in {s1:.1f} s = {r1 / s1 / 1e6:.3f} M rows/s")
+        base = STUDY.format(seeds=base_seeds, duration=a.duration)
+        s1, r1 = _run(base, d / "one-process", workers=0)
+        print(f"one process: {r1:.4g} rows in {s1:.1f} s = {r1 / s1 / 1e6:.3f} M rows/s; {_load()}")
+        t0 = time.perf_counter()
         client, cluster = make_client(None, workers)
         try:
-            t0 = time.perf_counter()
             client.wait_for_workers(workers)
             print(f"local cluster of {workers} processes up in {time.perf_counter() - t0:.1f} s")
             s2, r2 = _run(STUDY.format(seeds=seeds, duration=a.duration), d / "cluster", client=client)
         finally:
             client.close()
             cluster.close()
-        rate1, rate2 = r1 / s1, r2 / s2
-        print(f"local cluster ({workers} workers): {r2:.4g} rows in {s2:.1f} s = {rate2 / 1e6:.3f} M rows/s")
+        print(f"local cluster ({workers} workers): {r2:.4g} rows in {s2:.1f} s = {r2 / s2 / 1e6:.3f} M rows/s; "
+              f"{_load()}")
+        s3, r3 = _run(base, d / "one-process-again", workers=0)
+        print(f"one process again: {r3:.4g} rows in {s3:.1f} s = {r3 / s3 / 1e6:.3f} M rows/s; {_load()}")
+        rate1, rate2 = max(r1 / s1, r3 / s3), r2 / s2
         print(f"speed-up {rate2 / rate1:.2f}x over one process; {rate2 / workers / 1e6:.3f} M rows/s per core "
               f"({rate2 / workers * 3600 / 1e9:.2f} G rows per core-hour)")
 

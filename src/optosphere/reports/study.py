@@ -492,9 +492,18 @@ def make_client(scheduler: str | None = None, workers: int | None = None):
         raise InputError("Dask is not installed: pip install 'optosphere[study]' (or run with --workers 0)") from None
     if scheduler:
         return Client(scheduler, timeout="20s"), None
+    import dask
+
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=40)
+    # Dask's workers start with MALLOC_TRIM_THRESHOLD_=65536, which turns off glibc's adaptive
+    # mmap threshold: every chunk-sized array is then mapped and zeroed afresh, and a run costs
+    # 1.6x the CPU it does in a plain process (measured).  The study frees its chunks itself,
+    # so the workers keep glibc's default; one thread of BLAS each, as Dask does.
+    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+           if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=40)
     return Client(cluster), cluster
 
 
