@@ -90,6 +90,10 @@ def test_bit_identical_with_one_and_two_workers_and_resumes(tmp_path):
     cluster2, client2 = _cluster(2)
     try:
         two = run_study(st, tmp_path / "two", client=client2, quiet=True, figures=False)
+        # The command on an existing cluster (--scheduler): the same table, byte for byte.
+        assert main(["study", str(f), "--out", str(tmp_path / "cli"), "--scheduler", cluster2.scheduler_address,
+                     "--no-figures", "--quiet"]) == 0
+        assert (tmp_path / "cli" / "results.csv").read_bytes() == (tmp_path / "serial" / "results.csv").read_bytes()
 
         # Interrupted after 3 chunks are kept, then resumed: only the rest is computed.
         def stop(done, total):
