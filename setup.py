@@ -11,6 +11,8 @@ a C compiler (no NumPy headers, no Cython/pybind11), and one compiled module ser
 CPython >= 3.11.  Why: docs/c-core.md.
 """
 
+import os
+
 from setuptools import Extension, setup
 
 LIMITED_API = ("Py_LIMITED_API", "0x030B0000")
@@ -19,12 +21,14 @@ setup(
     ext_modules=[
         Extension(
             "optosphere._core",
-            sources=["src/optosphere/_core.c", "csrc/optosphere.c", "csrc/osp_monitor.c"],
+            sources=["src/optosphere/_core.c", "csrc/optosphere.c", "csrc/osp_monitor.c", "csrc/osp_batch.c"],
             include_dirs=["csrc"],
-            depends=["csrc/optosphere.h", "csrc/osp_monitor.h", "csrc/osp_internal.h"],
+            depends=["csrc/optosphere.h", "csrc/osp_monitor.h", "csrc/osp_internal.h", "csrc/osp_batch.h"],
             # 32 sensors: the most the 32-bit pattern mask takes (firmware builds default to 16);
             # window tests of up to 256 rows (firmware default 64).
             define_macros=[("OSP_MAX_SENSORS", "32"), ("OSP_MONITOR_MAX_WINDOW", "256"), LIMITED_API],
+            # The binding runs batches on several cores with POSIX threads (not on Windows).
+            extra_link_args=[] if os.name == "nt" else ["-pthread"],
             py_limited_api=True,
         ),
         Extension(

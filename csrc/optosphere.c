@@ -452,6 +452,71 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
 }
 
 
+/* What a row outputs from the chain's state (quaternion, not sign-canonical, and covariance):
+ * the attitude with w >= 0, Euler angles (if want_euler or sigma), the covariance copied to cov
+ * and the Euler 1-sigma (each may be NULL); NaN attitude in an unsolved row. Shared by step()
+ * and the blocked batch's fix-up (osp_batch.c), so both give the same outputs of a state. */
+void osp_attitude_outputs(const double state[4], const double P[3][3], int unsolved, int want_euler, double quat[4],
+                          double euler_deg[3], double *cov, double *sigma)
+{
+    double e[3] = {0.0, 0.0, 0.0};
+    int i, j, k, lock = 0;
+    /* Output: w >= 0 (SPEC §1). */
+    for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
+    if (want_euler || sigma != NULL) {
+        lock = euler_zyx_rad(quat, e);
+        euler_rad_to_deg(e, euler_deg);
+    }
+    if (cov != NULL)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
+    if (sigma != NULL) {
+        /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
+         * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
+         * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
+         * Computed from the chain's angles even in unsolved rows, as the reference. */
+        double cz, sz, cy, sy;
+        if (!lock) {
+            /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
+             * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
+            const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
+            const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
+            cy = sqrt(r00 * r00 + r10 * r10);
+            cz = r00 / cy;
+            sz = r10 / cy;
+            sy = sin(e[1]);
+        } else {
+            cz = cos(e[0]);
+            sz = sin(e[0]);
+            cy = cos(e[1]);
+            sy = sin(e[1]);
+        }
+        {
+            /* At gimbal lock psi_z and psi_x are not defined by the attitude (infinite
+             * 1-sigma), but psi_y still is: its row has no 1/cy. */
+            const int defined = fabs(cy) > OSP_SIGMA_LOCK;
+            const double inv_cy = defined ? 1.0 / cy : 0.0;
+            const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
+                                       {cz * inv_cy, sz * inv_cy, 0.0}};
+            for (i = 0; i < 3; i++) {
+                double v = 0.0;
+                if (i != 1 && !defined) {
+                    sigma[i] = OSP_INF;
+                    continue;
+                }
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++) v += rows[i][j] * P[j][k] * rows[i][k];
+                /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
+                sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
+            }
+        }
+    }
+    if (unsolved) {
+        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
+    }
+}
+
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
 static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
@@ -460,8 +525,8 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     const osp_layout *lay = est->layout;
     const double(*P)[3];
     unsigned flags = 0;
-    double q[4], e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0, solved;
+    double q[4];
+    int i, j, k, solved;
 
     mask &= lay->full_mask;
     if (sol != NULL) {
@@ -533,60 +598,8 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
 
-    /* Output: w >= 0 (SPEC §1). */
-    for (j = 0; j < 4; j++) quat[j] = est->quat[0] < 0.0 ? -est->quat[j] : est->quat[j];
-    if (want_euler || sigma != NULL) {
-        lock = euler_zyx_rad(quat, e);
-        euler_rad_to_deg(e, euler_deg);
-    }
-    if (cov != NULL)
-        for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) cov[3 * j + k] = est->cov_c_rad2[j][k];
-    if (sigma != NULL) {
-        /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
-         * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
-         * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
-         * Computed from the chain's angles even in unsolved rows, as the reference. */
-        double cz, sz, cy, sy;
-        if (!lock) {
-            /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
-             * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
-            const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
-            const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
-            cy = sqrt(r00 * r00 + r10 * r10);
-            cz = r00 / cy;
-            sz = r10 / cy;
-            sy = sin(e[1]);
-        } else {
-            cz = cos(e[0]);
-            sz = sin(e[0]);
-            cy = cos(e[1]);
-            sy = sin(e[1]);
-        }
-        {
-            /* At gimbal lock psi_z and psi_x are not defined by the attitude (infinite
-             * 1-sigma), but psi_y still is: its row has no 1/cy. */
-            const int defined = fabs(cy) > OSP_SIGMA_LOCK;
-            const double inv_cy = defined ? 1.0 / cy : 0.0;
-            const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
-                                       {cz * inv_cy, sz * inv_cy, 0.0}};
-            for (i = 0; i < 3; i++) {
-                double v = 0.0;
-                if (i != 1 && !defined) {
-                    sigma[i] = OSP_INF;
-                    continue;
-                }
-                for (j = 0; j < 3; j++)
-                    for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
-                /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
-                sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
-            }
-        }
-    }
-    if (flags & OSP_FLAG_UNSOLVED) {
-        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
-        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
-    }
+    osp_attitude_outputs(est->quat, (const double(*)[3])est->cov_c_rad2, (flags & OSP_FLAG_UNSOLVED) != 0, want_euler, quat, euler_deg, cov,
+                         sigma);
     return flags;
 }
 

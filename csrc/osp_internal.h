@@ -52,4 +52,8 @@ typedef struct osp_solution {
 unsigned osp_update_solved(struct osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
                            struct osp_sample *out);
 
+/* The outputs of a row from the chain's state (optosphere.c; used by step() and osp_batch.c). */
+void osp_attitude_outputs(const double state[4], const double P[3][3], int unsolved, int want_euler, double quat[4],
+                          double euler_deg[3], double *cov, double *sigma);
+
 #endif

@@ -11,10 +11,20 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <stdlib.h>
 #include <string.h>
 
 #include "optosphere.h"
+#include "osp_batch.h"
+#include "osp_internal.h"
 #include "osp_monitor.h"
+
+#if !defined(_WIN32)
+#include <pthread.h>
+#define OSP_THREADS 1
+#else
+#define OSP_THREADS 0 /* no pthreads: every batch runs on one core */
+#endif
 
 typedef struct {
     PyObject_HEAD
@@ -25,6 +35,7 @@ typedef struct {
     osp_decision dec; /* the monitor's decision of the last sample */
     int initialised;
     int busy; /* a batch runs without the GIL: refuse concurrent calls */
+    int threads; /* threads of a batch: 1 is the plain sequential loop (osp_run*) */
 } EstimatorObject;
 
 /* ------------------------------------------------------------------ buffers */
@@ -145,6 +156,7 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
     memset(&self->dec, 0, sizeof self->dec);
     memset(&self->out, 0, sizeof self->out);
     self->out.quat[0] = 1.0;
+    if (self->threads < 1) self->threads = 1;
     self->initialised = 1;
     return 0;
 }
@@ -260,6 +272,211 @@ static PyObject *Estimator_update(EstimatorObject *self, PyObject *const *args, 
     return Py_BuildValue("(dddd)", self->out.quat[0], self->out.quat[1], self->out.quat[2], self->out.quat[3]);
 }
 
+
+/* ------------------------------------------------------------------ blocked, threaded batch */
+
+/* Rows per block and blocks per round of the threaded batch (csrc/osp_batch.h). Fixed, not
+ * derived from the thread count: the block boundaries decide the rounding of the chain, so
+ * any number of threads > 1 gives the same bits. A round holds one monitor per block
+ * (~140 KB each with the 256-row window): 32 blocks bound that to ~5 MB; a round is
+ * 262144 rows, the CLI's piece, so a log in pieces has the block boundaries of one piece. */
+#define BLOCK_ROWS 8192
+#define ROUND_BLOCKS 32
+
+typedef struct {
+    EstimatorObject *self;
+    const double *counts, *squal;
+    double *quat, *euler, *phi, *cov, *sigma, *chi2;
+    int64_t *n_used, *flags, *dofs, *excl;
+    size_t n;
+    /* the round */
+    size_t first_row;      /* first row of the round */
+    size_t n_blocks;       /* blocks in the round */
+    int speculate_first;   /* block 0 of the round starts from mons[-1] state (0) or as given (1) */
+    osp_monitor *mons;     /* n_blocks (NULL without monitoring) */
+    const osp_monitor *start_mon; /* the true monitor at the round's start */
+    size_t unsolved[ROUND_BLOCKS];
+    double q0[ROUND_BLOCKS][4], P0[ROUND_BLOCKS][9];
+    int gap[ROUND_BLOCKS];
+    int phase;
+#if OSP_THREADS
+    pthread_mutex_t lock;
+#endif
+    size_t next;
+} batch_job;
+
+static void block_rows(const batch_job *j, size_t b, size_t *r0, size_t *m)
+{
+    *r0 = j->first_row + b * BLOCK_ROWS;
+    *m = j->n - *r0 < BLOCK_ROWS ? j->n - *r0 : BLOCK_ROWS;
+}
+
+/* Phase 1 of block b: its own pass; `from`: the monitor to start from (NULL: speculate). */
+static void block_local(batch_job *j, size_t b, const osp_monitor *from)
+{
+    EstimatorObject *self = j->self;
+    const size_t N = (size_t)self->layout.n_sensors, stride = 2 * N;
+    size_t r0, m;
+    osp_estimator e;
+    osp_monitor *mon = j->mons != NULL ? &j->mons[b] : NULL;
+    block_rows(j, b, &r0, &m);
+    osp_estimator_init(&e, &self->layout, self->est.with_cov);
+    if (mon != NULL) {
+        if (from != NULL) {
+            memcpy(mon, from, sizeof *mon);
+        } else {
+            size_t W;
+            memcpy(mon, j->start_mon, sizeof *mon); /* the layout and settings; the state is reset */
+            W = (size_t)mon->cfg.window; /* <= BLOCK_ROWS <= r0 */
+            osp_block_prime(mon, W, j->counts + (r0 - W) * stride, j->squal ? j->squal + (r0 - W) * N : NULL);
+        }
+    }
+    j->unsolved[b] = osp_block_local(&e, mon, m, j->counts + r0 * stride, j->squal ? j->squal + r0 * N : NULL,
+                                     j->quat + 4 * r0, j->phi + 3 * r0, j->cov ? j->cov + 9 * r0 : NULL,
+                                     j->n_used + r0, j->flags + r0, j->chi2 ? j->chi2 + r0 : NULL,
+                                     j->dofs ? j->dofs + r0 : NULL, j->excl ? j->excl + r0 : NULL);
+}
+
+static void block_work(batch_job *j, size_t b)
+{
+    if (j->phase == 1) {
+        block_local(j, b, b == 0 ? j->start_mon : NULL);
+    } else {
+        size_t r0, m;
+        block_rows(j, b, &r0, &m);
+        osp_block_fixup(m, j->q0[b], j->cov ? j->P0[b] : NULL, j->gap[b], j->quat + 4 * r0,
+                        j->cov ? j->cov + 9 * r0 : NULL, j->euler ? j->euler + 3 * r0 : NULL,
+                        j->sigma ? j->sigma + 3 * r0 : NULL, j->flags + r0);
+    }
+}
+
+#if OSP_THREADS
+static void *worker(void *arg)
+{
+    batch_job *j = (batch_job *)arg;
+    for (;;) {
+        size_t b;
+        pthread_mutex_lock(&j->lock);
+        b = j->next++;
+        pthread_mutex_unlock(&j->lock);
+        if (b >= j->n_blocks) break;
+        block_work(j, b);
+    }
+    return NULL;
+}
+#endif
+
+/* Every block of the round's current phase, on up to `threads` threads (this one included). */
+static void run_phase(batch_job *j, int phase, int threads)
+{
+    size_t b;
+    j->phase = phase;
+    j->next = 0;
+#if OSP_THREADS
+    {
+        pthread_t tid[64];
+        int t, started = 0;
+        if (threads > 64) threads = 64;
+        if ((size_t)threads > j->n_blocks) threads = (int)j->n_blocks;
+        for (t = 1; t < threads; t++)
+            if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
+        worker(j);
+        for (t = 0; t < started; t++) pthread_join(tid[t], NULL);
+        return;
+    }
+#else
+    (void)threads;
+#endif
+    for (b = 0; b < j->n_blocks; b++) block_work(j, b);
+}
+
+/* The batch in rounds of blocks: (1) the blocks' own passes in parallel, (2) in order: the
+ * monitor's speculation checked (a block after one that ends with a sensor excluded runs
+ * again from the true monitor) and the chain carried from block to block, (3) the fix-up
+ * in parallel. Leaves the estimator and monitor as the sequential loop would (the chain to
+ * rounding). Returns the number of unsolved rows, or (size_t)-1 if out of memory. */
+static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
+{
+    const int with_cov = self->est.with_cov;
+    double q[4], P[9];
+    size_t unsolved = 0, row = 0, b;
+    int k;
+    osp_monitor *carry = NULL; /* the true monitor at the next round's start */
+    if (self->mon != NULL) {
+        j->mons = (osp_monitor *)malloc(ROUND_BLOCKS * sizeof(osp_monitor));
+        carry = (osp_monitor *)malloc(sizeof(osp_monitor));
+        if (j->mons == NULL || carry == NULL) {
+            free(j->mons);
+            free(carry);
+            return (size_t)-1;
+        }
+        memcpy(carry, self->mon, sizeof *carry);
+    }
+#if OSP_THREADS
+    pthread_mutex_init(&j->lock, NULL);
+#endif
+    memcpy(q, self->est.quat, sizeof q);
+    memcpy(P, self->est.cov_c_rad2, sizeof P);
+    while (row < j->n) {
+        const size_t left = (j->n - row + BLOCK_ROWS - 1) / BLOCK_ROWS;
+        j->first_row = row;
+        j->n_blocks = left < ROUND_BLOCKS ? left : ROUND_BLOCKS;
+        j->start_mon = carry;
+        run_phase(j, 1, threads);
+        for (b = 0; b < j->n_blocks; b++) {
+            size_t r0, m;
+            block_rows(j, b, &r0, &m);
+            if (b > 0 && j->mons != NULL && !osp_block_clean(&j->mons[b - 1]))
+                block_local(j, b, &j->mons[b - 1]); /* the speculation did not hold: again, in order */
+            memcpy(j->q0[b], q, sizeof q);
+            memcpy(j->P0[b], P, sizeof P);
+            j->gap[b] = self->est.n_unsolved + unsolved > 0;
+            osp_block_carry(j->quat + 4 * (r0 + m - 1), with_cov ? j->cov + 9 * (r0 + m - 1) : NULL, q,
+                            with_cov ? P : NULL);
+            unsolved += j->unsolved[b];
+            row = r0 + m;
+        }
+        if (carry != NULL) memcpy(carry, &j->mons[j->n_blocks - 1], sizeof *carry);
+        run_phase(j, 3, threads);
+    }
+#if OSP_THREADS
+    pthread_mutex_destroy(&j->lock);
+#endif
+    /* The state after the last row, as the sequential loop leaves it. */
+    memcpy(self->est.quat, q, sizeof q);
+    if (with_cov)
+        for (k = 0; k < 9; k++) self->est.cov_c_rad2[k / 3][k % 3] = P[k];
+    self->est.n_samples += j->n;
+    self->est.n_unsolved += unsolved;
+    if (carry != NULL) {
+        memcpy(self->mon, carry, sizeof *carry);
+        free(carry);
+        free(j->mons);
+    }
+    return unsolved;
+}
+
+/* The last row's outputs into the properties (self->out, self->dec). */
+static void last_row_properties(EstimatorObject *self, const batch_job *j)
+{
+    const size_t last = j->n - 1;
+    osp_sample *o = &self->out;
+    const unsigned f = (unsigned)j->flags[last];
+    memset(o, 0, sizeof *o);
+    osp_attitude_outputs(self->est.quat, (const double(*)[3])self->est.cov_c_rad2, (f & OSP_FLAG_UNSOLVED) != 0, 1,
+                         o->quat, o->euler_deg, self->est.with_cov ? (double *)o->cov_c_rad2 : NULL,
+                         self->est.with_cov ? o->sigma_euler_deg : NULL);
+    memcpy(o->phi_rad, j->phi + 3 * last, sizeof o->phi_rad);
+    o->n_used = (int)j->n_used[last];
+    o->flags = f;
+    if (self->mon != NULL) {
+        self->dec.chi2 = j->chi2[last];
+        self->dec.dof = (int)j->dofs[last];
+        self->dec.excluded = (uint32_t)j->excl[last];
+        self->dec.flags = f & (OSP_FLAG_ALARM | OSP_FLAG_UNRESOLVED | OSP_FLAG_UNMONITORED | OSP_FLAG_SLOW);
+    }
+}
+
 static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
 {
     enum { NB = 12 };
@@ -318,7 +535,34 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
     if (have[9]) chi2 = (double *)v[9].buf;
     if (have[10]) dofs = (int64_t *)v[10].buf;
     if (have[11]) excl = (int64_t *)v[11].buf;
-    if (ok && n > 0) {
+    if (ok && n >= 2 * BLOCK_ROWS && self->threads > 1 && out[0] && out[2] && ints[0] && ints[1] &&
+        (!self->est.with_cov || (out[3] && out[4])) && (self->mon == NULL || (chi2 && dofs && excl)) &&
+        (self->mon == NULL || (size_t)self->mon->cfg.window <= BLOCK_ROWS)) {
+        /* Both cores: blocks of rows in parallel (csrc/osp_batch.h). */
+        batch_job *j = (batch_job *)calloc(1, sizeof(batch_job));
+        size_t st = (size_t)-1;
+        if (j != NULL) {
+            j->self = self;
+            j->counts = (const double *)v[0].buf;
+            j->squal = squal;
+            j->quat = out[0], j->euler = out[1], j->phi = out[2], j->cov = out[3], j->sigma = out[4];
+            j->n_used = ints[0], j->flags = ints[1], j->chi2 = chi2, j->dofs = dofs, j->excl = excl;
+            j->n = (size_t)n;
+            self->busy = 1;
+            Py_BEGIN_ALLOW_THREADS
+            st = run_blocked(self, j, self->threads);
+            if (st != (size_t)-1) last_row_properties(self, j);
+            Py_END_ALLOW_THREADS
+            self->busy = 0;
+            free(j);
+        }
+        if (st == (size_t)-1) {
+            for (k = 0; k < NB; k++)
+                if (have[k]) PyBuffer_Release(&v[k]);
+            return PyErr_NoMemory();
+        }
+        unsolved = st;
+    } else if (ok && n > 0) {
         const double *counts = (const double *)v[0].buf;
         const Py_ssize_t last = n - 1;
         self->busy = 1;
@@ -526,7 +770,37 @@ static PyObject *get_uncertainty(EstimatorObject *self, void *c)
     return PyBool_FromLong(self->est.with_cov);
 }
 
+static PyObject *get_threads(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromLong(self->threads);
+}
+static int set_threads(EstimatorObject *self, PyObject *value, void *c)
+{
+    long t;
+    (void)c;
+    if (value == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "threads cannot be deleted");
+        return -1;
+    }
+    t = PyLong_AsLong(value);
+    if (t == -1 && PyErr_Occurred()) return -1;
+    if (t < 1 || t > 64) {
+        PyErr_Format(PyExc_ValueError, "threads must be 1 .. 64, got %ld", t);
+        return -1;
+    }
+    if (self->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "Estimator is in use by another thread");
+        return -1;
+    }
+    self->threads = OSP_THREADS ? (int)t : 1;
+    return 0;
+}
+
 static PyGetSetDef Estimator_getset[] = {
+    {"threads", (getter)get_threads, (setter)set_threads,
+     "Threads of batch(): 1 the sequential loop; more: blocks of rows in parallel (the same increments, "
+     "decisions and flags; the attitude chain to rounding, ~1e-13).", NULL},
     {"quat", (getter)get_quat, NULL, "Attitude after the last sample, (w, x, y, z), w >= 0; NaN if it was unsolved.", NULL},
     {"euler_deg", (getter)get_euler, NULL, "(psi_z, psi_y, psi_x) of the last sample, Z-Y-X, degrees.", NULL},
     {"phi_c", (getter)get_phi, NULL, "Increment of the last interval, rotation vector in C, rad (NaN if unsolved).", NULL},
