@@ -280,8 +280,9 @@ static PyObject *Estimator_update(EstimatorObject *self, PyObject *const *args, 
  * any number of threads > 1 gives the same bits. A round holds one monitor per block
  * (~140 KB each with the 256-row window): 32 blocks bound that to ~5 MB; a round is
  * 262144 rows, the CLI's piece, so a log in pieces has the block boundaries of one piece. */
-#define BLOCK_ROWS 8192
 #define ROUND_BLOCKS 32
+static size_t block_rows = 8192;
+static size_t round_blocks = ROUND_BLOCKS;
 
 typedef struct {
     EstimatorObject *self;
@@ -305,10 +306,10 @@ typedef struct {
     size_t next;
 } batch_job;
 
-static void block_rows(const batch_job *j, size_t b, size_t *r0, size_t *m)
+static void block_span(const batch_job *j, size_t b, size_t *r0, size_t *m)
 {
-    *r0 = j->first_row + b * BLOCK_ROWS;
-    *m = j->n - *r0 < BLOCK_ROWS ? j->n - *r0 : BLOCK_ROWS;
+    *r0 = j->first_row + b * block_rows;
+    *m = j->n - *r0 < block_rows ? j->n - *r0 : block_rows;
 }
 
 /* Phase 1 of block b: its own pass; `from`: the monitor to start from (NULL: speculate). */
@@ -319,7 +320,7 @@ static void block_local(batch_job *j, size_t b, const osp_monitor *from)
     size_t r0, m;
     osp_estimator e;
     osp_monitor *mon = j->mons != NULL ? &j->mons[b] : NULL;
-    block_rows(j, b, &r0, &m);
+    block_span(j, b, &r0, &m);
     osp_estimator_init(&e, &self->layout, self->est.with_cov);
     if (mon != NULL) {
         if (from != NULL) {
@@ -327,7 +328,7 @@ static void block_local(batch_job *j, size_t b, const osp_monitor *from)
         } else {
             size_t W;
             memcpy(mon, j->start_mon, sizeof *mon); /* the layout and settings; the state is reset */
-            W = (size_t)mon->cfg.window; /* <= BLOCK_ROWS <= r0 */
+            W = (size_t)mon->cfg.window; /* <= block_rows <= r0 */
             osp_block_prime(mon, W, j->counts + (r0 - W) * stride, j->squal ? j->squal + (r0 - W) * N : NULL);
         }
     }
@@ -343,7 +344,7 @@ static void block_work(batch_job *j, size_t b)
         block_local(j, b, b == 0 ? j->start_mon : NULL);
     } else {
         size_t r0, m;
-        block_rows(j, b, &r0, &m);
+        block_span(j, b, &r0, &m);
         osp_block_fixup(m, j->q0[b], j->cov ? j->P0[b] : NULL, j->gap[b], j->quat + 4 * r0,
                         j->cov ? j->cov + 9 * r0 : NULL, j->euler ? j->euler + 3 * r0 : NULL,
                         j->sigma ? j->sigma + 3 * r0 : NULL, j->flags + r0);
@@ -418,14 +419,14 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
     memcpy(q, self->est.quat, sizeof q);
     memcpy(P, self->est.cov_c_rad2, sizeof P);
     while (row < j->n) {
-        const size_t left = (j->n - row + BLOCK_ROWS - 1) / BLOCK_ROWS;
+        const size_t left = (j->n - row + block_rows - 1) / block_rows;
         j->first_row = row;
-        j->n_blocks = left < ROUND_BLOCKS ? left : ROUND_BLOCKS;
+        j->n_blocks = left < round_blocks ? left : round_blocks;
         j->start_mon = carry;
         run_phase(j, 1, threads);
         for (b = 0; b < j->n_blocks; b++) {
             size_t r0, m;
-            block_rows(j, b, &r0, &m);
+            block_span(j, b, &r0, &m);
             if (b > 0 && j->mons != NULL && !osp_block_clean(&j->mons[b - 1]))
                 block_local(j, b, &j->mons[b - 1]); /* the speculation did not hold: again, in order */
             memcpy(j->q0[b], q, sizeof q);
@@ -535,9 +536,9 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
     if (have[9]) chi2 = (double *)v[9].buf;
     if (have[10]) dofs = (int64_t *)v[10].buf;
     if (have[11]) excl = (int64_t *)v[11].buf;
-    if (ok && n >= 2 * BLOCK_ROWS && self->threads > 1 && out[0] && out[2] && ints[0] && ints[1] &&
+    if (ok && (size_t)n >= 2 * block_rows && self->threads > 1 && out[0] && out[2] && ints[0] && ints[1] &&
         (!self->est.with_cov || (out[3] && out[4])) && (self->mon == NULL || (chi2 && dofs && excl)) &&
-        (self->mon == NULL || (size_t)self->mon->cfg.window <= BLOCK_ROWS)) {
+        (self->mon == NULL || (size_t)self->mon->cfg.window <= block_rows)) {
         /* Both cores: blocks of rows in parallel (csrc/osp_batch.h). */
         batch_job *j = (batch_job *)calloc(1, sizeof(batch_job));
         size_t st = (size_t)-1;
@@ -928,6 +929,24 @@ static PyObject *rls_run(PyObject *mod, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* For the tests: small blocks exercise many blocks, speculations and rounds on small logs.
+ * Not thread-safe against running batches (only tests call it). */
+static PyObject *set_blocking(PyObject *mod, PyObject *args)
+{
+    Py_ssize_t rows, blocks;
+    PyObject *old;
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "nn:_set_blocking", &rows, &blocks)) return NULL;
+    if (rows < 1 || blocks < 1 || blocks > ROUND_BLOCKS) {
+        PyErr_Format(PyExc_ValueError, "block rows >= 1 and 1 .. %d blocks per round", ROUND_BLOCKS);
+        return NULL;
+    }
+    old = Py_BuildValue("(nn)", (Py_ssize_t)block_rows, (Py_ssize_t)round_blocks);
+    block_rows = (size_t)rows;
+    round_blocks = (size_t)blocks;
+    return old;
+}
+
 static PyObject *chi2_isf(PyObject *mod, PyObject *args)
 {
     double p;
@@ -938,6 +957,9 @@ static PyObject *chi2_isf(PyObject *mod, PyObject *args)
 }
 
 static PyMethodDef module_methods[] = {
+    {"_set_blocking", set_blocking, METH_VARARGS,
+     "_set_blocking(block_rows, round_blocks) -> old\n--\n\nRows per block and blocks per round of the threaded "
+     "batch (default 8192, 32); for tests.\n"},
     {"chi2_isf", chi2_isf, METH_VARARGS,
      "chi2_isf(p, dof)\n--\n\nThe C core's chi-square upper quantile (osp_chi2_isf), for firmware thresholds.\n"},
     {"rls_run", rls_run, METH_VARARGS,

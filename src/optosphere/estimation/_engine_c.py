@@ -17,6 +17,8 @@ The NumPy engine (:mod:`._engine_numpy`) stays the readable reference; both agre
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -29,7 +31,7 @@ from .track import Track
 
 _core = _native.core
 
-__all__ = ["Estimator", "available", "supports", "supports_monitor", "warn_fallback", "run", "estimate_unmonitored", "MAX_SENSORS",
+__all__ = ["Estimator", "available", "supports", "supports_monitor", "warn_fallback", "run", "estimate_unmonitored", "resolve_threads", "MAX_SENSORS",
            "MONITOR_MAX_WINDOW"]
 
 #: Most sensors the compiled core takes (its sensor pattern is a 32-bit mask).
@@ -68,6 +70,9 @@ class Estimator(_Base):
         before the increment is solved and re-admitted later.  False (default): off;
         True: the default :class:`~optosphere.MonitorConfig`.  Warns (or raises, with
         ``strict``) when the layout has too little redundancy to isolate faults.
+    threads : int or None
+        Cores :meth:`batch` uses (None: all this process may run on; 1, the default: the
+        sequential loop of the firmware library).  See the attribute ``threads``.
 
     Notes
     -----
@@ -89,7 +94,7 @@ class Estimator(_Base):
     """
 
     def __init__(self, layout: Layout, uncertainty: bool = True, monitor: "bool | MonitorConfig" = False,
-                 *, _stacklevel: int = 2):
+                 *, threads: int | None = 1, _stacklevel: int = 2):
         _native.require()
         if layout.n_sensors > MAX_SENSORS:
             raise ValueError(f"the C core takes at most {MAX_SENSORS} sensors, the layout has {layout.n_sensors}")
@@ -99,6 +104,11 @@ class Estimator(_Base):
             f(layout.noise_mm), f(layout.misalignment_deg), f(layout.scale), bool(uncertainty),
         )
         self.layout = layout
+        #: Threads of :meth:`batch` (None: all cores). 1 (default): the firmware's sequential
+        #: loop, bit for bit the same as repeated :meth:`update`; more: blocks of rows in parallel
+        #: (``csrc/osp_batch.h``), the same increments, monitor decisions and flags, the attitude
+        #: to rounding (~1e-13), the same bits for any number of threads > 1.
+        self.threads = resolve_threads(threads)
         self.monitor_config = None
         self.exclusion = False
         if monitor is not False:
@@ -187,19 +197,32 @@ class Estimator(_Base):
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
 
 
-def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool) -> Track:
+def resolve_threads(threads: int | None) -> int:
+    """``threads`` as a count: None means every core this process may run on."""
+    if threads is None:
+        try:
+            return max(1, min(64, len(os.sched_getaffinity(0))))
+        except (AttributeError, OSError):
+            return max(1, min(64, os.cpu_count() or 1))
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or not 1 <= threads <= 64:
+        raise ValueError(f"threads must be a whole number 1 .. 64 or None (all cores), got {threads!r}")
+    return int(threads)
+
+
+def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool,
+                         threads: int | None = 1) -> Track:
     """Every sensor with a reading, no monitor: the C counterpart of
     :func:`._engine_numpy.estimate_unmonitored`."""
-    return Estimator(layout, uncertainty=uncertainty).batch(counts, t)
+    return Estimator(layout, uncertainty=uncertainty, threads=threads).batch(counts, t)
 
 
 def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool, *,
-        stacklevel: int = 2) -> tuple[Track, bool]:
+        stacklevel: int = 2, threads: int | None = 1) -> tuple[Track, bool]:
     """Estimate ``log`` on the C core (the real-time path: monitor and estimator per sample);
     returns the track and whether the monitor could exclude."""
     if config is None:
-        return estimate_unmonitored(log.t, log.counts, layout, uncertainty), False
-    est = Estimator(layout, uncertainty=uncertainty, monitor=config, _stacklevel=stacklevel)
+        return estimate_unmonitored(log.t, log.counts, layout, uncertainty, threads), False
+    est = Estimator(layout, uncertainty=uncertainty, monitor=config, threads=threads, _stacklevel=stacklevel)
     track = est.batch(log.counts, log.t, squal=log.squal)
     warn_unresolved(track.flags, config, est.exclusion, stacklevel=stacklevel)
     return track, est.exclusion

@@ -24,7 +24,7 @@ BACKENDS = ("auto", "c", "numpy")
 
 
 def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
-             monitor: bool | MonitorConfig = True, backend: str = "auto") -> Track:
+             monitor: bool | MonitorConfig = True, backend: str = "auto", threads: int | None = None) -> Track:
     """Attitude of the shell for every row of ``log``.
 
     Parameters
@@ -49,6 +49,12 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         sensors; the NumPy monitor if the window is longer than the C core's
         ``MONITOR_MAX_WINDOW``), else NumPy.  Both make the same monitor decisions and
         agree to 1e-12 in attitude.
+    threads : int or None
+        Cores the C engine uses (None, the default: all this process may run on).  1 is the
+        firmware library's sequential loop; with more, blocks of rows run in parallel and the
+        attitude chain is a blocked product: the same increments, monitor decisions and flags,
+        the attitude within 1e-12 of the sequential loop's (rounding), and the same bits for
+        any number of threads > 1 and from run to run.  The NumPy engine ignores it.
 
     Returns
     -------
@@ -61,9 +67,10 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
     config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
+    threads = _engine_c.resolve_threads(threads)
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
-        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
+        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend, threads)
     alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
     unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
     if mismatch(exclusion, alarmed, unresolved):
@@ -75,7 +82,7 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         warn_mismatch(unresolved, stacklevel=3)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RedundancyWarning)
-            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
+            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend, threads)
         return track
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
@@ -106,7 +113,7 @@ def warn_mismatch(unresolved: float, stacklevel: int = 2) -> None:
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,
-                        backend: str) -> tuple[Track, bool]:
+                        backend: str, threads: int = 1) -> tuple[Track, bool]:
     """One pass of :func:`estimate` on the engine ``backend`` selects; also returns whether
     the monitor could exclude."""
     if backend == "numpy":
@@ -115,6 +122,6 @@ def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, 
         _engine_c.warn_fallback()
         return _engine_numpy.run(log, layout, config, uncertainty)
     if config is None or backend == "c" or _engine_c.supports_monitor(layout, config):
-        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5)
+        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5, threads=threads)
     # A window longer than the compiled monitor takes: the NumPy monitor, the C increments.
     return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored)

@@ -89,9 +89,7 @@ def _config(monitor) -> MonitorConfig | None:
 def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, uncertainty: bool, threads,
           summary: StreamSummary) -> Iterator[Track]:
     est = _engine_c.Estimator(layout, uncertainty=uncertainty, monitor=False if config is None else config,
-                              _stacklevel=5)
-    if threads is not None:
-        est.threads = threads
+                              threads=threads, _stacklevel=5)
     summary.monitored = config is not None
     summary.exclusion = est.exclusion
     for log in pieces:
@@ -117,8 +115,11 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         Called once per pass with the pieces' tracks, in order (e.g. writes them to a file
         that the second pass, if any, replaces).
     uncertainty, monitor : as :func:`~optosphere.estimate`
-    threads : int, optional
-        Threads of the C core (default: as :func:`~optosphere.estimate`).
+    threads : int or None
+        Cores of the C core (None, the default: all), as :func:`~optosphere.estimate`.  With
+        pieces of whole multiples of 262144 rows (the C core's round of blocks) the result is
+        the one-piece result bit for bit for logs of whole counts (every sensor's), and
+        within rounding otherwise.
 
     Returns
     -------
@@ -139,7 +140,7 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         log = Log(np.concatenate([p.t for p in pieces]), np.concatenate([p.counts for p in pieces]),
                   None if pieces[0].squal is None else np.concatenate([p.squal for p in pieces]),
                   pieces[0].names, pieces[0].source)
-        track = estimate(log, layout, uncertainty=uncertainty, monitor=monitor)
+        track = estimate(log, layout, uncertainty=uncertainty, monitor=monitor, threads=threads)
         summary.add(track)
         summary.monitored = track.excluded is not None
         consume(iter([track]))
