@@ -1,20 +1,39 @@
-"""Files at scale: a 1-hour, 1 kHz, 8-sensor log (3.6 M rows) through read -> estimate -> write.
+"""Files at scale: a 1-hour, 1 kHz, 8-sensor log (3.6 M rows), file to file, CSV and Parquet.
 
-    python benchmarks/bench_files.py [--hours H] [--keep DIR]
+    python benchmarks/bench_files.py [--hours H] [--rate-hz R] [--keep DIR] [--repeats K]
 
-Simulates the log (whole counts, as a real sensor writes them), writes it as CSV, then times
-what a user's `optosphere estimate` does with it: read, estimate (with uncertainty), write.
-Prints rows/s for each stage.  Not a test: timings depend on the machine.
+Simulates the log (whole counts, as a real sensor writes them), writes it as CSV and as
+Parquet, then times what a user's ``optosphere estimate LOG --layout L --out ATT`` does with
+it (in this process: read, estimate with monitor and 1-sigma, write, in pieces), beside the
+plain single-core C loop (LS + chain + Euler, no 1-sigma, no monitor) on the same rows in
+the same run, and the stages of the in-memory path (read_log, estimate, write).  It checks
+that the file-to-file result, estimated in pieces, is the one-piece ``osp.estimate`` result.
+
+Goals (issue 13): CSV <= 4 s, Parquet <= 1 s for the 1-hour log.  Not a test: timings
+depend on the machine (and on how many others share it: the load is printed).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import optosphere as osp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_core  # noqa: E402
+
+import optosphere as osp  # noqa: E402
+from optosphere.cli import main as cli  # noqa: E402
+from optosphere.io import parquet  # noqa: E402
+
+
+def best(fn, repeats):
+    return bench_core.best_time(fn, repeats)
 
 
 def main() -> None:
@@ -22,8 +41,11 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--rate-hz", type=float, default=1000.0)
     ap.add_argument("--keep", default=None, help="folder to keep the files in")
+    ap.add_argument("--repeats", type=int, default=2, help="best of this many runs (default 2)")
     a = ap.parse_args()
     layout = osp.Layout.octant()
+    print(f"{os.cpu_count()} CPUs; load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}; "
+          f"best of {a.repeats}")
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(a.keep or tmp)
         d.mkdir(parents=True, exist_ok=True)
@@ -34,24 +56,70 @@ def main() -> None:
         t1 = time.perf_counter()
         sim.log.write_csv(d / "log.csv")
         t2 = time.perf_counter()
-        size_mb = (d / "log.csv").stat().st_size / 1e6
-        print(f"prepared {n} rows x {layout.n_sensors} sensors: simulate {t1 - t0:.2f} s, "
-              f"write log {t2 - t1:.2f} s ({size_mb:.0f} MB)")
+        layout = sim.layout  # whole counts: the designed layout with their rounding noise
+        layout.to_toml(d / "layout.toml")
+        have_pq = parquet.available()
+        if have_pq:
+            sim.log.write(d / "log.parquet")
+        size = lambda p: (d / p).stat().st_size / 1e6  # noqa: E731
+        print(f"prepared {n:,} rows x {layout.n_sensors} sensors: simulate {t1 - t0:.2f} s, write CSV {t2 - t1:.2f} s "
+              f"({size('log.csv'):.0f} MB" + (f"; Parquet {size('log.parquet'):.0f} MB)" if have_pq else ")"))
+
+        # The plain C loop on these rows, this run.
+        L = layout
+        sens = np.hstack([L.position_mm, L.x_axis, L.y_axis, L.counts_per_mm[:, None], L.noise_mm[:, None],
+                          L.misalignment_deg[:, None], L.scale, np.zeros((L.n_sensors, 1))])
+        exe, _ = bench_core.build_c(Path(tmp))
+        data = np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), sim.log.counts.ravel()])
+        r_c, _ = bench_core.run_c(exe, "estimate", data, Path(tmp), a.repeats)
+        del data
+        t_c = n / r_c
+        print(f"\nplain C loop (LS + chain + Euler, 1 core, in memory): {t_c:.3f} s ({r_c / 1e6:.2f} M rows/s)\n")
+
+        print("file to file (optosphere estimate LOG --layout L --out ATT: monitor + 1-sigma, in pieces):")
+        results = {}
+        for fmt in ("csv",) + (("parquet",) if have_pq else ()):
+            log_p, out_p = d / f"log.{fmt}", d / f"attitude.{fmt}"
+            argv = ["estimate", str(log_p), "--layout", str(d / "layout.toml"), "--out", str(out_p), "--quiet"]
+            t = best(lambda: cli(argv), a.repeats)
+            results[fmt] = t
+            goal = {"csv": 4.0, "parquet": 1.0}[fmt] * a.hours * a.rate_hz / 1000.0
+            print(f"  {fmt:<8} {t:7.2f} s  {n / t / 1e6:6.2f} M rows/s  {t / t_c:5.1f} x the C loop's time   "
+                  f"(goal <= {goal:.1f} s: {'met' if t <= goal else 'NOT met'})")
+        if not have_pq:
+            print('  parquet: pyarrow is not installed (pip install "optosphere[parquet]")')
+
+        # The stages of the in-memory path, and the one-piece result.
         stages = []
         t = time.perf_counter()
-        layout = sim.layout  # whole counts: the designed layout with their rounding noise
         log = osp.read_log(d / "log.csv", layout)
-        stages.append(("read", time.perf_counter() - t))
+        stages.append(("read CSV", time.perf_counter() - t))
         t = time.perf_counter()
         track = osp.estimate(log, layout)
         stages.append(("estimate", time.perf_counter() - t))
         t = time.perf_counter()
-        track.write_csv(d / "attitude.csv")
-        stages.append(("write", time.perf_counter() - t))
-        total = sum(s for _, s in stages)
+        track.write(d / "attitude-whole.csv")
+        stages.append(("write CSV", time.perf_counter() - t))
+        if have_pq:
+            t = time.perf_counter()
+            osp.read_log(d / "log.parquet", layout)
+            stages.append(("read Parquet", time.perf_counter() - t))
+            t = time.perf_counter()
+            track.write(d / "attitude-whole.parquet")
+            stages.append(("write Parquet", time.perf_counter() - t))
+        print("\nin memory, one piece (read_log, estimate, Track.write):")
         for name, s in stages:
-            print(f"  {name:<9} {s:7.2f} s  {n / s / 1e6:6.2f} M rows/s")
-        print(f"  {'total':<9} {total:7.2f} s  {n / total / 1e6:6.2f} M rows/s  (read + estimate + write)")
+            print(f"  {name:<14} {s:7.2f} s  {n / s / 1e6:6.2f} M rows/s  {s / t_c:5.1f} x the C loop's time")
+        if have_pq:
+            import pyarrow.parquet as pq
+
+            a_file = pq.read_table(d / "attitude.parquet")
+            a_whole = pq.read_table(d / "attitude-whole.parquet")
+            same = a_file.equals(a_whole)
+            print(f"\nfile to file in pieces = one piece in memory: {'identical' if same else 'DIFFERENT'} "
+                  f"({a_file.num_rows:,} rows x {a_file.num_columns} columns)")
+        if os.getloadavg()[0] > 1.5 * (os.cpu_count() or 1):
+            print(f"note: load average {os.getloadavg()[0]:.1f}: the machine is shared, figures are not representative")
 
 
 if __name__ == "__main__":

@@ -141,7 +141,7 @@ def test_parquet_log_round_trip(tmp_path, faulty):
 
     table = pq.read_table(tmp_path / "log.parquet")
     assert table.column_names[:3] == ["t", "s1_dx", "s1_dy"]  # the CSV log's columns
-    assert str(table.schema.field("s5_dx").type) == "int64" and table.column("s5_dx").null_count > 0
+    assert str(table.schema.field("s5_dx").type) == "int32" and table.column("s5_dx").null_count > 0
     pieces = list(iter_log(tmp_path / "log.parquet", faulty.layout, chunk_rows=100))
     np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), log.counts)
 

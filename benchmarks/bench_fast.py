@@ -1,0 +1,108 @@
+"""Fast by default (issue 13): osp.estimate's throughput beside the plain single-core C loop, in one run.
+
+    python benchmarks/bench_fast.py                    # 2 M samples, 8 sensors (the issue's figures)
+    python benchmarks/bench_fast.py --samples 500000 --repeats 1     # quick look
+
+The baseline is the plain scalar C loop of the firmware library (``benchmarks/bench_core.c``,
+compiled here with the extension's flags): least squares + quaternion chain + Euler angles,
+one core, no 1-sigma, no monitor, into output buffers it allocated and touched before timing.
+Every figure below is a ratio to that loop's rate measured in the same run.  The API pays
+for what the loop does not: fresh output arrays (page faults), the 1-sigma (covariance and
+Euler Jacobian per row) and the fault monitor (row and 50-row window tests).
+
+Goals (issue 13, done when): default ``osp.estimate`` (monitor and 1-sigma on, all cores)
+>= 1.0 x the loop; monitoring costs <= 25 % of the throughput without it; ``threads > 1``
+equal to ``threads=1`` within 1e-12 (checked here too).  On a shared machine the threaded
+figures are noisy: each is the best of ``--repeats`` runs; ``load`` is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_core  # noqa: E402  (the plain C loop's build and the benchmark log)
+
+import optosphere as osp  # noqa: E402
+from optosphere.estimation import _engine_c as core  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samples", type=int, default=2_000_000)
+    ap.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
+    ap.add_argument("--missing", type=float, default=0.01, help="fraction of readings missing (default 0.01)")
+    a = ap.parse_args(argv)
+    if not core.available():
+        sys.exit("optosphere._core is not built: pip install . first")
+    n, rep = a.samples, a.repeats
+    layout = osp.Layout.octant()
+    cores = core.resolve_threads(None)
+    print(f"optosphere {osp.__version__}; {os.cpu_count()} CPUs, {cores} usable; load average "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())}; best of {rep}")
+    log = bench_core.make_log(layout, n, seed=1, missing=a.missing)
+    L = layout
+    sens = np.hstack([L.position_mm, L.x_axis, L.y_axis, L.counts_per_mm[:, None], L.noise_mm[:, None],
+                      L.misalignment_deg[:, None], L.scale, np.zeros((L.n_sensors, 1))])
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        exe, flags = bench_core.build_c(tmp)
+        print(f"plain C loop built with: {' '.join(flags)}")
+        data = np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), log.counts.ravel()])
+        r_c, check = bench_core.run_c(exe, "estimate", data, tmp, rep)
+        data = np.concatenate([[n, L.n_sensors, 1.0], sens.ravel(), log.counts.ravel()])
+        r_c_cov, _ = bench_core.run_c(exe, "estimate", data, tmp, rep)
+        r_c_mon, _, _ = bench_core.run_c(exe, "monitored", data, tmp, rep, extra=True)
+        del data
+    plain = osp.estimate(log, layout, uncertainty=False, monitor=False, threads=1)
+    assert abs(check - (plain.quat[-1, 0] + plain.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
+    del plain
+
+    print(f"\n{n:,} samples of {L.n_sensors} sensors ({a.missing:.0%} readings missing); rates in M samples/s, "
+          "ratio to the plain C loop of the same run\n")
+    print(f"  {'plain C loop: LS + chain + Euler, 1 core (osp_run, no sigma)':<66}{r_c / 1e6:8.3f}   1.00 x")
+    print(f"  {'plain C loop with covariance + Euler 1-sigma (osp_run)':<66}{r_c_cov / 1e6:8.3f}   "
+          f"{r_c_cov / r_c:4.2f} x")
+    print(f"  {'plain C loop with monitor + 1-sigma (osp_run_monitored)':<66}{r_c_mon / 1e6:8.3f}   "
+          f"{r_c_mon / r_c:4.2f} x")
+    rates = {}
+    tracks = {}
+    for mon in (True, False):
+        for unc in (True, False):
+            for threads in (cores, 1):
+                def go():
+                    tracks[(mon, unc, threads)] = osp.estimate(log, layout, uncertainty=unc, monitor=mon,
+                                                               threads=threads)
+                t = bench_core.best_time(go, rep)
+                rates[(mon, unc, threads)] = n / t
+                what = (f"osp.estimate(monitor={mon!s:<5}, uncertainty={unc!s:<5}, threads={threads})"
+                        + ("  <- default" if mon and unc and threads == cores else ""))
+                print(f"  {what:<66}{n / t / 1e6:8.3f}   {n / t / r_c:4.2f} x")
+            if cores > 1:
+                a1, a2 = tracks[(mon, unc, 1)], tracks[(mon, unc, cores)]
+                same = all(np.array_equal(getattr(a1, f), getattr(a2, f), equal_nan=True)
+                           for f in ("flags", "n_used", "phi_c") + (("chi2", "excluded") if mon else ()))
+                dq = float(np.nanmax(np.abs(a1.quat - a2.quat)))
+                print(f"      threads={cores} vs 1: flags, increments{', monitor' if mon else ''} "
+                      f"{'identical' if same else 'DIFFER'}; quaternions within {dq:.1e}")
+                tracks.clear()
+    default = rates[(True, True, cores)]
+    mon_cost = 1 - default / rates[(False, True, cores)]
+    print(f"\ngoals: default >= 1.0 x the plain loop: {default / r_c:.2f} x "
+          f"({'met' if default >= r_c else 'NOT met'}); monitoring costs {100 * mon_cost:.0f} % of the "
+          f"throughput without it, <= 25 % ({'met' if mon_cost <= 0.25 else 'NOT met'})")
+    if os.getloadavg()[0] > 1.5 * cores:
+        print(f"note: load average {os.getloadavg()[0]:.1f} on {cores} cores: the machine is shared, "
+              "threaded figures are not representative")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
