@@ -16,7 +16,7 @@ set(OSP_MONITOR_MAX_WINDOW 64 CACHE STRING "Longest window test of the monitor, 
 set(OSP_SP_FPU "" CACHE STRING
     "1: tuned for a single-precision FPU (fixed-point solve, float monitor statistics); 0: all double; empty: from __ARM_FP")
 
-add_library(optosphere STATIC optosphere.c osp_monitor.c)
+add_library(optosphere STATIC optosphere.c osp_monitor.c osp_batch.c)
 target_include_directories(optosphere PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(optosphere PUBLIC OSP_MAX_SENSORS=${OSP_MAX_SENSORS}
                                              OSP_MONITOR_MAX_WINDOW=${OSP_MONITOR_MAX_WINDOW})

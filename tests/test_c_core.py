@@ -109,7 +109,7 @@ def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
 
 
 @pytest.mark.parametrize("sp_fpu", ["0", "1"])
-@pytest.mark.parametrize("source", ["optosphere.c", "osp_monitor.c"])
+@pytest.mark.parametrize("source", ["optosphere.c", "osp_monitor.c", "osp_batch.c"])
 @pytest.mark.parametrize("max_sensors, window", [("1", "1"), ("8", "64"), ("32", "256")])
 def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors, window, source, sp_fpu):
     cc = _compiler()
@@ -118,7 +118,8 @@ def test_core_compiles_strict_for_any_sensor_limit(tmp_path, max_sensors, window
     _build(cc, [CSRC / source], tmp_path / "x.o", flags, libs=())
 
 
-@pytest.mark.parametrize("header, struct", [("optosphere.h", "osp_estimator"), ("osp_monitor.h", "osp_monitor")])
+@pytest.mark.parametrize("header, struct", [("optosphere.h", "osp_estimator"), ("osp_monitor.h", "osp_monitor"),
+                                            ("osp_batch.h", "osp_monitor")])
 def test_header_is_self_contained(tmp_path, header, struct):
     """Each header alone is self-contained (includes what it uses)."""
     cc = _compiler()

@@ -183,3 +183,22 @@ def test_without_pyarrow_parquet_is_a_user_error(tmp_path, monkeypatch, faulty):
         faulty.log.write(tmp_path / "log.parquet")
     assert not (tmp_path / "log.parquet").exists()
     faulty.log.slice(0, 10).write(tmp_path / "log.csv")  # the CSV path needs no pyarrow
+
+
+def test_simulate_calibrate_estimate_with_parquet_files(tmp_path):
+    # Every command where a CSV goes, a .parquet goes: the same run through CSV and through
+    # Parquet files gives the same calibration and attitude (to the CSV's 15 decimals).
+    need_pyarrow()
+    atts = {}
+    for fmt in ("csv", "parquet"):
+        d = tmp_path / fmt
+        assert main(["simulate", "--out", str(d), "--duration", "20", "--quiet", "--misalignment-deg",
+                     "2,-1,1,0,0,1,-2,1"] + (["--parquet"] if fmt == "parquet" else [])) == 0
+        assert main(["calibrate", str(d / f"log.{fmt}"), "--layout", str(d / "layout.toml"), "--reference",
+                     str(d / f"truth.{fmt}"), "--out", str(d / "cal.toml")]) == 0
+        assert main(["estimate", str(d / f"log.{fmt}"), "--layout", str(d / "cal.toml"), "--out",
+                     str(d / f"att.{fmt}"), "--quiet"]) == 0
+        atts[fmt] = osp.io.read_attitude(d / f"att.{fmt}")
+    assert (tmp_path / "parquet" / "log.parquet").exists() and not (tmp_path / "parquet" / "log.csv").exists()
+    np.testing.assert_allclose(atts["parquet"][0], atts["csv"][0], rtol=0, atol=1e-9)  # t: 9 decimals in CSV
+    np.testing.assert_allclose(atts["parquet"][1], atts["csv"][1], rtol=0, atol=1e-9)

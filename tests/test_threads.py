@@ -86,15 +86,21 @@ def test_threads_are_deterministic(sim, small_blocks):
             np.testing.assert_array_equal(getattr(t, f), getattr(ref, f), err_msg=f"{f}, {threads} threads")
 
 
-def test_threads_in_pieces_of_whole_rounds(sim, small_blocks):
-    # Pieces of whole rounds (here 4 x 64 rows; the CLI's 262144 rows by default) give the
-    # one-piece result bit for bit with threads too (whole counts).
+@pytest.mark.parametrize("piece", [448, 192])
+def test_threads_in_pieces_of_whole_blocks(sim, small_blocks, monkeypatch, piece):
+    # Pieces of whole blocks (here 64 rows, in rounds of 4; the CLI's 262144 rows by default)
+    # give the one-piece result bit for bit with threads too (whole counts): the speculative
+    # monitor at a block start is the true one, and a short last piece joins the one before.
+    from optosphere.estimation import stream
+
+    monkeypatch.setattr(stream, "SHORT_ROWS", 128)
     log = sim.log
+    assert len(log) % piece and len(log) % piece < 128  # a short last piece
     whole = osp.estimate(log, sim.layout, threads=2)
     tracks = []
-    estimate_pieces(lambda: (log.slice(i, i + 512) for i in range(0, len(log), 512)), sim.layout, tracks.extend,
-                    threads=2)
-    for f in ("quat", "cov_c", "flags", "excluded", "chi2"):
+    estimate_pieces(lambda: (log.slice(i, i + piece) for i in range(0, len(log), piece)), sim.layout,
+                    tracks.extend, threads=2)
+    for f in ("quat", "cov_c", "sigma_euler_deg", "flags", "excluded", "chi2"):
         np.testing.assert_array_equal(np.concatenate([getattr(t, f) for t in tracks]), getattr(whole, f), err_msg=f)
 
 

@@ -25,8 +25,8 @@ def add_parser(sub):
                    help="threads of the C core (default: all cores; 1: the single-thread path)")
     e.add_argument("--chunk-rows", type=count, default=CHUNK_ROWS, metavar="R",
                    help=f"rows read, estimated and written at a time (default {CHUNK_ROWS}): memory stays bounded "
-                        "for logs of any length, and a multiple of the default gives the result of the whole log "
-                        "at once bit for bit")
+                        "for logs of any length; any multiple of 8192 gives the result of the whole log at once, "
+                        "bit for bit")
 
     e.add_argument("--no-monitor", action="store_true",
                    help="use every sensor with a reading (no fault detection or exclusion)")

@@ -41,6 +41,8 @@ def add_parser(sub):
     s.add_argument("--rounding", action="store_true",
                    help="report whole counts (the sensor keeps its sub-count remainder)")
     s.add_argument("--gzip", action="store_true", help="write log.csv.gz instead of log.csv")
+    s.add_argument("--parquet", action="store_true",
+                   help="write log.parquet and truth.parquet (Apache Parquet, the same columns; needs pyarrow)")
     s.add_argument("--quiet", action="store_true", help="no progress messages")
 
     s.add_argument(
@@ -94,14 +96,15 @@ def run(a) -> int:
         out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=".simulate-", dir=out) as tmp:
             t = Path(tmp)
-            log_name = "log.csv.gz" if a.gzip else "log.csv"
+            log_name = "log.parquet" if a.parquet else ("log.csv.gz" if a.gzip else "log.csv")
+            truth_name = "truth.parquet" if a.parquet else "truth.csv"
             # sim.layout carries the noise the readings have (with --rounding, rounding's too);
             # the as-built layout is told the same, so either file weighs the readings right.
             sim.layout.to_toml(t / "layout.toml")
             truth.with_errors(noise_mm=sim.layout.noise_mm).to_toml(t / "truth-layout.toml")
             sim.log.write_csv(t / log_name)
-            write_attitude(t / "truth.csv", sim.t, sim.quat, sim.euler_deg)
-            for name in ("layout.toml", "truth-layout.toml", log_name, "truth.csv"):
+            write_attitude(t / truth_name, sim.t, sim.quat, sim.euler_deg)
+            for name in ("layout.toml", "truth-layout.toml", log_name, truth_name):
                 os.replace(t / name, out / name)
     prog.say(f"{len(sim.t)} samples of {n} sensors -> {out}/")
     return EXIT_OK

@@ -92,12 +92,34 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
                               threads=threads, _stacklevel=5)
     summary.monitored = config is not None
     summary.exclusion = est.exclusion
-    for log in pieces:
+    for log in _join_short(pieces, SHORT_ROWS):
         if log.names is not None and tuple(log.names) != tuple(layout.names):
             raise ValueError("log and layout name the sensors differently; read the log with this layout")
         track = est.batch(log.counts, log.t, squal=log.squal)
         summary.add(track)
         yield track
+
+
+#: A batch shorter than this runs the sequential loop even with threads (two blocks of the
+#: C core's threaded batch, 2 x 8192 rows): a short piece is joined to the one before, so
+#: that the last piece of a log is not estimated differently from the whole log at once.
+SHORT_ROWS = 2 * 8192
+
+
+def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
+    """The pieces, each piece shorter than ``short`` rows joined to the one before it."""
+    held = None
+    for log in pieces:
+        if held is not None and len(log) < short:
+            held = Log(np.concatenate([held.t, log.t]), np.concatenate([held.counts, log.counts]),
+                       None if held.squal is None else np.concatenate([held.squal, log.squal]), held.names,
+                       held.source)
+            continue
+        if held is not None:
+            yield held
+        held = log
+    if held is not None:
+        yield held
 
 
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
@@ -117,9 +139,10 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     uncertainty, monitor : as :func:`~optosphere.estimate`
     threads : int or None
         Cores of the C core (None, the default: all), as :func:`~optosphere.estimate`.  With
-        pieces of whole multiples of 262144 rows (the C core's round of blocks) the result is
-        the one-piece result bit for bit for logs of whole counts (every sensor's), and
-        within rounding otherwise.
+        threads the pieces must be whole multiples of the C core's 8192-row blocks for the
+        one-piece result bit for bit (for logs of whole counts, as sensors report them; else
+        to rounding: a window sum of fractional counts depends on where it was started); a
+        last piece shorter than two blocks is joined to the one before.
 
     Returns
     -------
