@@ -18,8 +18,8 @@ the second pass's rows, which replace the first's.
 >>> pieces = lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64))
 >>> tracks = []
 >>> summary = estimate_pieces(pieces, sim.layout, lambda ts: tracks.extend(ts))
->>> summary.rows, len(tracks)
-(200, 4)
+>>> summary.rows, [len(t) for t in tracks]   # a short last piece joins the one before
+(200, [64, 64, 72])
 """
 
 from __future__ import annotations
@@ -101,25 +101,25 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
 
 
 #: A batch shorter than this runs the sequential loop even with threads (two blocks of the
-#: C core's threaded batch, 2 x 8192 rows): a short piece is joined to the one before, so
-#: that the last piece of a log is not estimated differently from the whole log at once.
+#: C core's threaded batch, 2 x 8192 rows): a short last piece is joined to the one before,
+#: so that the end of a log is not estimated differently from the whole log at once.
 SHORT_ROWS = 2 * 8192
 
 
 def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
-    """The pieces, each piece shorter than ``short`` rows joined to the one before it."""
-    held = None
+    """The pieces as given, except a last piece shorter than ``short`` rows, which is joined
+    to the one before it (one piece of look-ahead: memory stays bounded)."""
+    held: list[Log] = []
     for log in pieces:
-        if held is not None and len(log) < short:
-            held = Log(np.concatenate([held.t, log.t]), np.concatenate([held.counts, log.counts]),
-                       None if held.squal is None else np.concatenate([held.squal, log.squal]), held.names,
-                       held.source)
-            continue
-        if held is not None:
-            yield held
-        held = log
-    if held is not None:
-        yield held
+        held.append(log)
+        if len(held) == 3:
+            yield held.pop(0)
+    if len(held) == 2 and len(held[1]) < short:
+        a, b = held
+        held = [Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
+                    None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
+                    a.names, a.source)]
+    yield from held
 
 
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
