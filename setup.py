@@ -5,6 +5,9 @@
   instrument and for Python.
 - ``optosphere.io._fastio`` parses and formats numeric CSV (the package's file path, not
   firmware).
+- ``optosphere.io._link`` compiles the link protocol's encoder and decoder, csrc/osp_link.c
+  (the code firmware links), with its glue src/optosphere/io/_link.c: a module of its own
+  because the link belongs to io/ and needs nothing of the estimator core.
 
 Both use only CPython's stable ABI and the buffer protocol, so the build needs nothing but
 a C compiler (no NumPy headers, no Cython/pybind11), and one compiled module serves every
@@ -29,6 +32,15 @@ setup(
             define_macros=[("OSP_MAX_SENSORS", "32"), ("OSP_MONITOR_MAX_WINDOW", "256"), LIMITED_API],
             # The binding runs batches on several cores with POSIX threads (not on Windows).
             extra_link_args=[] if os.name == "nt" else ["-pthread"],
+            py_limited_api=True,
+        ),
+        Extension(
+            "optosphere.io._link",
+            sources=["src/optosphere/io/_link.c", "csrc/osp_link.c"],
+            include_dirs=["csrc"],
+            depends=["csrc/osp_link.h"],
+            define_macros=[LIMITED_API],
+            extra_compile_args=["-std=c99"],
             py_limited_api=True,
         ),
         Extension(
