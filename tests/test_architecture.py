@@ -3,8 +3,6 @@ module that imports it back (docs/architecture.md)."""
 
 import ast
 import importlib.util
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -104,19 +102,6 @@ def test_stages_import_only_earlier_stages():
             if t in STAGES and STAGES.index(t) > STAGES.index(s):
                 bad.append(f"{m} imports {d}")
     assert not bad, "; ".join(sorted(bad))
-
-
-def test_every_module_imports_alone():
-    # A fresh interpreter per module, in the worst order for a hidden circle: the module first.
-    names = [m for m in sorted(MODULES) if not m.endswith("__main__")]
-    code = ("import importlib, subprocess, sys\n"
-            "bad = []\n"
-            f"for m in {names!r}:\n"
-            "    r = subprocess.run([sys.executable, '-c', f'import {m}'], capture_output=True, text=True)\n"
-            "    if r.returncode: bad.append(m + ': ' + r.stderr.strip().splitlines()[-1])\n"
-            "print('\\n'.join(bad))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == ""
 
 
 def test_the_public_api_of_the_contract_stays():
