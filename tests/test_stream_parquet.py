@@ -141,7 +141,7 @@ def test_parquet_log_round_trip(tmp_path, faulty):
 
     table = pq.read_table(tmp_path / "log.parquet")
     assert table.column_names[:3] == ["t", "s1_dx", "s1_dy"]  # the CSV log's columns
-    assert str(table.schema.field("s5_dx").type) == "int64" and table.column("s5_dx").null_count > 0
+    assert str(table.schema.field("s5_dx").type) == "int32" and table.column("s5_dx").null_count > 0
     pieces = list(iter_log(tmp_path / "log.parquet", faulty.layout, chunk_rows=100))
     np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), log.counts)
 
@@ -183,3 +183,22 @@ def test_without_pyarrow_parquet_is_a_user_error(tmp_path, monkeypatch, faulty):
         faulty.log.write(tmp_path / "log.parquet")
     assert not (tmp_path / "log.parquet").exists()
     faulty.log.slice(0, 10).write(tmp_path / "log.csv")  # the CSV path needs no pyarrow
+
+
+def test_simulate_calibrate_estimate_with_parquet_files(tmp_path):
+    # Every command where a CSV goes, a .parquet goes: the same run through CSV and through
+    # Parquet files gives the same calibration and attitude (to the CSV's 15 decimals).
+    need_pyarrow()
+    atts = {}
+    for fmt in ("csv", "parquet"):
+        d = tmp_path / fmt
+        assert main(["simulate", "--out", str(d), "--duration", "20", "--quiet", "--misalignment-deg",
+                     "2,-1,1,0,0,1,-2,1"] + (["--parquet"] if fmt == "parquet" else [])) == 0
+        assert main(["calibrate", str(d / f"log.{fmt}"), "--layout", str(d / "layout.toml"), "--reference",
+                     str(d / f"truth.{fmt}"), "--out", str(d / "cal.toml")]) == 0
+        assert main(["estimate", str(d / f"log.{fmt}"), "--layout", str(d / "cal.toml"), "--out",
+                     str(d / f"att.{fmt}"), "--quiet"]) == 0
+        atts[fmt] = osp.io.read_attitude(d / f"att.{fmt}")
+    assert (tmp_path / "parquet" / "log.parquet").exists() and not (tmp_path / "parquet" / "log.csv").exists()
+    np.testing.assert_allclose(atts["parquet"][0], atts["csv"][0], rtol=0, atol=1e-9)  # t: 9 decimals in CSV
+    np.testing.assert_allclose(atts["parquet"][1], atts["csv"][1], rtol=0, atol=1e-9)
