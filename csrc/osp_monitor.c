@@ -91,6 +91,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     cfg->max_excluded = 2;
     cfg->window = OSP_MONITOR_MAX_WINDOW < 50 ? OSP_MONITOR_MAX_WINDOW : 50;
     cfg->min_squal = -INFINITY;
+    cfg->mismatch_rows = 100;
     return OSP_OK;
 }
 
@@ -239,7 +240,7 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     osp_gain g;
     if (mon == NULL || lay == NULL || cfg == NULL) return OSP_EINVAL;
     if (cfg->hold_off < 0 || cfg->readmit_after < 0 || cfg->max_excluded < 0 || cfg->window < 0 ||
-        cfg->window > OSP_MONITOR_MAX_WINDOW)
+        cfg->window > OSP_MONITOR_MAX_WINDOW || cfg->mismatch_rows < 0)
         return OSP_EINVAL;
     N = lay->n_sensors;
     for (d = 1; d <= 2 * N - 3; d++)
@@ -273,6 +274,8 @@ void osp_monitor_reset(osp_monitor *mon)
 {
     int i;
     mon->excluded = 0;
+    mon->score = 0;
+    mon->suspended = 0;
     mon->n_rows = 0;
     mon->ring_pos = 0;
     for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = mon->run_len[i] = 0;
@@ -290,7 +293,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
     test_result r, rw;
-    int j, have_w;
+    int j, have_w, tested;
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
     for (j = 0; j < N; j++) {
@@ -319,7 +322,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     }
     mon->n_rows++;
 
-    if (!mon->exclusion) {
+    if (!mon->exclusion || mon->suspended) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
         run_test(mon, c, key_valid, &r);
@@ -329,7 +332,17 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
             run_test(mon, cw, key_win, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
-        if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | (fail_row ? OSP_FLAG_UNRESOLVED : OSP_FLAG_SLOW);
+        /* Nothing can be excluded: every failure stays unresolved (the window's too). */
+        if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | OSP_FLAG_UNRESOLVED | (fail_row ? 0u : OSP_FLAG_SLOW);
+        if (mon->suspended && r.solved && r.dof >= 1) {
+            /* Monitor._step_suspended: the score falls with every passing row. */
+            if (fail_row || fail_win) {
+                if (mon->score < cfg->mismatch_rows) mon->score++;
+            } else if (--mon->score <= 0) {
+                mon->score = 0;
+                mon->suspended = 0;
+            }
+        }
         dec->used = key_valid;
         dec->excluded = 0;
         dec->chi2 = r.x2;
@@ -343,6 +356,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     run_test(mon, c, key, &r);
     have_w = key_win != 0;
     if (have_w) run_test(mon, cw, key & key_win, &rw);
+    tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
     } else if (r.dof < 1) {
@@ -353,7 +367,6 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
             const int fail_win = have_w && rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
             const test_result *src = fail_row ? &r : &rw;
             uint32_t iso, key2;
-            unsigned stuck_here;
             double best = -INFINITY;
             int jbest = -1;
             test_result r2;
@@ -367,15 +380,16 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
                     best = src->t[j];
                     jbest = j;
                 }
-            stuck_here = fail_row ? OSP_FLAG_UNRESOLVED : 0u;
+            /* A test (row or window) that still fails after the allowed exclusions leaves
+             * the row unresolved. */
             if (jbest < 0 || !isfinite(best) || osp_popcount32(mon->excluded) >= cfg->max_excluded) {
-                flags |= stuck_here;
+                flags |= OSP_FLAG_UNRESOLVED;
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
             run_test(mon, c, key2, &r2);
             if (!r2.solved || r2.dof < 1) {
-                flags |= stuck_here;
+                flags |= OSP_FLAG_UNRESOLVED;
                 break;
             }
             mon->excluded |= (uint32_t)1 << jbest;
@@ -402,12 +416,25 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
                 mon->good[j] = 0;
                 continue;
             }
-            /* With the window test on, only a row with the window's verdict counts. */
-            ok = tj <= cfg->consistent_threshold_2dof && (W > 0 ? twj <= cfg->consistent_threshold_2dof : 1);
+            /* The window's verdict counts where the sensor has one (NaN: no full window,
+             * e.g. after a dropout); the row's always does. */
+            ok = tj <= cfg->consistent_threshold_2dof && !(twj > cfg->consistent_threshold_2dof);
             mon->good[j] = ok ? mon->good[j] + 1 : 0;
         }
         if (mon->hold[j] > 0) mon->hold[j]--;
         if (mon->hold[j] == 0 && mon->good[j] >= cfg->readmit_after) mon->excluded &= ~bit;
+    }
+    if (tested) {
+        /* Suspension score (Monitor.step): exclusion that does not resolve is suspended. */
+        if (flags & OSP_FLAG_UNRESOLVED)
+            mon->score++;
+        else if (mon->score > 0)
+            mon->score--;
+        if (cfg->mismatch_rows > 0 && mon->score >= cfg->mismatch_rows) {
+            mon->suspended = 1;
+            mon->excluded = 0;
+            for (j = 0; j < N; j++) mon->hold[j] = mon->good[j] = 0;
+        }
     }
     dec->used = key;
     dec->excluded = row_excluded;

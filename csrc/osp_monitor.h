@@ -21,7 +21,10 @@
  * window's): above fault_threshold_2dof it is faulty again (hold = hold_off, good = 0);
  * at most consistent_threshold_2dof counts as consistent (good += 1), else good = 0;
  * hold counts down every row; it is re-admitted from the next row when hold == 0 and
- * good >= readmit_after.
+ * good >= readmit_after. A row without the window's verdict for the sensor (it has not read
+ * all of the last `window` rows) is judged by the row alone. A test (row or window) that
+ * still fails after the allowed exclusions sets UNRESOLVED; persistent UNRESOLVED rows
+ * suspend exclusion (osp_monitor_config.mismatch_rows).
  *
  * Use per sample (see examples/firmware/attitude.c):
  * @code
@@ -93,6 +96,12 @@ typedef struct osp_monitor_config {
     /** Readings with surface quality below this count as no reading; -INFINITY (or NaN):
      *  no gate. A NaN squal value is "not logged" and never gated. */
     double min_squal;
+    /** Suspension (monitor.py notes, step 4): a score rises by one per row left UNRESOLVED
+     *  after the allowed exclusions and falls by one per tested row that is not; at
+     *  mismatch_rows exclusion is suspended (every sensor re-admitted, failures flagged
+     *  ALARM | UNRESOLVED) until the score, falling by one per passing row, is back at 0.
+     *  0: never suspend. Default 100. */
+    int mismatch_rows;
 } osp_monitor_config;
 
 /** One pattern's test matrices (internal; in the monitor's cache). */
@@ -124,6 +133,8 @@ typedef struct osp_monitor {
     uint32_t excluded;          /**< sensors out */
     int hold[OSP_MAX_SENSORS];  /**< rows left of hold-off */
     int good[OSP_MAX_SENSORS];  /**< consecutive consistent rows */
+    int score;                  /**< suspension score, 0 .. mismatch_rows */
+    int suspended;              /**< exclusion suspended (cfg.mismatch_rows reached) */
     uint64_t n_rows;            /**< rows since init/reset */
     int run_len[OSP_MAX_SENSORS]; /**< consecutive rows with a reading, capped at window */
     int ring_pos;
@@ -156,7 +167,7 @@ double osp_chi2_isf(double p, int dof);
 /**
  * Defaults of optosphere.MonitorConfig with the thresholds computed by osp_chi2_isf():
  * hold_off 50, readmit_after 25, max_excluded 2, window min(50, OSP_MONITOR_MAX_WINDOW),
- * no squal gate.
+ * no squal gate, mismatch_rows 100.
  * @return OSP_OK, or OSP_EINVAL for p outside (0, 1).
  */
 int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, double p_consistent);

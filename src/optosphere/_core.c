@@ -390,7 +390,7 @@ static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject
     Py_RETURN_NONE;
 }
 
-/* _set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal)
+/* _set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal[, mismatch_rows])
  * thresholds: chi2.isf(p_false_alarm, d) for d = 1 .. 2N - 3. Returns (can_isolate,
  * undetectable mask, exclusion). Restarts monitoring (nothing excluded, empty window). */
 static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
@@ -399,11 +399,11 @@ static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
     Py_buffer tv;
     osp_monitor_config cfg;
     double fault2, ok2, min_squal;
-    int hold_off, readmit_after, max_excluded, window, d, st;
+    int hold_off, readmit_after, max_excluded, window, mismatch_rows = 100, d, st;
     const int N = self->layout.n_sensors;
     if (check_ready(self) < 0) return NULL;
-    if (!PyArg_ParseTuple(args, "Oddiiiid:_set_monitor", &to, &fault2, &ok2, &hold_off, &readmit_after, &max_excluded,
-                          &window, &min_squal))
+    if (!PyArg_ParseTuple(args, "Oddiiiid|i:_set_monitor", &to, &fault2, &ok2, &hold_off, &readmit_after,
+                          &max_excluded, &window, &min_squal, &mismatch_rows))
         return NULL;
     if (get_f64(to, &tv, 2 * N - 3, 0, "thresholds") < 0) return NULL;
     memset(&cfg, 0, sizeof cfg);
@@ -417,6 +417,7 @@ static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
     cfg.max_excluded = max_excluded;
     cfg.window = window;
     cfg.min_squal = min_squal;
+    cfg.mismatch_rows = mismatch_rows;
     if (self->mon == NULL) {
         self->mon = (osp_monitor *)PyMem_Calloc(1, sizeof(osp_monitor));
         if (self->mon == NULL) return PyErr_NoMemory();

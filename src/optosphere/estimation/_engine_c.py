@@ -110,7 +110,8 @@ class Estimator(_Base):
             T, t_fault2, t_ok2 = thresholds(cfg, layout.n_sensors)
             can_isolate, undetectable, exclusion = self._set_monitor(
                 f(T[1:2 * layout.n_sensors - 2]), t_fault2, t_ok2, int(cfg.hold_off), int(cfg.readmit_after),
-                int(cfg.max_excluded), int(cfg.window), -np.inf if cfg.min_squal is None else float(cfg.min_squal))
+                int(cfg.max_excluded), int(cfg.window), -np.inf if cfg.min_squal is None else float(cfg.min_squal),
+                int(cfg.mismatch_rows))
             #: What the C monitor found the layout's redundancy to be (as monitor.redundancy).
             self.can_isolate, self.undetectable = bool(can_isolate), int(undetectable)
             #: True if the monitor excludes (it can isolate and max_excluded > 0); else it flags only.

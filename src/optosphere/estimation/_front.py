@@ -7,16 +7,11 @@ Engines (same interface: ``run(log, layout, config, uncertainty) -> (Track, excl
 
 from __future__ import annotations
 
-import warnings
-from dataclasses import replace
-
-import numpy as np
-
 from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c, _engine_numpy
-from .monitor import MonitorConfig, RedundancyWarning
-from .track import FLAG_ALARM, FLAG_UNRESOLVED, Track
+from .monitor import MonitorConfig
+from .track import Track
 
 __all__ = ["estimate"]
 
@@ -61,37 +56,11 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     if backend not in BACKENDS:
         raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
     config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
-    with warnings.catch_warnings(record=True) as held:
-        warnings.simplefilter("always")
-        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
-    alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
-    unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
-    if exclusion and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED:
-        # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
-        # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
-        # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
-        # uncalibrated octant: 0.54 deg of error with exclusion, 0.09 deg without), so the
-        # log is monitored again without exclusion: detect and flag only.
-        warnings.warn(
-            f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
-            "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
-            "sensors were not excluded, every row uses all sensors and alarms are flagged",
-            RedundancyWarning, stacklevel=2)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RedundancyWarning)
-            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
-        return track
-    for w in held:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    # One rule for batch and streaming: the monitor itself suspends exclusion where it does not
+    # resolve the failures (MonitorConfig.mismatch_rows), row by row, as the Estimator and the
+    # firmware do; there is no whole-log rule here.
+    track, _ = _estimate_monitored(log, layout, config, uncertainty, backend)
     return track
-
-
-#: A log whose rows alarm at least this often, and at least MISMATCH_UNRESOLVED of them stay
-#: inconsistent after exclusion, is taken to have a layout that does not fit its sensors
-#: (measured: uncalibrated octants alarm in 79-100 % of rows, 54-97 % unresolved), and is
-#: monitored without exclusion.  Faults beyond max_excluded over half a log alarm in ~50 %.
-MISMATCH_ALARMED = 0.7
-MISMATCH_UNRESOLVED = 0.5
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,

@@ -29,11 +29,25 @@ one whose exclusion lowers ``chi2`` most (the "best normalised residual").
    test again, until the statistic is below the threshold, ``max_excluded`` sensors are
    excluded, or an exclusion would leave no redundancy; in the last two cases the row is
    flagged :data:`FLAG_UNRESOLVED`.
+   The window test (the same test on the sums of the last ``window`` rows) takes part in
+   the same way: a failure it cannot get rid of by exclusion is UNRESOLVED too.
 3. Each sensor excluded before this row is judged by its prediction statistic ``t_j``
    against the solution of ``U``: above ``chi2.isf(p_false_alarm, 2)`` it is faulty again
    (``hold = hold_off``, ``good = 0``); at most ``chi2.isf(p_consistent, 2)`` the sample is
-   consistent (``good += 1``), otherwise ``good = 0``; ``hold`` counts down every row.  It
-   is re-admitted (from the next row) when ``hold == 0`` and ``good >= readmit_after``.
+   consistent (``good += 1``), otherwise ``good = 0``; ``hold`` counts down every row.  The
+   window's statistic, where the sensor has one (it read all of the last ``window`` rows),
+   must pass the same two tests; a row without it is judged by the row alone, so that
+   dropouts (which interrupt the window) do not stop re-admission.  The sensor is
+   re-admitted (from the next row) when ``hold == 0`` and ``good >= readmit_after``.
+4. **Suspension.**  Exclusion assumes at most ``max_excluded`` faulty sensors.  When rows
+   stay UNRESOLVED after the allowed exclusions persistently (a score that goes up by one
+   per unresolved row and down by one per tested row that is not, reaching
+   ``mismatch_rows``), that assumption is refuted: the layout does not fit the sensors (an
+   uncalibrated misalignment, a wrong noise model) or more sensors are faulty than can be
+   excluded, and the exclusions made are not to be trusted.  The monitor then re-admits
+   every sensor and only detects and flags (ALARM | UNRESOLVED) until the score is back at
+   zero (one down per tested row that passes with every sensor).  The rule is causal, the
+   same in the streaming :class:`~optosphere.Estimator`, in batch and in firmware.
 
 A faulty sensor whose true reading is about zero (slow motion, or the motion happens to
 be along its optical axis) looks healthy under ``zero``, ``stuck``, ``saturate`` or
@@ -122,6 +136,11 @@ class MonitorConfig:
         ``sqrt(window)`` times more clearly); 0 turns it off.  50 = 1 s at 20 ms.
     min_squal : float or None
         Readings with surface quality below this count as no reading (None: no gate).
+    mismatch_rows : int
+        Net excess of unresolved rows (after the allowed exclusions) over tested rows that
+        were resolved at which exclusion is suspended (module notes, step 4); 0 never
+        suspends.  100 = 2 s at 20 ms: under the model a row is unresolved with
+        probability far below ``p_false_alarm``, so the score never gets there.
     strict : bool
         Raise :class:`InputError` instead of warning when the layout cannot isolate.
     """
@@ -133,6 +152,7 @@ class MonitorConfig:
     max_excluded: int = 2
     window: int = 50
     min_squal: float | None = None
+    mismatch_rows: int = 100
     strict: bool = False
 
     def __post_init__(self):
@@ -140,7 +160,7 @@ class MonitorConfig:
             v = getattr(self, name)
             if not (0.0 < v < 1.0):
                 raise InputError(f"monitor: {name} must be in (0, 1), got {v!r}")
-        for name in ("hold_off", "readmit_after", "max_excluded", "window"):
+        for name in ("hold_off", "readmit_after", "max_excluded", "window", "mismatch_rows"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 0:
                 raise InputError(f"monitor: {name} must be a whole number >= 0, got {v!r}")
@@ -408,14 +428,20 @@ class Monitor:
         state = _State(N)
         alarm_rows = np.flatnonzero(alarm)
         i = 0
+        tested = np.cumsum(dof >= 1)  # rows with a test, for the suspension score of skipped rows
         while i < n:
-            if not state.excluded:
+            if not state.excluded and not state.suspended:
                 k = int(np.searchsorted(alarm_rows, i))
-                if k == len(alarm_rows):
+                j = n if k == len(alarm_rows) else int(alarm_rows[k])
+                if j > i:
+                    # Rows without an alarm and nothing excluded: each tested one lowers the score.
+                    state.score = max(0, state.score - int(tested[j - 1] - (tested[i - 1] if i else 0)))
+                if j == n:
                     break
-                i = int(alarm_rows[k])
+                i = j
                 if not self.exclusion:
-                    flags[i] |= FLAG_ALARM | (FLAG_UNRESOLVED if x2[i] > self.T[dof[i]] else FLAG_SLOW)
+                    # Detect and flag only: every failure stays unresolved (window ones too).
+                    flags[i] |= FLAG_ALARM | FLAG_UNRESOLVED | (0 if x2[i] > self.T[dof[i]] else FLAG_SLOW)
                     i += 1
                     continue
             u, x2[i], dof[i], excluded[i], flags[i] = self.step(state, c[i], cw[i], int(keys[i]), int(keys_w[i]))
@@ -443,9 +469,12 @@ class Monitor:
         cfg = self.config
         flags = 0
         newly = 0
+        if s.suspended:
+            return self._step_suspended(s, c, cw, key_valid, key_win)
         key = key_valid & ~s.excluded
         p, x2, t = self._test(c, key)
         pw, x2w, tw = self._test(cw, key & key_win) if key_win else (None, math.nan, None)
+        tested = p is not None and p.dof >= 1
         if p is None:
             pass  # unsolvable: nothing to test, the estimator flags the row
         elif p.dof < 1:
@@ -460,17 +489,16 @@ class Monitor:
                 # Leave-one-out: the sensor whose exclusion lowers the failing statistic most.
                 cand = np.where(p.isolable, t, -np.inf) if fail_row else np.where(pw.isolable, tw, -np.inf)
                 j = int(np.argmax(cand))
-                # Unresolved means this sample's own residuals still fail; a window that still
-                # fails (e.g. a spike of a sensor that cannot be excluded, for W rows) stays
-                # FLAG_ALARM | FLAG_SLOW.
-                stuck_here = FLAG_UNRESOLVED if fail_row else 0
+                # A test (the row's or the window's) that still fails after the exclusions
+                # allowed leaves the row unresolved: its attitude carries an error the monitor
+                # could not remove.
                 if not np.isfinite(cand[j]) or bin(s.excluded).count("1") >= cfg.max_excluded:
-                    flags |= stuck_here
+                    flags |= FLAG_UNRESOLVED
                     break
                 key2 = key & ~(1 << j)
                 p2, x2b, t2 = self._test(c, key2)
                 if p2 is None or p2.dof < 1:
-                    flags |= stuck_here
+                    flags |= FLAG_UNRESOLVED
                     break
                 s.excluded |= 1 << j
                 newly |= 1 << j
@@ -492,15 +520,45 @@ class Monitor:
                     s.hold[j] = cfg.hold_off
                     s.good[j] = 0
                     continue
-                # With the window test on, only a row with the window's verdict counts as evidence.
-                ok = tj <= self.T_ok2 and (twj <= self.T_ok2 if cfg.window > 0 else True)
+                # The window's verdict counts where the sensor has one (NaN: it has not read
+                # all of the last W rows, e.g. after a dropout); the row's always does.
+                ok = tj <= self.T_ok2 and not (twj > self.T_ok2)
                 s.good[j] = s.good[j] + 1 if ok else 0
             if s.hold[j] > 0:
                 s.hold[j] -= 1
             if s.hold[j] == 0 and s.good[j] >= cfg.readmit_after:
                 s.excluded &= ~bit
         used = ((key >> np.arange(self.N)) & 1).astype(bool)
+        if tested:
+            s.score = s.score + 1 if flags & FLAG_UNRESOLVED else max(0, s.score - 1)
+            if cfg.mismatch_rows > 0 and s.score >= cfg.mismatch_rows:
+                # Exclusion does not resolve the failures: suspend it (module notes, step 4).
+                s.suspended = True
+                s.excluded = 0
+                s.hold = [0] * self.N
+                s.good = [0] * self.N
         return used, x2, (p.dof if p is not None else 0), row_excluded, flags
+
+    def _step_suspended(self, s: "_State", c: np.ndarray, cw: np.ndarray, key_valid: int, key_win: int):
+        """A row while exclusion is suspended: every sensor with a reading, detect and flag."""
+        flags = 0
+        p, x2, _ = self._test(c, key_valid)
+        pw, x2w, _ = self._test(cw, key_valid & key_win) if key_win else (None, math.nan, None)
+        if p is not None and p.dof < 1:
+            flags |= FLAG_UNMONITORED
+        if p is not None and p.dof >= 1:
+            fail_row = x2 > self.T[p.dof]
+            fail_win = pw is not None and pw.dof >= 1 and x2w > self.T[pw.dof]
+            if fail_row or fail_win:
+                flags |= FLAG_ALARM | FLAG_UNRESOLVED | (0 if fail_row else FLAG_SLOW)
+                s.score = min(s.score + 1, self.config.mismatch_rows)
+            else:
+                s.score -= 1
+                if s.score <= 0:
+                    s.score = 0
+                    s.suspended = False
+        used = ((key_valid >> np.arange(self.N)) & 1).astype(bool)
+        return used, x2, (p.dof if p is not None else 0), 0, flags
 
 
 def thresholds(config: MonitorConfig, n_sensors: int) -> tuple[np.ndarray, float, float]:
@@ -521,7 +579,8 @@ def warn_unresolved(flags: np.ndarray, config: MonitorConfig, exclusion: bool, s
         warnings.warn(
             f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "
             f"(expected about {2 * config.p_false_alarm * n:.2g} alarms in all without faults): more sensors are "
-            "faulty than can be excluded, or the layout's noise_mm or calibration does not match the sensors",
+            "faulty than can be excluded, or the layout's noise model or calibration does not match the sensors "
+            f"(exclusion was suspended where that persisted, MonitorConfig.mismatch_rows = {config.mismatch_rows})",
             RedundancyWarning, stacklevel=stacklevel)
 
 
@@ -541,12 +600,14 @@ def check_redundancy(layout: Layout, config: MonitorConfig, stacklevel: int = 3)
 class _State:
     """The monitor's state between rows: a bit mask and two small counters per sensor."""
 
-    __slots__ = ("excluded", "hold", "good")
+    __slots__ = ("excluded", "hold", "good", "score", "suspended")
 
     def __init__(self, n: int):
         self.excluded = 0
         self.hold = [0] * n
         self.good = [0] * n
+        self.score = 0  # suspension score (module notes, step 4)
+        self.suspended = False
 
 
 def run_monitor(counts: np.ndarray, layout: Layout, config: MonitorConfig | None = None,
