@@ -579,7 +579,7 @@ def warn_unresolved(flags: np.ndarray, config: MonitorConfig, exclusion: bool, s
         warnings.warn(
             f"the residual test failed in {n_unresolved} of {n} rows even after excluding sensors "
             f"(expected about {2 * config.p_false_alarm * n:.2g} alarms in all without faults): more sensors are "
-            "faulty than can be excluded, or the layout's noise model or calibration does not match the sensors "
+            "faulty than can be excluded, or the layout's noise model or calibration does not fit the sensors "
             f"(exclusion was suspended where that persisted, MonitorConfig.mismatch_rows = {config.mismatch_rows})",
             RedundancyWarning, stacklevel=stacklevel)
 
