@@ -129,6 +129,18 @@ static void ldl3_inverse(const double d[3], const double l[3], double inv[3][3])
     }
 }
 
+int osp_internal_sym3_inverse(const double a[6], double scale, double inv[3][3])
+{
+    double b[6], d[3], l[3];
+    int j, k;
+    for (j = 0; j < 6; j++) b[j] = a[j] / scale;
+    if (!ldl3(b, d, l)) return 0;
+    ldl3_inverse(d, l, inv);
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) inv[j][k] /= scale;
+    return 1;
+}
+
 /* Largest eigenvalue of a symmetric 3x3 by cyclic Jacobi rotations (set-up only). */
 static double sym3_max_eigenvalue(const double a[6])
 {
@@ -198,7 +210,8 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
         double ax[2][3], h[2][3], e[2][2], c, sn, dot;
         const double cpm = s->counts_per_mm, noise = s->noise_mm;
         if (!finite3(s->position_mm) || !isfinite(s->misalignment_deg) || !isfinite(s->scale[0]) ||
-            !isfinite(s->scale[1]) || !(cpm > 0.0) || !isfinite(cpm) || !(noise > 0.0) || !isfinite(noise))
+            !isfinite(s->scale[1]) || !(cpm > 0.0) || !isfinite(cpm) || !(noise >= 0.0) || !isfinite(noise) ||
+            (noise == 0.0 && !s->rounding))
             return OSP_EINVAL;
         if (!normalize3(s->x_axis, ax[0]) || !normalize3(s->y_axis, ax[1])) return OSP_EINVAL;
         dot = ax[0][0] * ax[1][0] + ax[0][1] * ax[1][1] + ax[0][2] * ax[1][2];
@@ -216,7 +229,12 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
         for (a = 0; a < 2; a++)
             for (k = 0; k < 3; k++)
                 lay->reading_counts_per_rad[i][a][k] = (e[a][0] * h[0][k] + e[a][1] * h[1][k]) * cpm;
-        lay->weight_per_count2[i] = 1.0 / ((noise * cpm) * (noise * cpm));
+        /* One reading's variance: white noise plus, for a whole-count sensor, the difference
+         * of two rounding errors (2 x 1/12 count^2). */
+        lay->white_var_count2[i] = (noise * cpm) * (noise * cpm);
+        lay->round_var_count2[i] = s->rounding ? 1.0 / 12.0 : 0.0;
+        if (s->rounding) lay->any_rounding = 1;
+        lay->weight_per_count2[i] = 1.0 / (lay->white_var_count2[i] + 2.0 * lay->round_var_count2[i]);
         {
             const double *b0 = lay->reading_counts_per_rad[i][0], *b1 = lay->reading_counts_per_rad[i][1];
             const double w = lay->weight_per_count2[i];
@@ -225,6 +243,39 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
                 const int r = idx[j][0], q = idx[j][1];
                 lay->info_rad2inv[i][j] = (w * b0[r]) * b0[q] + (w * b1[r]) * b1[q];
                 info[j] += lay->info_rad2inv[i][j];
+            }
+        }
+    }
+    /* Classes of readings sharing their rounding errors (as Layout.rounding_classes). */
+    {
+        double bmax = 0.0, tol;
+        const int R = 2 * n_sensors;
+        for (i = 0; i < n_sensors; i++)
+            for (a = 0; a < 2; a++)
+                for (k = 0; k < 3; k++)
+                    if (fabs(lay->reading_counts_per_rad[i][a][k]) > bmax) bmax = fabs(lay->reading_counts_per_rad[i][a][k]);
+        tol = 1e-9 * bmax;
+        for (j = 0; j < R; j++) {
+            lay->round_class[j] = -1;
+            lay->round_sign[j] = 1.0;
+        }
+        for (j = 0; j < R; j++) {
+            const double *bj = lay->reading_counts_per_rad[j / 2][j % 2];
+            int m;
+            if (!sensors[j / 2].rounding || lay->round_class[j] >= 0) continue;
+            lay->round_class[j] = j;
+            for (m = j + 1; m < R; m++) {
+                const double *bm = lay->reading_counts_per_rad[m / 2][m % 2];
+                double sg;
+                if (!sensors[m / 2].rounding || lay->round_class[m] >= 0) continue;
+                for (sg = 1.0; sg >= -1.0; sg -= 2.0) {
+                    if (fabs(bm[0] - sg * bj[0]) <= tol && fabs(bm[1] - sg * bj[1]) <= tol && fabs(bm[2] - sg * bj[2]) <= tol) {
+                        lay->round_class[m] = j;
+                        lay->round_sign[m] = sg;
+                        lay->any_pairs = 1;
+                        break;
+                    }
+                }
             }
         }
     }
@@ -270,6 +321,28 @@ void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
                     g->cov_rad2[k][0] * bw[0] + g->cov_rad2[k][1] * bw[1] + g->cov_rad2[k][2] * bw[2];
         }
     }
+    if (lay->any_rounding) {
+        /* L S_e L^T = sum over classes c of G_c G_c^T / 12, G_c = sum_{a in c} sign_a L_a;
+         * cov_pair = (that - sum_a L_a L_a^T / 12) for the classes of several readings. */
+        double G[2 * OSP_MAX_SENSORS][3];
+        const int R = 2 * lay->n_sensors;
+        int c;
+        memset(G, 0, sizeof G);
+        for (c = 0; c < R; c++) {
+            const int cl = lay->round_class[c];
+            if (cl < 0) continue;
+            for (k = 0; k < 3; k++) G[cl][k] += lay->round_sign[c] * g->gain_rad_per_count[k][c];
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++)
+                    g->cov_pair_rad2[j][k] -= g->gain_rad_per_count[j][c] * g->gain_rad_per_count[k][c] / 12.0;
+        }
+        for (c = 0; c < R; c++)
+            if (lay->round_class[c] == c)
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++) g->cov_round_rad2[j][k] += G[c][j] * G[c][k] / 12.0;
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) g->cov_pair_rad2[j][k] = lay->any_pairs ? g->cov_pair_rad2[j][k] + g->cov_round_rad2[j][k] : 0.0;
+    }
     g->solved = 1;
 }
 
@@ -292,7 +365,9 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     est->with_cov = with_cov != 0;
     est->quat[0] = 1.0;
     /* The memo never holds the full pattern (that one is precomputed): mark it empty. */
-    est->last.mask = lay->full_mask;
+    est->memo[0].mask = est->memo[1].mask = lay->full_mask;
+    est->memo_last = 0;
+    est->prev_solved = 2; /* the start: the sensors' remainders are zero */
 }
 
 int osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3])
@@ -337,6 +412,7 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
     est->n_unsolved = 0;
+    est->prev_solved = 2; /* a new start, as init: the sensors' remainders are zero */
     return OSP_OK;
 }
 
@@ -357,9 +433,16 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
         g = &lay->full;
     } else {
         /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
-         * and kept for the next row, which usually has the same sensors missing. */
-        if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
-        g = &est->last;
+         * and kept for the next rows, which usually have the same sensors missing. Two
+         * slots: the previous row's gain stays while this one's is computed (the rounding
+         * cross term needs both). */
+        int slot = est->memo_last;
+        if (est->memo[slot].mask != mask) {
+            slot = 1 - slot;
+            if (est->memo[slot].mask != mask) osp_layout_gain(lay, mask, &est->memo[slot]);
+        }
+        est->memo_last = slot;
+        g = &est->memo[slot];
     }
 
     if (g->solved) {
@@ -381,10 +464,52 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
         n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
         for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
         if (est->with_cov) {
-            /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n: the recursion of
-             * estimate.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k) R_n^T. */
-            double R[3][3], T[3][3];
+            /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n - (A X + X^T A^T): the recursion of
+             * solver.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k - cross) R_n^T. */
+            double R[3][3], T[3][3], AX[3][3];
+            int cross = 0;
             osp_quat_to_matrix(dq, R);
+            if (lay->any_rounding && est->prev_solved) {
+                /* X = L_(n-1) S_e L_n^T: the rounding error e_(n-1) enters the previous
+                 * increment with +, this one with - (a reading is e_n - e_(n-1)). */
+                double X[3][3];
+                if (est->prev_solved == 2) {
+                    /* First sample: it carries e_1 only (zero remainder at the start), i.e.
+                     * P_inc - L S_e L^T: X = L S_e L^T / 2 against A X + X^T A^T with A = I
+                     * (as solver.rounding_cross's row 0; R_prev = R_0 there). */
+                    for (j = 0; j < 3; j++)
+                        for (k = 0; k < 3; k++) X[j][k] = 0.5 * g->cov_round_rad2[j][k];
+                } else if (est->prev_mask == mask) {
+                    memcpy(X, g->cov_round_rad2, sizeof X);
+                } else {
+                    const osp_gain *gp = est->prev_mask == lay->full_mask ? &lay->full
+                                         : &est->memo[est->memo[0].mask == est->prev_mask ? 0 : 1];
+                    /* X = sum over classes of Gp_c G_c^T / 12 (see osp_layout_gain). */
+                    double Gp[2 * OSP_MAX_SENSORS][3], Gc[2 * OSP_MAX_SENSORS][3];
+                    const int nr = 2 * lay->n_sensors;
+                    int rc, m;
+                    memset(X, 0, sizeof X);
+                    memset(Gp, 0, sizeof Gp);
+                    memset(Gc, 0, sizeof Gc);
+                    for (rc = 0; rc < nr; rc++) {
+                        const int cl = lay->round_class[rc];
+                        if (cl < 0) continue;
+                        for (m = 0; m < 3; m++) {
+                            Gp[cl][m] += lay->round_sign[rc] * gp->gain_rad_per_count[m][rc];
+                            Gc[cl][m] += lay->round_sign[rc] * g->gain_rad_per_count[m][rc];
+                        }
+                    }
+                    for (rc = 0; rc < nr; rc++)
+                        if (lay->round_class[rc] == rc)
+                            for (j = 0; j < 3; j++)
+                                for (m = 0; m < 3; m++) X[j][m] += Gp[rc][j] * Gc[rc][m] / 12.0;
+                }
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++)
+                        AX[j][k] = est->prev_solved == 2 ? X[j][k]
+                                                         : R[j][0] * X[0][k] + R[j][1] * X[1][k] + R[j][2] * X[2][k];
+                cross = 1;
+            }
             for (j = 0; j < 3; j++)
                 for (k = 0; k < 3; k++)
                     T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
@@ -392,11 +517,15 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (j = 0; j < 3; j++)
                 for (k = j; k < 3; k++)
                     est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + g->cov_rad2[j][k];
+                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + g->cov_rad2[j][k] +
+                        (cross ? -(AX[j][k] + AX[k][j]) : 0.0) + (lay->any_pairs ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
         }
+        est->prev_mask = mask;
+        est->prev_solved = 1;
     } else {
         /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
         flags |= OSP_FLAG_UNSOLVED;
+        est->prev_solved = 0;
         phi[0] = phi[1] = phi[2] = NAN;
     }
     if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;

@@ -99,15 +99,21 @@ enum osp_status {
     OSP_ESINGULAR = -3      /**< a matrix that must be positive definite is not */
 };
 
-/** One sensor as installed (SPEC §2-3). All vectors in frame C. */
+/** One sensor as installed (SPEC §2-3). All vectors in frame C. Zero-initialise it
+ *  (`osp_sensor s = {0}` or memset) before filling it field by field: fields added later
+ *  (rounding) then keep their defaults. */
 typedef struct osp_sensor {
     double position_mm[3];  /**< r_i: centre of the sphere to the observed point, mm */
     double x_axis[3];       /**< designed measuring x axis (normalised by init) */
     double y_axis[3];       /**< designed measuring y axis, orthogonal to x within 1e-6 */
     double counts_per_mm;   /**< resolution, CPI / 25.4, > 0 */
-    double noise_mm;        /**< 1-sigma noise per axis per sample, mm, > 0 (sets weights) */
+    double noise_mm;        /**< 1-sigma white noise per axis per sample, mm, >= 0 (> 0 without rounding) */
     double misalignment_deg;/**< theta_i, turn about the optical axis (paper eq. 16-18) */
     double scale[2];        /**< kx_i, ky_i per-axis scale factors (1 if uncalibrated) */
+    /** 1: whole counts with the sub-count remainder carried (Layout.rounding): each reading
+     *  also carries e_n - e_(n-1), e uniform in +-1/2 count (variance 1/6 per reading,
+     *  -1/12 with the next), whose effect on the attitude telescopes. 0 (default): none. */
+    int rounding;
 } osp_sensor;
 
 /** Weighted least-squares gain of one pattern of sensors with a reading (paper eq. 7). */
@@ -117,7 +123,14 @@ typedef struct osp_gain {
     /** L, rad per count: `phi_rad[k] = sum_j gain[k][j] * counts[j]`, zero for missing
      *  sensors' columns. Shape (3, 2N) of a (3, 2*OSP_MAX_SENSORS) array. */
     double gain_rad_per_count[3][2 * OSP_MAX_SENSORS];
-    double cov_rad2[3][3]; /**< increment covariance P = (B^T W B)^-1, rad^2 */
+    double cov_rad2[3][3]; /**< increment covariance P = (B^T W B)^-1, rad^2 (white + rounding) */
+    /** L S_e L^T, rad^2: the rounding errors' part shared with the next row's increment of
+     *  the same pattern (S_e: 1/12 count^2 per rounding error, shared within a class of
+     *  osp_layout.round_class); 0 without rounding. */
+    double cov_round_rad2[3][3];
+    /** What shared rounding errors add to the increment's covariance beyond cov_rad2 (which
+     *  assumes independent readings), / 2, rad^2; 0 without classes of several readings. */
+    double cov_pair_rad2[3][3];
 } osp_gain;
 
 /**
@@ -129,8 +142,21 @@ typedef struct osp_layout {
     /** B_i = counts_per_mm_i E_i H_i: counts per rad of rotation (paper eq. 5, 16-18),
      *  E_i = diag(kx, ky) M'(theta_i), H_i = [x_i y_i]^T [r_i x]. Shape (N, 2, 3). */
     double reading_counts_per_rad[OSP_MAX_SENSORS][2][3];
-    /** w_i = 1 / (noise_mm_i counts_per_mm_i)^2, weight per count^2. */
+    /** w_i = 1 / (noise_i^2 + 2 round_var_i), noise_i = noise_mm_i counts_per_mm_i: weight
+     *  per count^2, the inverse of one reading's variance. */
     double weight_per_count2[OSP_MAX_SENSORS];
+    /** Variance of one rounding error e of sensor i, count^2: 1/12 with rounding, else 0. */
+    double round_var_count2[OSP_MAX_SENSORS];
+    /** noise_i^2, count^2: the white part of a reading's variance. */
+    double white_var_count2[OSP_MAX_SENSORS];
+    int any_rounding; /**< some sensor rounds */
+    /** Readings 2i + a whose reading matrices are equal or opposite (to 1e-9 of the largest
+     *  entry) count the same displacement: their rounding errors are equal or opposite
+     *  (Layout.rounding_classes). round_class: the first reading of its class (-1: no
+     *  rounding), round_sign: +-1. */
+    int round_class[2 * OSP_MAX_SENSORS];
+    double round_sign[2 * OSP_MAX_SENSORS];
+    int any_pairs; /**< some class has more than one reading */
     /** w_i B_i^T B_i, upper triangle {xx, xy, xz, yy, yz, zz}, rad^-2. */
     double info_rad2inv[OSP_MAX_SENSORS][6];
     /** Largest eigenvalue of the full layout's information, rad^-2 (the scale of the
@@ -150,7 +176,10 @@ typedef struct osp_estimator {
     int with_cov;            /**< propagate the covariance */
     uint64_t n_samples;      /**< samples processed since init/reset */
     uint64_t n_unsolved;     /**< unsolved samples since init/reset (gaps in the chain) */
-    osp_gain last;           /**< memo of the last pattern other than the full one */
+    osp_gain memo[2];        /**< memo of the last two patterns other than the full one */
+    int memo_last;           /**< memo slot of the latest of them */
+    uint32_t prev_mask;      /**< sensors the previous sample was solved from */
+    int prev_solved;         /**< the previous sample was solved (its rounding errors are shared) */
 } osp_estimator;
 
 /** Result of one sample. */
@@ -233,8 +262,9 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
  * Process one sample whose sensors with a reading are given by a mask.
  *
  * Increment (paper eq. 7), its quaternion (eq. 8), the chain q_n = q(phi_n) (x) q_(n-1)
- * renormalised, Euler angles, and, with covariance, P_C,n = Exp(phi_n) P_C,n-1
- * Exp(phi_n)^T + P_n (first-order; the same as Python's attitude_covariance).
+ * renormalised, Euler angles, and, with covariance, P_C,n = A P_C,n-1 A^T + P_n - (A X_n
+ * + X_n^T A^T), A = Exp(phi_n), X_n = L_(n-1) S_e L_n^T the rounding errors the two
+ * increments share (first-order; the same as Python's attitude_covariance).
  *
  * @param counts  2N counts (dx, dy per sensor) over the interval; entries of sensors not
  *                in `mask` are not read.

@@ -18,4 +18,9 @@ static inline int osp_popcount32(uint32_t m)
     return n;
 }
 
+/* Inverse of a symmetric positive definite 3x3 given as its upper triangle {xx, xy, xz, yy,
+ * yz, zz}, by LDL^T on a / scale (scale > 0, e.g. its largest eigenvalue); returns 0 if not
+ * positive definite. (optosphere.c) */
+int osp_internal_sym3_inverse(const double a[6], double scale, double inv[3][3]);
+
 #endif

@@ -91,7 +91,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     cfg->max_excluded = 2;
     cfg->window = OSP_MONITOR_MAX_WINDOW < 50 ? OSP_MONITOR_MAX_WINDOW : 50;
     cfg->min_squal = -INFINITY;
-    cfg->mismatch_rows = 100;
+    cfg->mismatch_rows = 50;
     return OSP_OK;
 }
 
@@ -129,7 +129,7 @@ static void pinv2(double a, double b, double c, double out[3])
     }
 }
 
-static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pattern *pat)
+static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_monitor_pattern *pat)
 {
     const osp_layout *lay = mon->layout;
     osp_gain g;
@@ -137,17 +137,32 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pat
     osp_layout_gain(lay, mask, &g);
     memset(pat, 0, sizeof *pat);
     pat->mask = mask;
-    pat->solved = g.solved;
+    pat->win = win;
+    pat->solved = g.solved; /* observability is the geometry's: decided with the row's weights */
     pat->dof = 2 * osp_popcount32(mask) - 3;
     if (!g.solved) return;
-    memcpy(pat->cov_rad2, g.cov_rad2, sizeof pat->cov_rad2);
+    if (win) {
+        /* P of the window sums: (sum_i w_win_i B_i^T B_i)^-1 over the used sensors. */
+        double info[6] = {0, 0, 0, 0, 0, 0};
+        for (j = 0; j < lay->n_sensors; j++) {
+            const double r = mon->weight_win_per_count2[j] / lay->weight_per_count2[j];
+            if (!((mask >> j) & 1u)) continue;
+            for (k = 0; k < 6; k++) info[k] += r * lay->info_rad2inv[j][k];
+        }
+        if (!osp_internal_sym3_inverse(info, lay->info_max_rad2inv, pat->cov_rad2)) {
+            pat->solved = 0;
+            return;
+        }
+    } else {
+        memcpy(pat->cov_rad2, g.cov_rad2, sizeof pat->cov_rad2);
+    }
     for (j = 0; j < lay->n_sensors; j++) {
         const double(*B)[3] = lay->reading_counts_per_rad[j];
-        const double sign = ((mask >> j) & 1u) ? -1.0 : 1.0, var = mon->var_count2[j];
+        const double sign = ((mask >> j) & 1u) ? -1.0 : 1.0, var = win ? mon->var_win_count2[j] : mon->var_count2[j];
         double BP[2][3], S[2][2];
         for (a = 0; a < 2; a++)
             for (k = 0; k < 3; k++)
-                BP[a][k] = B[a][0] * g.cov_rad2[0][k] + B[a][1] * g.cov_rad2[1][k] + B[a][2] * g.cov_rad2[2][k];
+                BP[a][k] = B[a][0] * pat->cov_rad2[0][k] + B[a][1] * pat->cov_rad2[1][k] + B[a][2] * pat->cov_rad2[2][k];
         for (a = 0; a < 2; a++)
             for (b = 0; b < 2; b++) S[a][b] = BP[a][0] * B[b][0] + BP[a][1] * B[b][1] + BP[a][2] * B[b][2];
         /* C_j = sigma_j^2 I - B_j P B_j^T (used: residual) or + (not used: prediction). */
@@ -173,22 +188,24 @@ static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pa
     return pat->isolable;
 }
 
-/* The pattern of `mask`, from the cache (least recently used slot replaced). */
-static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask)
+/* The pattern of `mask` (win: of window sums), from the cache (least recently used slot
+ * replaced). */
+static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
 {
     osp_monitor_pattern *slot = &mon->cache[0];
     int i;
-    if (mask == mon->layout->full_mask) return &mon->full;
+    win = win && mon->win_differs;
+    if (mask == mon->layout->full_mask) return win ? &mon->full_win : &mon->full;
     mon->clock++;
     for (i = 0; i < OSP_MONITOR_CACHE; i++) {
         osp_monitor_pattern *p = &mon->cache[i];
-        if (p->stamp != 0 && p->mask == mask) {
+        if (p->stamp != 0 && p->mask == mask && p->win == win) {
             p->stamp = mon->clock;
             return p;
         }
         if (p->stamp < slot->stamp) slot = p;
     }
-    pattern_setup(mon, mask, slot);
+    pattern_setup(mon, mask, win, slot);
     slot->stamp = mon->clock;
     return slot;
 }
@@ -201,11 +218,12 @@ typedef struct {
     double t[OSP_MAX_SENSORS];
 } test_result;
 
-static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_result *res)
+static void run_test(osp_monitor *mon, const double *c, uint32_t mask, int win, test_result *res)
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
-    osp_monitor_pattern *p = get_pattern(mon, mask);
+    osp_monitor_pattern *p = get_pattern(mon, mask, win);
+    const double *w = p->win ? mon->weight_win_per_count2 : lay->weight_per_count2;
     double btwc[3] = {0.0, 0.0, 0.0}, phi[3];
     int j, k;
     res->pat = p;
@@ -217,7 +235,7 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_resu
     for (j = 0; j < N; j++) {
         if (!((mask >> j) & 1u)) continue;
         for (k = 0; k < 3; k++)
-            btwc[k] += lay->weight_per_count2[j] *
+            btwc[k] += w[j] *
                        (lay->reading_counts_per_rad[j][0][k] * c[2 * j] + lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
     }
     for (k = 0; k < 3; k++) phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
@@ -227,7 +245,7 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, test_resu
         const double *ci = p->cinv_per_count2[j];
         const double r0 = c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
         const double r1 = c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
-        if ((mask >> j) & 1u) res->x2 += lay->weight_per_count2[j] * (r0 * r0 + r1 * r1);
+        if ((mask >> j) & 1u) res->x2 += w[j] * (r0 * r0 + r1 * r1);
         res->t[j] = r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1);
     }
 }
@@ -250,7 +268,18 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     mon->layout = lay;
     mon->cfg = *cfg;
     mon->cfg.chi2_threshold[0] = INFINITY;
-    for (i = 0; i < N; i++) mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
+    for (i = 0; i < N; i++) {
+        mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
+        /* Window sums / sqrt(W): white noise keeps its variance, the rounding errors
+         * telescope to the two at the window's ends (monitor.py, "Window noise"). */
+        if (cfg->window > 0 && lay->round_var_count2[i] > 0.0) {
+            mon->var_win_count2[i] = lay->white_var_count2[i] + 2.0 * lay->round_var_count2[i] / cfg->window;
+            mon->win_differs = 1;
+        } else {
+            mon->var_win_count2[i] = mon->var_count2[i];
+        }
+        mon->weight_win_per_count2[i] = 1.0 / mon->var_win_count2[i];
+    }
     /* Redundancy (monitor.redundancy): j is undetectable if the others do not observe all
      * axes; i and j are inseparable if the sensors other than both do not. */
     mon->can_isolate = 2 * N - 3 >= 1;
@@ -265,7 +294,8 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     }
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
-    pattern_setup(mon, lay->full_mask, &mon->full);
+    pattern_setup(mon, lay->full_mask, 0, &mon->full);
+    if (mon->win_differs) pattern_setup(mon, lay->full_mask, 1, &mon->full_win);
     osp_monitor_reset(mon);
     return OSP_OK;
 }
@@ -325,11 +355,11 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
     if (!mon->exclusion || mon->suspended) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_test(mon, c, key_valid, &r);
+        run_test(mon, c, key_valid, 0, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (key_win) {
-            run_test(mon, cw, key_win, &rw);
+            run_test(mon, cw, key_win, 1, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
         /* Nothing can be excluded: every failure stays unresolved (the window's too). */
@@ -353,9 +383,9 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_test(mon, c, key, &r);
+    run_test(mon, c, key, 0, &r);
     have_w = key_win != 0;
-    if (have_w) run_test(mon, cw, key & key_win, &rw);
+    if (have_w) run_test(mon, cw, key & key_win, 1, &rw);
     tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
@@ -387,7 +417,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_test(mon, c, key2, &r2);
+            run_test(mon, c, key2, 0, &r2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= OSP_FLAG_UNRESOLVED;
                 break;
@@ -398,7 +428,7 @@ unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double 
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) run_test(mon, cw, key & key_win, &rw);
+            if (have_w) run_test(mon, cw, key & key_win, 1, &rw);
         }
     }
     row_excluded = mon->excluded;

@@ -13,7 +13,8 @@
  *     t_j  = r_j^T C_j^-1 r_j, C_j = sigma_j^2 I -/+ B_j P B_j^T   (j used / not used)
  *
  * (counts c_i, B_i counts/rad, sigma_i^2 = 1 / weight_per_count2 count^2, P the increment
- * covariance in rad^2). If chi2 > T[2k - 3] (an alarm), the isolable sensor with the
+ * covariance in rad^2; the window test uses the window sums' own variances, white +
+ * 1/(6 window) for a whole-count sensor, and their own P). If chi2 > T[2k - 3] (an alarm), the isolable sensor with the
  * largest t_j is excluded and the test repeated (greedy leave-one-out, at most
  * max_excluded sensors out at once). The same test runs on the window: the sums of the
  * last `window` rows' counts over sqrt(window), for sensors that read all of those rows.
@@ -100,13 +101,14 @@ typedef struct osp_monitor_config {
      *  after the allowed exclusions and falls by one per tested row that is not; at
      *  mismatch_rows exclusion is suspended (every sensor re-admitted, failures flagged
      *  ALARM | UNRESOLVED) until the score, falling by one per passing row, is back at 0.
-     *  0: never suspend. Default 100. */
+     *  0: never suspend. Default 50. */
     int mismatch_rows;
 } osp_monitor_config;
 
 /** One pattern's test matrices (internal; in the monitor's cache). */
 typedef struct osp_monitor_pattern {
     uint32_t mask;     /**< used sensors */
+    int win;           /**< tests window sums (their variances) rather than rows */
     int solved;        /**< observes all three axes */
     int dof;           /**< 2k - 3 */
     int isolable_done; /**< isolable computed */
@@ -128,7 +130,12 @@ typedef struct osp_monitor {
     uint32_t undetectable;
     int can_isolate;
     int exclusion; /**< can_isolate and max_excluded > 0: excludes; else detects and flags */
-    double var_count2[OSP_MAX_SENSORS]; /**< sigma_i^2, count^2 */
+    double var_count2[OSP_MAX_SENSORS]; /**< sigma_i^2 of one reading, count^2 */
+    /** Variance of a window sum over sqrt(window), count^2: white + 2 round_var / window
+     *  (the rounding errors of a sum telescope), and its inverse. */
+    double var_win_count2[OSP_MAX_SENSORS];
+    double weight_win_per_count2[OSP_MAX_SENSORS];
+    int win_differs; /**< the window needs its own patterns (a sensor rounds, window > 0) */
     /* state */
     uint32_t excluded;          /**< sensors out */
     int hold[OSP_MAX_SENSORS];  /**< rows left of hold-off */
@@ -144,6 +151,7 @@ typedef struct osp_monitor {
     double ring[OSP_MONITOR_MAX_WINDOW][2 * OSP_MAX_SENSORS];
     uint64_t clock;
     osp_monitor_pattern full; /**< the pattern of all sensors */
+    osp_monitor_pattern full_win; /**< ... for window sums (if win_differs) */
     osp_monitor_pattern cache[OSP_MONITOR_CACHE];
 } osp_monitor;
 
@@ -167,7 +175,7 @@ double osp_chi2_isf(double p, int dof);
 /**
  * Defaults of optosphere.MonitorConfig with the thresholds computed by osp_chi2_isf():
  * hold_off 50, readmit_after 25, max_excluded 2, window min(50, OSP_MONITOR_MAX_WINDOW),
- * no squal gate, mismatch_rows 100.
+ * no squal gate, mismatch_rows 50.
  * @return OSP_OK, or OSP_EINVAL for p outside (0, 1).
  */
 int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, double p_consistent);

@@ -67,7 +67,10 @@ def test_toml_optional_fields_and_unnormalised_axes(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(L.x_axis, axis=1), 1.0)
     np.testing.assert_allclose(L.misalignment_deg, 0.0)
     np.testing.assert_allclose(L.scale, 1.0)
-    np.testing.assert_allclose(L.noise_mm, 1 / (400 * math.sqrt(12)))  # one count's rounding noise
+    # No noise_mm: a whole-count sensor that carries its remainder, no further noise; one
+    # reading's rounding noise is the difference of two rounding errors, 1/6 count^2.
+    assert L.rounding.all() and np.all(L.noise_mm == 0.0)
+    np.testing.assert_allclose(L.reading_sigma_mm, 1 / (400 * math.sqrt(6)))
 
 
 def write_octant_with(tmp_path, edit):

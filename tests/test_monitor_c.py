@@ -54,7 +54,7 @@ def assert_same(a, b):
     for name in ("excluded", "flags", "chi2_dof", "n_used"):
         np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
     np.testing.assert_array_equal(np.isnan(b.chi2), np.isnan(a.chi2))
-    np.testing.assert_allclose(b.chi2, a.chi2, rtol=1e-9)
+    np.testing.assert_allclose(b.chi2, a.chi2, rtol=1e-9, atol=1e-12)  # atol: rows of exactly consistent whole counts
     np.testing.assert_allclose(b.quat, a.quat, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.euler_deg, a.euler_deg, rtol=0, atol=1e-12 * 180 / np.pi * 10)
     if a.cov_c is not None:

@@ -71,6 +71,7 @@ static void octant(osp_sensor s[8], double radius_mm)
         s[i].noise_mm = 0.0009;
         s[i].misalignment_deg = 0.0;
         s[i].scale[0] = s[i].scale[1] = 1.0;
+        s[i].rounding = 0;
     }
 }
 

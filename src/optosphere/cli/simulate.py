@@ -87,7 +87,7 @@ def run(a) -> int:
     with prog.stage("simulating"):
         sim = simulate(design, truth_layout=truth, duration_s=a.duration, dt_s=a.dt, seed=a.seed,
                        motion_kind=a.motion, max_step_deg=a.max_step_deg, rate_dps=a.rate_dps,
-                       noise=a.noise_mm != 0, rounding=a.rounding, faults=_faults_from_args(a, design))
+                       noise=a.noise_mm != 0, rounding=True if a.rounding else None, faults=_faults_from_args(a, design))
     with prog.stage(f"writing {out}"):
         # All four files are written into a temporary folder first and moved only when all
         # are whole: a failure leaves DIR as it was, not a log without its truth.
@@ -98,7 +98,7 @@ def run(a) -> int:
             # sim.layout carries the noise the readings have (with --rounding, rounding's too);
             # the as-built layout is told the same, so either file weighs the readings right.
             sim.layout.to_toml(t / "layout.toml")
-            truth.with_errors(noise_mm=sim.layout.noise_mm).to_toml(t / "truth-layout.toml")
+            truth.with_errors(noise_mm=sim.layout.noise_mm, rounding=sim.layout.rounding).to_toml(t / "truth-layout.toml")
             sim.log.write_csv(t / log_name)
             write_attitude(t / "truth.csv", sim.t, sim.quat, sim.euler_deg)
             for name in ("layout.toml", "truth-layout.toml", log_name, "truth.csv"):

@@ -48,7 +48,7 @@ def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, unce
     euler = quat_as_euler_zyx_deg(quat)
     cov = sig = None
     if uncertainty:
-        cov = attitude_covariance(quat, pattern, covs)
+        cov = attitude_covariance(quat, pattern, covs, solver.rounding_cross(solver.last_keys))
         sig = euler_sigma_deg(euler, cov)
     flags = np.where(unsolved, FLAG_UNSOLVED, 0).astype(np.int64)
     flags |= np.where(np.cumsum(unsolved) - unsolved > 0, FLAG_AFTER_GAP, 0)

@@ -6,8 +6,9 @@ increment are white noise of known size, so per sample
 
     chi2 = sum_i |c_i - B_i phi|^2 / sigma_i^2   ~   chi-square with 2k - 3 dof
 
-for the ``k`` sensors used (``c_i`` counts, ``B_i`` counts/rad, ``sigma_i = noise_mm_i ·
-counts_per_mm_i`` counts).  The distribution does not depend on the motion, so the
+for the ``k`` sensors used (``c_i`` counts, ``B_i`` counts/rad, ``sigma_i^2`` the layout's
+per-reading variance :attr:`~optosphere.Layout.reading_var_count2`: white noise plus 1/6
+count^2 for a whole-count sensor that carries its remainder).  The distribution does not depend on the motion, so the
 threshold ``T(dof) = chi2.isf(p_false_alarm, dof)`` is fixed and the false-alarm rate is
 ``p_false_alarm`` per sample by construction.
 
@@ -65,9 +66,14 @@ fault of sensor ``i`` iff the sensors other than ``i`` and ``j`` observe all thr
 sensor).  Monitoring warns (or, with ``strict``, raises :class:`InputError`) when a layout
 cannot detect, or cannot isolate; without isolation it detects and flags but never excludes.
 
-**Model.**  The test trusts the layout: ``noise_mm`` must be the sensors' real noise
-(including rounding to whole counts, which adds about ``1/6`` count^2 per axis when the
-sensor carries its remainder) and the calibration must be right.  If not, the test fails
+**Window noise.**  The window test sums ``W`` rows: white noise keeps its per-row variance
+after the ``1/sqrt(W)`` scaling, but the rounding errors of a whole-count sensor telescope
+(the sum of ``e_n - e_(n-1)`` is ``e_n - e_(n-W)``), so its variance there is
+:meth:`~optosphere.Layout.window_var_count2`, white + ``1/(6 W)``: the window test has its
+own weights and patterns.
+
+**Model.**  The test trusts the layout: ``noise_mm`` and ``rounding`` must describe the
+sensors' real noise and the calibration must be right.  If not, the test fails
 in many rows that exclusion cannot fix, and :func:`run_monitor` warns.
 """
 
@@ -139,7 +145,7 @@ class MonitorConfig:
     mismatch_rows : int
         Net excess of unresolved rows (after the allowed exclusions) over tested rows that
         were resolved at which exclusion is suspended (module notes, step 4); 0 never
-        suspends.  100 = 2 s at 20 ms: under the model a row is unresolved with
+        suspends.  50 = 1 s at 20 ms, the window: under the model a row is unresolved with
         probability far below ``p_false_alarm``, so the score never gets there.
     strict : bool
         Raise :class:`InputError` instead of warning when the layout cannot isolate.
@@ -152,7 +158,7 @@ class MonitorConfig:
     max_excluded: int = 2
     window: int = 50
     min_squal: float | None = None
-    mismatch_rows: int = 100
+    mismatch_rows: int = 50
     strict: bool = False
 
     def __post_init__(self):
@@ -217,7 +223,7 @@ def _observable(B: np.ndarray, w: np.ndarray, mask: np.ndarray, scale: float) ->
 def redundancy(layout: Layout) -> Redundancy:
     """How far ``layout`` can detect and isolate single-sensor faults (see module notes)."""
     B = layout.reading_matrix_mm() * layout.counts_per_mm[:, None, None]
-    w = 1.0 / (layout.noise_mm * layout.counts_per_mm) ** 2
+    w = 1.0 / layout.reading_var_count2
     N = layout.n_sensors
     scale = np.linalg.eigvalsh(np.einsum("i,iak,ial->kl", w, B, B))[-1]
     names = layout.names
@@ -273,7 +279,7 @@ class _Pattern:
     leaves an observable set, ``dof``.
     """
 
-    __slots__ = ("L", "P", "R", "Cinv", "isolable", "dof")
+    __slots__ = ("L", "P", "R", "Cinv", "isolable", "dof", "w")
 
 
 class Monitor:
@@ -294,28 +300,38 @@ class Monitor:
             raise InputError("monitoring handles at most 62 sensors")  # bit masks are int64
         self.N = N
         self.B = layout.reading_matrix_mm() * layout.counts_per_mm[:, None, None]  # (N, 2, 3) counts/rad
-        self.var = (layout.noise_mm * layout.counts_per_mm) ** 2  # (N,) count^2
+        self.var = layout.reading_var_count2  # (N,) count^2, one reading
         self.w = 1.0 / self.var
+        # The window sums' variance (module notes): its own patterns unless it is the same.
+        self.var_win = layout.window_var_count2(config.window) if config.window > 0 else self.var
+        self._win_differs = not np.array_equal(self.var_win, self.var)
         self._scale = np.linalg.eigvalsh(np.einsum("i,iak,ial->kl", self.w, self.B, self.B))[-1]
         self._bits = 1 << np.arange(N, dtype=np.int64)
         # Thresholds indexed by dof (a table, as the C port has it); index 0 unused.
         self.T, self.T_fault2, self.T_ok2 = thresholds(config, N)
         self.redundancy = redundancy(layout)
         self.exclusion = self.redundancy.can_isolate and config.max_excluded > 0
-        self._cache: dict[int, _Pattern | None] = {}
+        self._cache: dict[tuple[int, bool], _Pattern | None] = {}
 
     # ------------------------------------------------------------------ per pattern
 
-    def pattern(self, key: int) -> _Pattern | None:
-        """Cached gain, covariance and per-sensor statistics' weights for bit mask ``key``."""
-        if key in self._cache:
-            return self._cache[key]
+    def pattern(self, key: int, win: bool = False) -> _Pattern | None:
+        """Cached gain, covariance and per-sensor statistics' weights for bit mask ``key``
+        (``win``: with the window sums' variances)."""
+        win = win and self._win_differs
+        if (key, win) in self._cache:
+            return self._cache[(key, win)]
         mask = ((key >> np.arange(self.N)) & 1).astype(bool)
-        w = np.where(mask, self.w, 0.0)
+        if win and self.pattern(key) is None:
+            # Observability is the geometry's: decided with the row's weights.
+            self._cache[(key, win)] = None
+            return None
+        var = self.var_win if win else self.var
+        w = np.where(mask, 1.0 / var, 0.0)
         Bw = self.B * w[:, None, None]
         info = np.einsum("iak,ial->kl", Bw, self.B)
-        if np.linalg.eigvalsh(info)[0] <= _SINGULAR * self._scale:
-            self._cache[key] = None
+        if not win and np.linalg.eigvalsh(info)[0] <= _SINGULAR * self._scale:
+            self._cache[(key, win)] = None
             return None
         p = _Pattern()
         P = np.linalg.inv(info)
@@ -323,7 +339,7 @@ class Monitor:
         p.L = p.P @ Bw.reshape(-1, 3).T
         p.R = np.eye(2 * self.N) - self.B.reshape(-1, 3) @ p.L  # residual operator, (2N, 2N)
         BPB = np.einsum("iak,kl,ibl->iab", self.B, p.P, self.B)  # (N, 2, 2) count^2
-        eye = np.eye(2)[None] * self.var[:, None, None]
+        eye = np.eye(2)[None] * var[:, None, None]
         C = np.where(mask[:, None, None], eye - BPB, eye + BPB)
         # C_j is singular for a used sensor the others cannot do without (its residual is
         # identically zero in some direction): pinv tests the remaining direction, and such
@@ -336,38 +352,41 @@ class Monitor:
             iso[j] = _observable(self.B, self.w, m, self._scale) and m.sum() * 2 - 3 >= 1
         p.isolable = iso
         p.dof = int(2 * mask.sum() - 3)
-        self._cache[key] = p
+        p.w = w
+        self._cache[(key, win)] = p
         return p
 
-    def _test(self, c: np.ndarray, key: int) -> tuple[_Pattern | None, float, np.ndarray]:
-        """One row: pattern, chi2 and per-sensor statistics t (N,) of used set ``key``.
+    def _test(self, c: np.ndarray, key: int, win: bool = False) -> tuple[_Pattern | None, float, np.ndarray]:
+        """One row: pattern, chi2 and per-sensor statistics t (N,) of used set ``key``
+        (``win``: ``c`` are window sums, tested with their variances).
 
         ``c`` (N, 2) counts with zeros where there is no reading (those t are meaningless).
         """
-        p = self.pattern(key)
+        p = self.pattern(key, win)
         if p is None:
             return None, math.nan, np.zeros(self.N)
         mask = ((key >> np.arange(self.N)) & 1).astype(bool)
         phi = p.L @ c.reshape(-1)
         r = c - self.B @ phi
-        x2 = float(np.sum(self.w[mask] * np.sum(r[mask] ** 2, axis=1)))
+        x2 = float(np.sum(p.w[mask] * np.sum(r[mask] ** 2, axis=1)))
         t = np.einsum("ia,iab,ib->i", r, p.Cinv, r)
         return p, x2, t
 
     # ------------------------------------------------------------------ all rows
 
-    def _pass1(self, c: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """chi2 (n,) and dof (n,) of every row ``c`` (n, N, 2) with its set ``keys`` (n,), vectorised."""
+    def _pass1(self, c: np.ndarray, keys: np.ndarray, win: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """chi2 (n,) and dof (n,) of every row ``c`` (n, N, 2) with its set ``keys`` (n,), vectorised
+        (``win``: window sums)."""
         n, N, _ = c.shape
         x2 = np.full(n, np.nan)
         dof = np.zeros(n, dtype=np.int64)
         uniq, inverse = np.unique(keys, return_inverse=True)
         for k, key in enumerate(uniq):
-            p = self.pattern(int(key))
+            p = self.pattern(int(key), win)
             if p is None:
                 continue
             rows = inverse == k if len(uniq) > 1 else slice(None)
-            w2 = np.repeat(np.where(((int(key) >> np.arange(N)) & 1).astype(bool), self.w, 0.0), 2)
+            w2 = np.repeat(p.w, 2)
             ck = c[rows].reshape(-1, 2 * N)
             # Residual = (I - B L) c: one (2N, 2N) product per row, all rows of the pattern at once.
             r = ck @ p.R.T
@@ -416,7 +435,7 @@ class Monitor:
 
         # Pass 1, vectorised per pattern: every row with all its sensors.  Fault-free logs end here.
         x2, dof = self._pass1(c, keys)
-        x2w, dofw = self._pass1(cw, keys_w) if W > 0 else (np.full(n, np.nan), np.zeros(n, np.int64))
+        x2w, dofw = self._pass1(cw, keys_w, win=True) if W > 0 else (np.full(n, np.nan), np.zeros(n, np.int64))
         alarm = ((dof >= 1) & (x2 > self.T[dof])) | ((dofw >= 1) & (x2w > self.T[dofw]))
 
         used = valid.copy()
@@ -473,7 +492,7 @@ class Monitor:
             return self._step_suspended(s, c, cw, key_valid, key_win)
         key = key_valid & ~s.excluded
         p, x2, t = self._test(c, key)
-        pw, x2w, tw = self._test(cw, key & key_win) if key_win else (None, math.nan, None)
+        pw, x2w, tw = self._test(cw, key & key_win, True) if key_win else (None, math.nan, None)
         tested = p is not None and p.dof >= 1
         if p is None:
             pass  # unsolvable: nothing to test, the estimator flags the row
@@ -505,7 +524,7 @@ class Monitor:
                 s.hold[j] = cfg.hold_off
                 s.good[j] = 0
                 key, p, x2, t = key2, p2, x2b, t2
-                pw, x2w, tw = self._test(cw, key & key_win) if key_win else (None, math.nan, None)
+                pw, x2w, tw = self._test(cw, key & key_win, True) if key_win else (None, math.nan, None)
         row_excluded = s.excluded
         # Re-admission bookkeeping for the sensors excluded before this row: judged by their
         # prediction error from the sensors in use, in this row and over the window.
@@ -543,7 +562,7 @@ class Monitor:
         """A row while exclusion is suspended: every sensor with a reading, detect and flag."""
         flags = 0
         p, x2, _ = self._test(c, key_valid)
-        pw, x2w, _ = self._test(cw, key_valid & key_win) if key_win else (None, math.nan, None)
+        pw, x2w, _ = self._test(cw, key_valid & key_win, True) if key_win else (None, math.nan, None)
         if p is not None and p.dof < 1:
             flags |= FLAG_UNMONITORED
         if p is not None and p.dof >= 1:

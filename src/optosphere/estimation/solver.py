@@ -28,7 +28,8 @@ class IncrementSolver:
 
     ``phi_c = (B^T W B)^-1 B^T W m``, with ``B_i = E_i H_i`` the reading matrix that
     includes the calibration (misalignment and scale, SPEC §2), ``m_i = c_i /
-    counts_per_mm_i`` and ``W_i = 1/noise_mm_i^2``.  Gains are cached per pattern of
+    counts_per_mm_i`` and ``W_i = 1/reading_sigma_mm_i^2`` (white noise + rounding, the
+    layout's noise model).  Gains are cached per pattern of
     sensors with a reading, so rows where some sensors are missing cost no more.
 
     Parameters
@@ -43,7 +44,17 @@ class IncrementSolver:
             raise ValueError("at most 62 sensors")  # the pattern key is an int64 bit mask
         B = layout.reading_matrix_mm()  # (N, 2, 3) mm/rad
         self._B_counts = B * layout.counts_per_mm[:, None, None]  # counts/rad
-        self._w_counts = 1.0 / (layout.noise_mm * layout.counts_per_mm) ** 2  # 1/count^2
+        self._w_counts = 1.0 / layout.reading_var_count2  # 1/count^2
+        # Rounding errors e (a reading carries e_n - e_(n-1)), 1/12 count^2 each, shared by the
+        # readings of a class (Layout.rounding_classes): cov(e) = S S^T, S (2N, K).
+        self.rounding = bool(layout.rounding.any())
+        cls, sign = layout.rounding_classes()
+        classes = np.unique(cls[cls >= 0])
+        self._S = np.zeros((2 * n, len(classes)))
+        for k, c in enumerate(classes):
+            members = np.flatnonzero(cls == c)
+            self._S[members, k] = sign[members] * np.sqrt(1.0 / 12.0)
+        self._multi = [np.flatnonzero(cls == c) for c in classes if np.count_nonzero(cls == c) > 1]
         self._scale = np.linalg.eigvalsh(layout.information())[-1]
         self._cache: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
 
@@ -105,7 +116,7 @@ class IncrementSolver:
             L, P = g
             phi[rows] = flat[rows] @ L.T
             pattern[rows] = len(covs)
-            covs.append(P)
+            covs.append(self.increment_cov(L, P))
         # More than half a turn per sample cannot come from motion the sensors follow: it
         # comes from corrupted counts, and is unsolved rather than let into the attitude
         # (the C core's OSP_MAX_INCREMENT_RAD).
@@ -114,24 +125,87 @@ class IncrementSolver:
             phi[absurd] = np.nan
             pattern[absurd] = -1
         covariances = np.array(covs) if covs else np.zeros((0, 3, 3))
+        self.last_keys = np.where(pattern >= 0, keys, -1)  # for rounding_cross
         return phi, pattern, covariances, n_used
 
+    def increment_cov(self, L: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """Covariance of one increment, rad^2 (3, 3): ``L V L^T`` with ``V`` the readings'
+        covariance.  ``P = (B^T W B)^-1`` when the readings' errors are independent; readings
+        that share their rounding errors (a class of :meth:`Layout.rounding_classes`) add
+        ``2 (G_c G_c^T - sum_a L_a L_a^T / 12)`` per class, ``G_c = sum_a sign_a L_a / sqrt(12)``."""
+        if not self._multi:
+            return P
+        extra = np.zeros((3, 3))
+        for members in self._multi:
+            La = L[:, members] * self._S[members].sum(axis=1)  # sign / sqrt(12) per column
+            g = La.sum(axis=1)
+            extra += np.outer(g, g) - La @ La.T
+        return P + 2.0 * extra
 
-def attitude_covariance(quat: np.ndarray, pattern: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    def rounding_cross(self, keys: np.ndarray) -> np.ndarray | None:
+        """Covariance of consecutive increments' rounding errors, ``X_n = cov(dphi_(n-1),
+        dphi_n) = -L_(n-1) S_e L_n^T`` with the sign left out: returns ``L_(n-1) S_e L_n^T``,
+        rad^2, (n, 3, 3) (zero next to unsolved rows), or None without rounding.  Row 0:
+        ``L_0 S_e L_0^T / 2``, which stands for the sensors' zero remainder at the start (the
+        first reading carries ``e_1`` only), as the C estimator after init or reset.
+
+        ``keys`` (n,): the bit mask of the sensors each row was solved from, -1 if unsolved
+        (``last_keys`` after :meth:`solve`).  ``S_e`` = cov of the rounding errors, 1/12 count^2
+        each, shared within a class of :meth:`Layout.rounding_classes`.
+        """
+        if not self.rounding:
+            return None
+        n = len(keys)
+        N = self.layout.n_sensors
+        X = np.zeros((n, 3, 3))
+        if n and keys[0] >= 0:
+            L0, _ = self.gain(((int(keys[0]) >> np.arange(N)) & 1).astype(bool))
+            F0 = L0 @ self._S
+            X[0] = 0.5 * (F0 @ F0.T)
+        if n < 2:
+            return X
+        pairs = np.stack([keys[:-1], keys[1:]], axis=1)
+        ok = (pairs >= 0).all(axis=1)
+        uniq, inverse = np.unique(pairs[ok], axis=0, return_inverse=True)
+        rows = np.flatnonzero(ok) + 1
+        inverse = np.asarray(inverse).reshape(-1)
+
+        def factor(key):
+            L, _ = self.gain(((int(key) >> np.arange(N)) & 1).astype(bool))
+            return L @ self._S  # (3, K)
+
+        for k, (a, b) in enumerate(uniq):
+            X[rows[inverse == k]] = factor(a) @ factor(b).T
+        return X
+
+
+def attitude_covariance(quat: np.ndarray, pattern: np.ndarray, covariances: np.ndarray,
+                        rounding_cross: np.ndarray | None = None) -> np.ndarray:
     """Covariance of the attitude error in C, rad^2, shape (n, 3, 3).
 
     With the estimate written ``R̂_n = R_n Exp(eps_n)``, ``eps_n = eps_(n-1) + R_n^T dphi_n``
     (first order), so the shell-frame covariance is a cumulative sum that needs no loop:
-    ``P_S,n = sum_k R_k^T Q_k R_k`` and ``P_C,n = R_n P_S,n R_n^T``.  Unsolved rows add
-    nothing (their unknown rotation is flagged instead).  ``quat`` must be finite (the
-    chain before unsolved rows are blanked).
+    ``P_S,n = sum_k R_k^T Q_k R_k - (R_(k-1)^T X_k R_k + its transpose)`` and ``P_C,n =
+    R_n P_S,n R_n^T``.  ``Q_k`` is the increment covariance (white + rounding), ``X_k``
+    (``rounding_cross``, :meth:`IncrementSolver.rounding_cross`) the rounding errors'
+    share between rows ``k-1`` and ``k``: a reading carries ``e_k - e_(k-1)``, so
+    consecutive increments are correlated, and the rounding errors telescope (bounded in
+    the attitude; only the turn between rows lets a small part accumulate).  Unsolved rows
+    add nothing (their unknown rotation is flagged instead).  ``quat`` must be finite
+    (the chain before unsolved rows are blanked).
     """
     R = quat_as_matrix(quat)
     Q = np.zeros((len(quat), 3, 3))
     ok = pattern >= 0
     Q[ok] = covariances[pattern[ok]]
     Rt = np.swapaxes(R, 1, 2)
-    PS = np.cumsum(Rt @ Q @ R, axis=0)
+    term = Rt @ Q @ R
+    if rounding_cross is not None and len(quat):
+        # Row 0's "previous" rotation is its own (the start's zero remainder, see rounding_cross).
+        Rp = np.concatenate([R[:1], R[:-1]])
+        C = np.swapaxes(Rp, 1, 2) @ rounding_cross @ R
+        term -= C + np.swapaxes(C, 1, 2)
+    PS = np.cumsum(term, axis=0)
     return R @ PS @ Rt
 
 

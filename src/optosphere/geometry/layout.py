@@ -90,9 +90,17 @@ class Layout:
     counts_per_mm : array_like, shape (N,)
         Resolution, ``CPI / 25.4``.
     noise_mm : array_like, shape (N,), optional
-        1-sigma noise per axis per sample of the reported reading, mm.  Sets the
-        weights (paper eq. 7) and the reported uncertainty.  Default: the rounding
-        noise of one count, ``1 / (counts_per_mm * sqrt(12))``.
+        1-sigma of the sensor's *white* displacement noise per axis per sample, mm: noise
+        that is new in every reading, so that its effect on the attitude accumulates (a
+        random walk).  >= 0; 0 only with ``rounding``.  Default: 0 (with rounding on).
+    rounding : array_like of bool, shape (N,), optional
+        The sensor reports whole counts and carries the sub-count remainder to the next
+        reading (as mouse sensors do).  Each reading then also carries the difference of
+        two rounding errors (uniform in +-1/2 count): variance 1/6 count^2 per axis
+        (:attr:`rounding_var_count2`), correlated -1/12 count^2 with the next reading, so
+        that its effect on the attitude telescopes (bounded, not a random walk).
+        Default: True where ``noise_mm`` is not given, False where it is (a layout that
+        gives only ``noise_mm`` keeps its old meaning: all of the reading's noise, white).
     misalignment_deg : array_like, shape (N,), optional
         ``theta_i``, the sensor's turn about its optical axis (paper eq. 16-18).
     scale : array_like, shape (N, 2), optional
@@ -103,6 +111,21 @@ class Layout:
 
     Notes
     -----
+    **Noise model.**  Reading ``c_i`` (counts) of sensor ``i`` in row ``n``:
+    ``c = B phi + w_n + e_n - e_(n-1)``, ``w`` white with 1-sigma ``noise_mm *
+    counts_per_mm``, ``e`` the rounding error of the running count (``rounding`` only).
+    The weights of the least squares (paper eq. 7) and the monitor's row test use the
+    per-reading variance :attr:`reading_var_count2` = white + 1/6; the monitor's window
+    test over ``W`` rows uses white + 1/(6 W) (the rounding errors of a window's sum
+    telescope to two); the attitude covariance adds the white part every row and the
+    rounding part with its correlation between consecutive rows (bounded).
+
+    **TOML keys** (per ``[[sensor]]``): ``noise_mm`` (number, mm, white part) and
+    ``rounding`` (true/false); either may be omitted (defaults above), so a hand-written
+    layout without either describes a whole-count sensor without further noise, the same
+    as what ``simulate --rounding`` writes for noise-free readings.  ``calibration_cov``:
+    see :attr:`calibration_cov`.
+
     Construction validates everything and raises :class:`~optosphere.InputError`
     naming the sensor and field at fault; a layout whose sensors cannot observe
     all three rotation axes (or one only barely) is refused with the weak axis.
@@ -114,6 +137,7 @@ class Layout:
     y_axis: np.ndarray
     counts_per_mm: np.ndarray
     noise_mm: np.ndarray
+    rounding: np.ndarray
     misalignment_deg: np.ndarray
     scale: np.ndarray
     name: str | None = None
@@ -133,6 +157,7 @@ class Layout:
         name: str | None = None,
         radius_mm: float | None = None,
         source: str | None = None,
+        rounding=None,
     ):
         path = source
         names = tuple(str(s) for s in names)
@@ -170,7 +195,16 @@ class Layout:
         x = arr(x_axis, (n, 3), "x_axis")
         y = arr(y_axis, (n, 3), "y_axis")
         cpm = arr(counts_per_mm, (n,), "counts_per_mm")
-        noise = arr(1.0 / (cpm * math.sqrt(12.0)) if noise_mm is None else noise_mm, (n,), "noise_mm")
+        if rounding is None:
+            rounding = noise_mm is None
+        try:
+            rnd = np.array(np.broadcast_to(np.asarray(rounding), (n,)))
+        except ValueError:
+            raise InputError(f"rounding must have shape ({n},)", path=path, field="rounding") from None
+        if rnd.dtype != bool:
+            raise InputError("rounding must be true or false", path=path, field="rounding")
+        rnd.setflags(write=False)
+        noise = arr(0.0 if noise_mm is None else noise_mm, (n,), "noise_mm")
         mis = arr(0.0 if misalignment_deg is None else misalignment_deg, (n,), "misalignment_deg")
         sc = arr(1.0 if scale is None else scale, (n, 2), "scale")
 
@@ -182,8 +216,9 @@ class Layout:
                     raise InputError(f"sensor {s}: {what} is the zero vector", path=path, field=what)
             if cpm[i] <= 0:
                 raise InputError(f"sensor {s}: counts_per_mm must be positive, got {cpm[i]:g}", path=path, field="counts_per_mm")
-            if noise[i] <= 0:
-                raise InputError(f"sensor {s}: noise_mm must be positive, got {noise[i]:g}", path=path, field="noise_mm")
+            if noise[i] < 0 or (noise[i] == 0 and not rnd[i]):
+                raise InputError(f"sensor {s}: noise_mm must be positive (or 0 with rounding = true), got {noise[i]:g}",
+                                 path=path, field="noise_mm")
             if np.any(sc[i] <= 0):
                 raise InputError(f"sensor {s}: scale factors must be positive, got {list(sc[i])}", path=path, field="scale")
             for value, what, hi in ((np.linalg.norm(r[i]), "position_mm", 1e7), (cpm[i], "counts_per_mm", 1e9),
@@ -192,9 +227,9 @@ class Layout:
                 if value > hi:
                     raise InputError(f"sensor {s}: {what} of {value:g} is beyond {hi:g}; check the units "
                                      "(mm, counts per mm, degrees)", path=path, field=what)
-            if noise[i] * cpm[i] < 1e-9:
+            if not rnd[i] and noise[i] * cpm[i] < 1e-9:
                 raise InputError(f"sensor {s}: noise_mm of {noise[i]:g} is below 1e-9 counts; "
-                                 "give the sensor's real noise (or omit it for the rounding noise)",
+                                 "give the sensor's real noise (or rounding = true for a whole-count sensor)",
                                  path=path, field="noise_mm")
             if np.any(sc[i] > 10.0):
                 raise InputError(f"sensor {s}: scale {list(sc[i])} is beyond 10; scale factors are near 1",
@@ -215,6 +250,7 @@ class Layout:
         set_(self, "y_axis", yu)
         set_(self, "counts_per_mm", cpm)
         set_(self, "noise_mm", noise)
+        set_(self, "rounding", rnd)
         set_(self, "misalignment_deg", mis)
         set_(self, "scale", sc)
         set_(self, "name", name)
@@ -241,7 +277,8 @@ class Layout:
         return cls(names, r, x, y, np.full(len(r), cpi / 25.4), noise_mm=noise_mm, **kwargs)
 
     @classmethod
-    def octant(cls, radius_mm: float = 100.0, *, cpi: float = 10000.0, noise_mm: float | None = 0.0009) -> "Layout":
+    def octant(cls, radius_mm: float = 100.0, *, cpi: float = 10000.0, noise_mm: float | None = 0.0009,
+               rounding: bool | None = None) -> "Layout":
         """The paper's layout: 8 sensors at the octant centres, ``s1..s8`` (SPEC §2).
 
         Parameters
@@ -251,13 +288,18 @@ class Layout:
         cpi : float
             Resolution in counts per inch (default 10000, as in the paper).
         noise_mm : float, optional
-            1-sigma noise per axis per sample (default 0.0009 mm, the paper's).
+            1-sigma white noise per axis per sample (default 0.0009 mm, the paper's); None:
+            none, with ``rounding``.
+        rounding : bool, optional
+            Whole counts with a carried remainder (default: only if ``noise_mm`` is None).
         """
         r = OCTANT_SIGNS * (radius_mm / math.sqrt(3.0))
-        return cls.from_positions(r, cpi=cpi, noise_mm=noise_mm, name=f"octant-{radius_mm:g}mm", radius_mm=radius_mm)
+        return cls.from_positions(r, cpi=cpi, noise_mm=noise_mm, name=f"octant-{radius_mm:g}mm", radius_mm=radius_mm,
+                                  rounding=rounding)
 
-    def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None) -> "Layout":
-        """A copy with installation errors (and/or noise) replaced; ``None`` keeps them."""
+    def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None,
+                    rounding=None) -> "Layout":
+        """A copy with installation errors (and/or noise model) replaced; ``None`` keeps them."""
         return Layout(
             self.names, self.position_mm, self.x_axis, self.y_axis, self.counts_per_mm,
             noise_mm=self.noise_mm if noise_mm is None else noise_mm,
@@ -265,6 +307,7 @@ class Layout:
             scale=self.scale if scale is None else scale,
             name=self.name if name is None else name,
             radius_mm=self.radius_mm,
+            rounding=self.rounding if rounding is None else rounding,
         )
 
     def subset(self, names: Sequence[str]) -> "Layout":
@@ -273,7 +316,7 @@ class Layout:
         return Layout(
             [self.names[i] for i in idx], self.position_mm[idx], self.x_axis[idx], self.y_axis[idx],
             self.counts_per_mm[idx], self.noise_mm[idx], self.misalignment_deg[idx], self.scale[idx],
-            name=self.name, radius_mm=self.radius_mm,
+            name=self.name, radius_mm=self.radius_mm, rounding=self.rounding[idx],
         )
 
     # ------------------------------------------------------------------ model
@@ -289,6 +332,55 @@ class Layout:
             return self.names.index(name)
         except ValueError:
             raise KeyError(f"no sensor named {name!r} in the layout") from None
+
+    @property
+    def rounding_var_count2(self) -> np.ndarray:
+        """Per-reading variance of rounding with a carried remainder, count^2 (N,): 1/6 or 0."""
+        return np.where(self.rounding, 1.0 / 6.0, 0.0)
+
+    @property
+    def reading_var_count2(self) -> np.ndarray:
+        """Variance of one reading per axis, white + rounding, count^2 (N,) (weights, row test)."""
+        return (self.noise_mm * self.counts_per_mm) ** 2 + self.rounding_var_count2
+
+    @property
+    def reading_sigma_mm(self) -> np.ndarray:
+        """1-sigma of one reading per axis, white + rounding, mm (N,)."""
+        return np.sqrt(self.reading_var_count2) / self.counts_per_mm
+
+    def rounding_classes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Which readings share their rounding errors, per reading (2N,) in (N, 2) order.
+
+        Two readings whose reading matrices (counts per rad) are equal, or opposite, count
+        the same running displacement (or its negative): their rounding errors are equal
+        (or opposite), not independent, as in a symmetric layout (the octant's opposite
+        sensors).  Returns ``cls`` (2N,) int, the class of each rounding reading (-1 for a
+        sensor without rounding), and ``sign`` (2N,) of +-1: the rounding errors are
+        ``e_a = sign_a * u_cls[a]`` with the ``u`` independent, uniform in +-1/2 count.
+        Rows equal to 1e-9 of the largest entry count as equal (the C core's rule).
+        """
+        B = (self.reading_matrix_mm() * self.counts_per_mm[:, None, None]).reshape(-1, 3)
+        rnd = np.repeat(self.rounding, 2)
+        tol = 1e-9 * np.abs(B).max()
+        cls = np.full(len(B), -1, dtype=np.int64)
+        sign = np.ones(len(B))
+        for a in range(len(B)):
+            if not rnd[a] or cls[a] >= 0:
+                continue
+            cls[a] = a
+            for b in range(a + 1, len(B)):
+                if not rnd[b] or cls[b] >= 0:
+                    continue
+                for sg in (1.0, -1.0):
+                    if np.abs(B[b] - sg * B[a]).max() <= tol:
+                        cls[b], sign[b] = a, sg
+                        break
+        return cls, sign
+
+    def window_var_count2(self, window: int) -> np.ndarray:
+        """Variance per axis of the sum of ``window`` consecutive readings over ``sqrt(window)``,
+        count^2 (N,): the white part stays, the rounding errors telescope to two, 1/(6 window)."""
+        return (self.noise_mm * self.counts_per_mm) ** 2 + self.rounding_var_count2 / window
 
     @property
     def z_axis(self) -> np.ndarray:
@@ -321,7 +413,7 @@ class Layout:
         ``mask`` (N,) of bool selects the sensors that have a reading.
         """
         B = self.reading_matrix_mm()
-        w = 1.0 / self.noise_mm**2
+        w = 1.0 / self.reading_sigma_mm**2
         if mask is not None:
             w = np.where(np.asarray(mask, bool), w, 0.0)
         return np.einsum("i,iak,ial->kl", w, B, B)
@@ -377,7 +469,7 @@ class Layout:
         if not isinstance(sensors, list) or not sensors:
             raise InputError("no [[sensor]] tables", path=source, field="sensor")
         required = ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm")
-        optional = {"noise_mm", "misalignment_deg", "scale"}
+        optional = {"noise_mm", "rounding", "misalignment_deg", "scale"}
         cols: dict[str, list] = {k: [] for k in (*required, *optional)}
         for j, s in enumerate(sensors, start=1):
             label = f"sensor[{j}]" + (f" ({s.get('name')})" if isinstance(s, dict) and "name" in s else "")
@@ -394,6 +486,10 @@ class Layout:
                 if k == "name":
                     if not isinstance(v, str):
                         raise InputError(f"{label}: name must be a string", path=source, field="name")
+                    continue
+                if k == "rounding":
+                    if not isinstance(v, bool):
+                        raise InputError(f"{label}: rounding must be true or false, got {v!r}", path=source, field=k)
                     continue
                 want = shapes.get(k)
                 ok = (
@@ -414,11 +510,13 @@ class Layout:
         if radius is not None and (not isinstance(radius, (int, float)) or isinstance(radius, bool)):
             raise InputError("radius_mm must be a number", path=source, field="radius_mm")
         cpm = cols["counts_per_mm"]
-        noise = [1.0 / (c * math.sqrt(12.0)) if v is None else v for v, c in zip(cols["noise_mm"], cpm)]
+        # A sensor without noise_mm is a whole-count sensor (rounding on) without further noise; one
+        # with noise_mm only keeps the old meaning (all its noise, white).
+        rounding = [v is None if r is None else r for v, r in zip(cols["noise_mm"], cols["rounding"])]
         return cls(
             cols["name"], cols["position_mm"], cols["x_axis"], cols["y_axis"], cpm,
-            noise_mm=noise, misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
-            name=doc.get("name"), radius_mm=radius, source=source,
+            noise_mm=opt("noise_mm", 0.0), misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
+            name=doc.get("name"), radius_mm=radius, source=source, rounding=np.array(rounding, bool),
         )
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
@@ -444,6 +542,7 @@ class Layout:
                 f"y_axis = {vec(self.y_axis[i])}",
                 f"counts_per_mm = {num(self.counts_per_mm[i])}",
                 f"noise_mm = {num(self.noise_mm[i])}",
+                f"rounding = {'true' if self.rounding[i] else 'false'}",
                 f"misalignment_deg = {num(self.misalignment_deg[i])}",
                 f"scale = {vec(self.scale[i])}",
             ]
@@ -464,6 +563,7 @@ class Layout:
         pairs = [
             (self.position_mm, other.position_mm), (self.x_axis, other.x_axis), (self.y_axis, other.y_axis),
             (self.counts_per_mm, other.counts_per_mm), (self.noise_mm, other.noise_mm),
+            (self.rounding, other.rounding),
             (self.misalignment_deg, other.misalignment_deg), (self.scale, other.scale),
         ]
         return all(np.allclose(a, b, rtol=0, atol=atol) for a, b in pairs)

@@ -125,7 +125,7 @@ def simulate(
     max_step_deg: float = 0.573,
     rate_dps: float = 10.0,
     noise: bool = True,
-    rounding: bool = False,
+    rounding: bool | None = None,
     faults: Sequence[Fault] = (),
 ) -> Simulation:
     """Simulate a run of an instrument.
@@ -145,14 +145,15 @@ def simulate(
     max_step_deg, rate_dps : float
         Parameters of the motion profile.
     noise : bool
-        Add Gaussian noise of ``truth_layout.noise_mm`` per axis per sample.
-    rounding : bool
+        Add Gaussian white noise of ``truth_layout.noise_mm`` per axis per sample.
+    rounding : bool, optional
         Report whole counts; the sensor keeps the sub-count remainder for the next
         interval, as real sensors do, so rounding errors do not accumulate.  Each
-        reading then carries the difference of two rounding errors, variance 1/6
-        count^2, so the returned designed ``layout`` has ``noise_mm`` raised to
-        ``sqrt(noise_mm^2 + 1/(6 counts_per_mm^2))``: the weights and the fault
-        monitor's test then see the per-sample noise the readings really have.
+        reading then carries the difference of two rounding errors (variance 1/6
+        count^2, correlated with the next reading's), and the returned designed
+        ``layout`` says so: ``rounding`` on, ``noise_mm`` the white part (0 without
+        ``noise``), the noise model :class:`~optosphere.Layout` documents.  None
+        (default): the sensors whose ``truth_layout.rounding`` is on.
     faults : sequence of Fault
         Sensor faults injected after noise and rounding (:mod:`optosphere.simulation.faults`).  With
         faults the log also has a surface-quality column (``squal``): nominal where the
@@ -178,22 +179,27 @@ def simulate(
     if noise:
         sigma_counts = truth.noise_mm * truth.counts_per_mm
         counts = counts + rng.standard_normal(counts.shape) * sigma_counts[None, :, None]
-    if rounding:
-        total = np.round(np.cumsum(counts, axis=0))
-        counts = np.diff(total, axis=0, prepend=0.0)
+    rnd = np.array(truth.rounding) if rounding is None else np.full(layout.n_sensors, bool(rounding))
+    if rnd.any():
+        total = np.round(np.cumsum(counts[:, rnd], axis=0))
+        counts[:, rnd] = np.diff(total, axis=0, prepend=0.0)
     quat = quat_chain(quat_from_rotvec(phi))
     faults = tuple(faults)
     squal = hit = None
     if faults:
         counts, squal, hit = apply_faults(t, counts, faults, truth.counts_per_mm, layout.names)
     log = Log(t, counts, squal, layout.names)
-    if rounding:
-        layout = layout.with_errors(noise_mm=rounded_noise_mm(layout.noise_mm if noise else 0.0, layout.counts_per_mm))
+    if rnd.any():
+        # The designed layout describes the readings' noise as they were made.
+        rounded = rnd | layout.rounding
+        layout = layout.with_errors(noise_mm=layout.noise_mm if noise else np.where(rounded, 0.0, layout.noise_mm),
+                                    rounding=rounded)
     return Simulation(log, layout, truth, phi, quat, faults, hit)
 
 
 def rounded_noise_mm(noise_mm, counts_per_mm) -> np.ndarray:
-    """Per-sample 1-sigma of a whole-count reading whose sensor keeps its remainder, mm.
+    """Per-sample 1-sigma of a whole-count reading whose sensor keeps its remainder, mm
+    (what :attr:`Layout.reading_sigma_mm` gives for ``rounding`` on).
 
     The reported count is ``round(S_n) - round(S_(n-1))`` of the running sum ``S``: the
     difference of two independent rounding errors, variance ``2/12`` count^2, on top of
