@@ -407,7 +407,7 @@ static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
     Py_buffer tv;
     osp_monitor_config cfg;
     double fault2, ok2, min_squal;
-    int hold_off, readmit_after, max_excluded, window, mismatch_rows = 100, d, st;
+    int hold_off, readmit_after, max_excluded, window, mismatch_rows = 50, d, st;
     const int N = self->layout.n_sensors;
     if (check_ready(self) < 0) return NULL;
     if (!PyArg_ParseTuple(args, "Oddiiiid|i:_set_monitor", &to, &fault2, &ok2, &hold_off, &readmit_after,
