@@ -348,6 +348,12 @@ size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat,
  *
  * w = 0 means the row carries no information: x is unchanged and only P <- P / lambda.
  *
+ * With lambda = 1 and w = 1 / noise variance, P is the covariance of x. With forgetting it
+ * is not: P is the inverse of the discounted information sum lambda^m w A^T A, and the
+ * estimate's covariance is P D P with D = sum lambda^(2m) w A^T A (D <- lambda^2 D + w A^T A
+ * per valid row), up to (1 + lambda) smaller in variance (Python:
+ * optosphere.calibration.rls.forgetting_covariance).
+ *
  * @param p       number of parameters, 1 <= p <= OSP_RLS_MAX_PARAMS
  * @param x       p parameters, updated
  * @param P       p*p covariance, row-major, updated

@@ -9,6 +9,7 @@ with R from the predicted covariance.
 
 import numpy as np
 import pytest
+from scipy import stats
 
 import optosphere as osp
 
@@ -63,3 +64,53 @@ def test_reported_sigma_is_the_actual_spread(method, model, runs, duration):
         assert se <= TOLERANCE / 4, f"{name}: too few runs for a meaningful check (sampling error {se:.3f})"
         assert abs(rms - 1.0) < TOLERANCE, f"{name}: actual spread / predicted 1σ = {rms:.3f} (± {se:.3f})"
         assert abs(np.mean(z)) < 4 * np.sqrt(np.mean(_corr(c))) / np.sqrt(len(z)) + 1e-9, f"{name}: biased"
+
+
+def test_forgetting_reports_the_estimate_covariance_not_p():
+    # Issue 14 item 7: with a forgetting factor the RLS P is the inverse of the discounted
+    # information; the estimate's covariance is P D P (D with lambda^2), up to 1 + lambda
+    # smaller in variance (Monte Carlo spread / reported sigma was 0.68 at lambda = 0.999).
+    # 400 independent problems with the same regressors and fresh noise: the standardised
+    # errors' sum of squares is chi-square with 2 * 400 dof.
+    from optosphere.calibration.rls import forgetting_covariance, rls_run
+
+    rng = np.random.default_rng(3)
+    n, B, p, lam, sigma = 3000, 400, 2, 0.995, 0.5
+    A1 = rng.standard_normal((n, 2, p))
+    A = np.broadcast_to(A1[:, None], (n, B, 2, p)).copy()
+    x_true = np.array([0.3, -1.2])
+    y = A @ x_true + sigma * rng.standard_normal((n, B, 2))
+    w = np.full((n, B), 1 / sigma**2)
+    w[rng.random(n) < 0.1] = 0.0  # skipped samples do not count for the forgetting
+    x, P, hist = rls_run(A, y, w, np.zeros((B, p)), np.tile(np.eye(p) * 1e6, (B, 1, 1)), lam,
+                         history_stride=1000)
+    cov, cov_h = forgetting_covariance(A, w, P, lam, hist.index, hist.P)
+    e = x - x_true
+    x2 = np.einsum("bi,bij,bj->", e, np.linalg.inv(cov), e)
+    assert stats.chi2.ppf(1e-4, 2 * B) <= x2 <= stats.chi2.isf(1e-4, 2 * B)
+    # ... where P would have overstated the variance by about 1 + lambda.
+    assert np.einsum("bi,bij,bj->", e, np.linalg.inv(P), e) < stats.chi2.ppf(1e-4, 2 * B)
+    # The history's covariances are those of its states.
+    eh = hist.x[-2] - x_true
+    x2h = np.einsum("bi,bij,bj->", eh, np.linalg.inv(cov_h[-2]), eh)
+    assert stats.chi2.ppf(1e-4, 2 * B) <= x2h <= stats.chi2.isf(1e-4, 2 * B)
+    # Without forgetting it is P (to the prior's share).
+    x1, P1, _ = rls_run(A[:, :3], y[:, :3], w[:, :3], np.zeros((3, p)), np.tile(np.eye(p) * 1e6, (3, 1, 1)), 1.0,
+                        history_stride=None)
+    np.testing.assert_allclose(forgetting_covariance(A[:, :3], w[:, :3], P1, 1.0), P1, rtol=1e-6)
+
+
+def test_calibration_with_forgetting_states_its_one_sigma():
+    # The calibration's 1-sigma (and with it the settling band, 3 sigma) with lambda = 0.99 is
+    # the estimate's: over 24 short runs x 8 sensors the standardised errors are chi-square.
+    design = osp.Layout.octant()
+    truth_deg = np.linspace(3.1, 3.8, 8)
+    built = design.with_errors(misalignment_deg=truth_deg)
+    z2 = []
+    for seed in range(24):
+        sim = osp.simulate(design, truth_layout=built, duration_s=10.0, seed=seed)
+        r = osp.calibrate_report(sim.log, design, reference=(sim.t, sim.quat), forgetting=0.99)
+        z2.append(((r.misalignment_deg - truth_deg) / r.sigma_misalignment_deg) ** 2)
+        np.testing.assert_allclose(r.settle_band_deg, 3 * r.sigma_misalignment_deg)
+    total, dof = float(np.sum(z2)), 8 * 24
+    assert stats.chi2.ppf(1e-4, dof) <= total <= stats.chi2.isf(1e-4, dof), total

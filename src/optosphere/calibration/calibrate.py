@@ -48,7 +48,7 @@ from ..io._csv import EXACT, write_csv
 from ..io.attitude import read_attitude
 from ..io.log import Log
 from .reference import reference_increments
-from .rls import rls_run
+from .rls import forgetting_covariance, rls_run
 from .selfcal import MODELS, PARAM_KINDS, prefix_history, self_calibrate
 from ..geometry.sensor_model import decompose_installation, full_regressor, installation_matrix, paper_regressor
 from .weights import SQUAL_FULL, SQUAL_MIN, reading_weights
@@ -324,6 +324,11 @@ def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg):
 
     out = {}
     hx, hP = hist.x, hist.P
+    if forgetting < 1.0:
+        # With forgetting P is the inverse of the discounted information, not the estimate's
+        # covariance (that is the sandwich P D P, up to 1 + lambda smaller in variance): the
+        # 1-sigma and the settling bands use the covariance.
+        P, hP = forgetting_covariance(A, w, P, forgetting, hist.index, hP)
     if model == "misalignment":
         def theta_sigma(xs, Ps):
             a, b = xs[..., 0], xs[..., 1]

@@ -19,7 +19,10 @@ After all updates, ``x`` minimises
 ``sum_k lam^(m_k) w_k |y_k - A_k x|^2 + lam^M (x - x0)^T P0^-1 (x - x0)``, where ``m_k``
 is the number of valid updates after ``k`` and ``M`` their total: :func:`batch_wls`.
 With ``w = 1/sigma^2`` and ``lam = 1``, ``P`` is the covariance of ``x`` (the inverse
-Fisher information plus the prior's).
+Fisher information plus the prior's).  With forgetting (``lam < 1``) it is not: ``P`` is the
+inverse of the *discounted* information ``sum lam^m w A^T A``, while the estimate's covariance
+is the sandwich ``P (sum lam^(2m) w A^T A) P`` (:func:`forgetting_covariance`), smaller by up to
+``(1 + lam)`` in variance (``P`` overstates the 1-sigma by ``sqrt(1 + lam)`` in steady state).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from numpy.typing import ArrayLike
 
 from .. import _native
 
-__all__ = ["rls_step", "rls_run", "batch_wls", "rls_update_batch", "RLSHistory"]
+__all__ = ["rls_step", "rls_run", "batch_wls", "rls_update_batch", "RLSHistory", "forgetting_covariance"]
 
 
 def rls_step(x, P, A, y, w, lam: float = 1.0):
@@ -162,6 +165,50 @@ def _rls_run_c(A, y, w, valid, x, P, lam, keep):
             start = stop
         x[b], P[b] = xb, Pb
     return x, P, (RLSHistory(keep, hx, hP) if keep is not None else None)
+
+
+def forgetting_covariance(A, w, P, lam: float, index=None, P_history=None):
+    """Covariance of the RLS estimate with forgetting: ``P D P``, ``D = sum_k lam^(2 m_k) w_k
+    A_k^T A_k`` (``m_k``: valid updates after ``k``), the estimate being a weighted sum of the
+    measurements with weights ``lam^m_k`` (the prior's pull, ``lam^M``, is a bias, not noise,
+    and left out).  For ``lam = 1`` this is ``P`` itself (to the prior's share).
+
+    Parameters
+    ----------
+    A : (n, B, 2, p); w : (n, B), 0 or NaN in ``A`` marks a skipped sample (as :func:`rls_run`)
+    P : (B, p, p), the final RLS ``P``
+    lam : forgetting factor
+    index : (h,) int, optional
+        Sample indices of a history (:class:`RLSHistory`), with ``P_history`` (h, B, p, p).
+
+    Returns
+    -------
+    cov : (B, p, p), and with ``index`` also ``cov_history`` (h, B, p, p)
+    """
+    A = np.asarray(A, float)
+    w = np.asarray(w, float)
+    n, B = A.shape[:2]
+    valid = (w > 0) & np.isfinite(A).all(axis=(2, 3))
+    A0 = np.where(valid[:, :, None, None], A, 0.0)
+    w0 = np.where(valid, w, 0.0)
+    ends = np.r_[np.asarray(index, int) + 1, n] if index is not None else np.array([n])
+    D = np.zeros((B,) + P.shape[1:])
+    Ds = []
+    start = 0
+    lam2 = float(lam) ** 2
+    for stop in ends:
+        v = valid[start:stop]
+        # valid updates from each row of the segment to its end (the row itself excluded)
+        after = np.cumsum(v[::-1], axis=0)[::-1] - v
+        D = D * lam2 ** v.sum(axis=0)[:, None, None] + np.einsum(
+            "nb,nbap,nbaq->bpq", w0[start:stop] * lam2 ** after, A0[start:stop], A0[start:stop])
+        Ds.append(D)
+        start = stop
+    cov = P @ Ds[-1] @ P
+    if index is None:
+        return cov
+    Dh = np.array(Ds[:-1])
+    return cov, P_history @ Dh @ P_history
 
 
 def batch_wls(A, y, w, x0, P0, lam: float = 1.0):
