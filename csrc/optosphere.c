@@ -251,6 +251,27 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
         /* H_i = [x_i y_i]^T [r_i x] (paper eq. 5): row a is axis_a^T [r x] = (axis_a x r)^T. */
         cross3(ax[0], s->position_mm, h[0]);
         cross3(ax[1], s->position_mm, h[1]);
+        {
+            /* The calibration's covariance and dE/dp (solver.calibration_jacobian). */
+            const double th = s->misalignment_deg * OSP_RAD_PER_DEG, ct = cos(th), st = sin(th);
+            const double kx = s->scale[0], ky = s->scale[1];
+            const double de[3][2][2] = {{{-kx * st * OSP_RAD_PER_DEG, kx * ct * OSP_RAD_PER_DEG},
+                                         {-ky * ct * OSP_RAD_PER_DEG, -ky * st * OSP_RAD_PER_DEG}},
+                                        {{ct, st}, {0.0, 0.0}},
+                                        {{0.0, 0.0}, {-st, ct}}};
+            int p2, b2;
+            for (p2 = 0; p2 < 3; p2++)
+                for (a = 0; a < 2; a++)
+                    for (b2 = 0; b2 < 2; b2++) lay->cal_de[i][p2][a][b2] = de[p2][a][b2] * cpm;
+            for (a = 0; a < 2; a++)
+                for (k = 0; k < 3; k++) lay->sens_mm_per_rad[i][a][k] = h[a][k];
+            for (p2 = 0; p2 < 3; p2++)
+                for (k = 0; k < 3; k++) {
+                    if (!isfinite(s->calibration_cov[p2][k])) return OSP_EINVAL;
+                    lay->cal_cov[i][p2][k] = s->calibration_cov[p2][k];
+                    if (s->calibration_cov[p2][k] != 0.0) lay->any_cal = 1;
+                }
+        }
         /* E_i = diag(kx, ky) M'(theta), M' = [[cos, sin], [-sin, cos]] (paper eq. 17-18). */
         c = cos(s->misalignment_deg * OSP_RAD_PER_DEG);
         sn = sin(s->misalignment_deg * OSP_RAD_PER_DEG);
@@ -524,6 +545,7 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
     est->n_samples = 0;
     est->n_unsolved = 0;
     est->prev_solved = 2; /* a new start, as init: the sensors' remainders are zero */
+    memset(est->cal_f, 0, sizeof est->cal_f);
     return OSP_OK;
 }
 
@@ -550,7 +572,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     const osp_layout *lay = est->layout;
     const double(*P)[3];
     unsigned flags = 0;
-    double q[4], e[3] = {0.0, 0.0, 0.0};
+    double q[4], e[3] = {0.0, 0.0, 0.0}, Pout[3][3];
     int i, j, k, lock = 0, solved;
     const osp_gain *g = NULL;
 
@@ -650,6 +672,30 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                     est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
                         T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k] +
                         (cross ? -(AX[j][k] + AX[k][j]) : 0.0) + (lay->any_pairs ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+            if (lay->any_cal) {
+                /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */
+                const int np3 = 3 * lay->n_sensors;
+                int col;
+                if (g == NULL) g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
+                for (col = 0; col < np3; col++) {
+                    const double f0 = est->cal_f[0][col], f1 = est->cal_f[1][col], f2 = est->cal_f[2][col];
+                    for (j = 0; j < 3; j++) est->cal_f[j][col] = R[j][0] * f0 + R[j][1] * f1 + R[j][2] * f2;
+                }
+                for (i = 0; i < lay->n_sensors; i++) {
+                    double hv[2], Jm[2][3];
+                    int a, pp;
+                    if (!((mask >> i) & 1u)) continue;
+                    for (a = 0; a < 2; a++)
+                        hv[a] = lay->sens_mm_per_rad[i][a][0] * phi[0] + lay->sens_mm_per_rad[i][a][1] * phi[1] +
+                                lay->sens_mm_per_rad[i][a][2] * phi[2];
+                    for (a = 0; a < 2; a++)
+                        for (pp = 0; pp < 3; pp++) Jm[a][pp] = lay->cal_de[i][pp][a][0] * hv[0] + lay->cal_de[i][pp][a][1] * hv[1];
+                    for (j = 0; j < 3; j++)
+                        for (pp = 0; pp < 3; pp++)
+                            est->cal_f[j][3 * i + pp] +=
+                                g->gain_rad_per_count[j][2 * i] * Jm[0][pp] + g->gain_rad_per_count[j][2 * i + 1] * Jm[1][pp];
+                }
+            }
         }
         est->prev_mask = mask;
         est->prev_solved = 1;
@@ -669,9 +715,27 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
         lock = euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
     }
+    /* The reported covariance: the noise's and, with a calibration covariance, F S F^T. */
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) Pout[j][k] = est->cov_c_rad2[j][k];
+    if (lay->any_cal && est->with_cov) {
+        for (i = 0; i < lay->n_sensors; i++) {
+            const double(*S)[3] = lay->cal_cov[i];
+            double FS[3][3];
+            int m;
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++)
+                    FS[j][k] = est->cal_f[j][3 * i] * S[0][k] + est->cal_f[j][3 * i + 1] * S[1][k] +
+                               est->cal_f[j][3 * i + 2] * S[2][k];
+            for (j = 0; j < 3; j++)
+                for (m = 0; m < 3; m++)
+                    Pout[j][m] += FS[j][0] * est->cal_f[m][3 * i] + FS[j][1] * est->cal_f[m][3 * i + 1] +
+                                  FS[j][2] * est->cal_f[m][3 * i + 2];
+        }
+    }
     if (cov != NULL)
         for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) cov[3 * j + k] = est->cov_c_rad2[j][k];
+            for (k = 0; k < 3; k++) cov[3 * j + k] = Pout[j][k];
     if (sigma != NULL) {
         /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
          * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
@@ -707,7 +771,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                     continue;
                 }
                 for (j = 0; j < 3; j++)
-                    for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
+                    for (k = 0; k < 3; k++) v += rows[i][j] * Pout[j][k] * rows[i][k];
                 /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
                 sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
             }

@@ -132,6 +132,10 @@ typedef struct osp_sensor {
      *  also carries e_n - e_(n-1), e uniform in +-1/2 count (variance 1/6 per reading,
      *  -1/12 with the next), whose effect on the attitude telescopes. 0 (default): none. */
     int rounding;
+    /** Covariance of the calibrated (misalignment_deg, scale[0], scale[1]), deg^2, deg, 1
+     *  (Layout.calibration_cov): the attitude covariance then includes what the calibration's
+     *  own uncertainty does to it. All zero (default): the installation is exact. */
+    double calibration_cov[3][3];
 } osp_sensor;
 
 /** Weighted least-squares gain of one pattern of sensors with a reading (paper eq. 7). */
@@ -175,6 +179,13 @@ typedef struct osp_layout {
     int round_class[2 * OSP_MAX_SENSORS];
     double round_sign[2 * OSP_MAX_SENSORS];
     int any_pairs; /**< some class has more than one reading */
+    /** The calibration's uncertainty (osp_sensor.calibration_cov): per sensor the covariance
+     *  and counts_per_mm dE/dp of p = (theta per degree, kx, ky), E = diag(kx, ky) M'(theta),
+     *  and H_i (mm per rad), from which d(counts)/dp = counts_per_mm dE/dp H_i phi. */
+    double cal_cov[OSP_MAX_SENSORS][3][3];
+    double cal_de[OSP_MAX_SENSORS][3][2][2];
+    double sens_mm_per_rad[OSP_MAX_SENSORS][2][3];
+    int any_cal; /**< some sensor has a calibration covariance */
     /** w_i B_i^T B_i, upper triangle {xx, xy, xz, yy, yz, zz}, rad^-2. */
     double info_rad2inv[OSP_MAX_SENSORS][6];
     /** Largest eigenvalue of the full layout's information, rad^-2 (the scale of the
@@ -206,6 +217,9 @@ typedef struct osp_estimator {
     int memo_last;           /**< memo slot of the latest of them */
     uint32_t prev_mask;      /**< sensors the previous sample was solved from */
     int prev_solved;         /**< the previous sample was solved (its rounding errors are shared) */
+    /** F_n = Exp(phi_n) F_(n-1) + L_n J_n (3 x 3N): the attitude error per unit of each
+     *  sensor's calibration error (osp_layout.cal_cov); cov adds F S F^T. */
+    double cal_f[3][3 * OSP_MAX_SENSORS];
     /** 1 (the default of osp_estimator_init): osp_update* fill euler_deg and
      *  sigma_euler_deg. 0: they are left NaN and not computed, which saves the trigonometry
      *  (about a third of a monitored sample on a Cortex-M4F); osp_quat_to_euler_zyx_deg()

@@ -79,8 +79,8 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t count, const char *na
 static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
 {
     static char *kwlist[] = {"position_mm", "x_axis", "y_axis", "counts_per_mm", "noise_mm",
-                             "misalignment_deg", "scale", "uncertainty", "rounding", NULL};
-    PyObject *o[7], *ro = NULL;
+                             "misalignment_deg", "scale", "uncertainty", "rounding", "calibration_cov", NULL};
+    PyObject *o[7], *ro = NULL, *cco = NULL;
     Py_buffer v[7];
     int uncertainty = 1, k, i, st, n;
     osp_sensor sensors[OSP_MAX_SENSORS];
@@ -92,8 +92,8 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         PyErr_SetString(PyExc_RuntimeError, "Estimator is in use by another thread");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOO|pO", kwlist, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
-                                     &o[6], &uncertainty, &ro))
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOO|pOO", kwlist, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                                     &o[6], &uncertainty, &ro, &cco))
         return -1;
     /* The sensor count comes from counts_per_mm. */
     if (PyObject_GetBuffer(o[3], &v[3], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
@@ -123,6 +123,7 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         s->scale[0] = ((const double *)v[6].buf)[2 * i];
         s->scale[1] = ((const double *)v[6].buf)[2 * i + 1];
         s->rounding = 0;
+        memset(s->calibration_cov, 0, sizeof s->calibration_cov);
     }
     for (k = 0; k < 7; k++) PyBuffer_Release(&v[k]);
     if (ro != NULL && ro != Py_None) {
@@ -131,6 +132,13 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         if (get_f64(ro, &rv, (Py_ssize_t)n, 0, "rounding") < 0) return -1;
         for (i = 0; i < n; i++) sensors[i].rounding = ((const double *)rv.buf)[i] != 0.0;
         PyBuffer_Release(&rv);
+    }
+    if (cco != NULL && cco != Py_None) {
+        /* calibration_cov: N 3x3 covariances of (misalignment_deg, kx, ky). */
+        Py_buffer cv;
+        if (get_f64(cco, &cv, (Py_ssize_t)n * 9, 0, "calibration_cov") < 0) return -1;
+        for (i = 0; i < n; i++) memcpy(sensors[i].calibration_cov, (const double *)cv.buf + 9 * i, 9 * sizeof(double));
+        PyBuffer_Release(&cv);
     }
     /* __init__ may run again on a live object: until it succeeds, the object is unusable
      * (osp_layout_init clears the layout first, and the old monitor points at it). */
@@ -478,6 +486,9 @@ static PyObject *get_cov(EstimatorObject *self, void *c)
 {
     (void)c;
     if (!self->est.with_cov) Py_RETURN_NONE;
+    /* With a calibration covariance the reported covariance (the last sample's) has its
+     * share too; the state holds the noise's only. */
+    if (self->layout.any_cal && self->est.n_samples > 0) return tuple_of(&self->out.cov_c_rad2[0][0], 9);
     return tuple_of(&self->est.cov_c_rad2[0][0], 9);
 }
 static PyObject *get_sigma(EstimatorObject *self, void *c)
@@ -587,7 +598,7 @@ static PyMethodDef Estimator_methods[] = {
 
 static PyType_Slot Estimator_slots[] = {
     {Py_tp_doc, "Estimator(position_mm, x_axis, y_axis, counts_per_mm, noise_mm, misalignment_deg, scale, "
-                "uncertainty=True, rounding=None)\n--\n\n"
+                "uncertainty=True, rounding=None, calibration_cov=None)\n--\n\n"
                 "C estimator state (see optosphere.Estimator, which builds it from a Layout)."},
     {Py_tp_init, (void *)Estimator_init},
     {Py_tp_new, (void *)PyType_GenericNew},

@@ -513,7 +513,9 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     names = layout.names
     kinds = ("theta",) if model == "misalignment" else ("theta", "kx", "ky")
     cal = layout.with_errors(misalignment_deg=np.degrees(th), scale=scale,
-                             name=(layout.name + "-calibrated") if layout.name else "calibrated")
+                             name=(layout.name + "-calibrated") if layout.name else "calibrated",
+                             calibration_cov=_per_sensor_cov(cov, N, len(kinds), np.degrees(s_th), s_scale, max_sigma,
+                                                             layout.calibration_cov))
     return CalibrationResult(
         layout=cal, design=layout, model=model, method=method, names=names,
         misalignment_deg=np.degrees(th), sigma_misalignment_deg=np.degrees(s_th), scale=np.array(scale),
@@ -522,6 +524,27 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         warnings=warnings, iterations=iterations, converged=converged, chi2_dof=chi2, forgetting=forgetting,
         phi=phi, identified=_identified(s_th, s_scale, model, max_sigma), **extra,
     )
+
+
+def _per_sensor_cov(cov: np.ndarray, N: int, q: int, sigma_theta_deg, sigma_scale, max_sigma: float,
+                    before: np.ndarray | None) -> np.ndarray:
+    """The calibrated layout's ``calibration_cov`` (N, 3, 3) of ``(misalignment_deg, kx, ky)``
+    from the calibration's covariance ``cov`` (N q, N q) of ``(theta rad[, kx, ky])`` per
+    sensor: its diagonal blocks (Cramér-Rao bound).  A parameter the log did not determine
+    keeps the layout's value and the layout's covariance of it (0 if it had none); with the
+    misalignment model the scale is the layout's, and so is its covariance."""
+    out = np.zeros((N, 3, 3)) if before is None else np.array(before, float)
+    to_deg = np.array([np.degrees(1.0), 1.0, 1.0])[:q]
+    for i in range(N):
+        b = cov[i * q:(i + 1) * q, i * q:(i + 1) * q] * np.outer(to_deg, to_deg)
+        keep = np.r_[sigma_theta_deg[i] <= np.degrees(max_sigma), (np.asarray(sigma_scale[i]) <= max_sigma)][:q]
+        idx = np.flatnonzero(keep)
+        # The identified parameters' block replaces the layout's (and their correlation with
+        # the rest, which calibration did not estimate, is dropped).
+        out[i, idx, :] = 0.0
+        out[i, :, idx] = 0.0
+        out[i][np.ix_(idx, idx)] = b[np.ix_(idx, idx)]
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
 def _identified(sigma_theta_rad, sigma_scale, model: str, max_sigma: float) -> np.ndarray:

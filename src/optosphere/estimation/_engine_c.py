@@ -97,7 +97,7 @@ class Estimator(_Base):
         super().__init__(
             f(layout.position_mm), f(layout.x_axis), f(layout.y_axis), f(layout.counts_per_mm),
             f(layout.noise_mm), f(layout.misalignment_deg), f(layout.scale), bool(uncertainty),
-            f(layout.rounding),
+            f(layout.rounding), None if layout.calibration_cov is None else f(layout.calibration_cov),
         )
         self.layout = layout
         self.monitor_config = None

@@ -15,7 +15,7 @@ from ..geometry.layout import Layout
 from ..geometry.rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rotvec
 from ..io.log import Log
 from .monitor import MonitorConfig, redundancy, run_monitor
-from .solver import IncrementSolver, attitude_covariance, euler_sigma_deg
+from .solver import IncrementSolver, attitude_covariance, calibration_covariance, euler_sigma_deg
 from .track import FLAG_AFTER_GAP, FLAG_UNSOLVED, Track
 
 __all__ = ["run", "estimate_unmonitored"]
@@ -49,6 +49,9 @@ def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, unce
     cov = sig = None
     if uncertainty:
         cov = attitude_covariance(quat, pattern, covs, solver.rounding_cross(solver.last_keys))
+        if layout.calibration_cov is not None:
+            cov = cov + calibration_covariance(layout, quat, phi, solver.row_gains(solver.last_keys),
+                                               solver.last_keys >= 0)
         sig = euler_sigma_deg(euler, cov)
     flags = np.where(unsolved, FLAG_UNSOLVED, 0).astype(np.int64)
     flags |= np.where(np.cumsum(unsolved) - unsolved > 0, FLAG_AFTER_GAP, 0)

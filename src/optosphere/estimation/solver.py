@@ -14,7 +14,8 @@ import numpy as np
 from ..geometry.layout import Layout
 from ..geometry.rotation import euler_zyx_jacobian_inv, quat_as_matrix
 
-__all__ = ["IncrementSolver", "attitude_covariance", "euler_sigma_deg", "MAX_INCREMENT_RAD"]
+__all__ = ["IncrementSolver", "attitude_covariance", "calibration_covariance", "calibration_jacobian",
+           "euler_sigma_deg", "MAX_INCREMENT_RAD"]
 
 # A pattern of sensors observes all three axes when the smallest eigenvalue of its
 # information exceeds this fraction of the full layout's largest.
@@ -125,8 +126,16 @@ class IncrementSolver:
             phi[absurd] = np.nan
             pattern[absurd] = -1
         covariances = np.array(covs) if covs else np.zeros((0, 3, 3))
-        self.last_keys = np.where(pattern >= 0, keys, -1)  # for rounding_cross
+        self.last_keys = np.where(pattern >= 0, keys, -1)  # for rounding_cross, row_gains
         return phi, pattern, covariances, n_used
+
+    def row_gains(self, keys: np.ndarray) -> np.ndarray:
+        """Each row's gain ``L`` (n, 3, 2N), zero where unsolved (``keys`` -1, as ``last_keys``)."""
+        N = self.layout.n_sensors
+        out = np.zeros((len(keys), 3, 2 * N))
+        for key in np.unique(keys[keys >= 0]):
+            out[keys == key] = self.gain(((int(key) >> np.arange(N)) & 1).astype(bool))[0]
+        return out
 
     def increment_cov(self, L: np.ndarray, P: np.ndarray) -> np.ndarray:
         """Covariance of one increment, rad^2 (3, 3): ``L V L^T`` with ``V`` the readings'
@@ -207,6 +216,45 @@ def attitude_covariance(quat: np.ndarray, pattern: np.ndarray, covariances: np.n
         term -= C + np.swapaxes(C, 1, 2)
     PS = np.cumsum(term, axis=0)
     return R @ PS @ Rt
+
+
+def calibration_jacobian(layout: Layout, phi_c: np.ndarray) -> np.ndarray:
+    """Counts per unit of each sensor's ``(misalignment_deg, kx, ky)`` for increments ``phi_c``
+    (n, 3) rad: ``J`` (n, N, 2, 3), ``d(c_i)/d(p_i) = counts_per_mm_i (dE_i/dp) H_i phi``
+    (paper eq. 16-18: ``E = diag(kx, ky) M'(theta)``)."""
+    th = np.radians(layout.misalignment_deg)
+    c, s = np.cos(th), np.sin(th)
+    kx, ky = layout.scale[:, 0], layout.scale[:, 1]
+    z = np.zeros_like(c)
+    dE = np.stack([  # (N, 3, 2, 2): d/dtheta per degree, d/dkx, d/dky
+        np.radians(1.0) * np.stack([np.stack([-kx * s, kx * c], -1), np.stack([-ky * c, -ky * s], -1)], -2),
+        np.stack([np.stack([c, s], -1), np.stack([z, z], -1)], -2),
+        np.stack([np.stack([z, z], -1), np.stack([-s, c], -1)], -2),
+    ], 1) * layout.counts_per_mm[:, None, None, None]
+    h = np.einsum("iak,nk->nia", layout.sensitivity_mm(), np.where(np.isfinite(phi_c), phi_c, 0.0))  # (n, N, 2) mm
+    return np.einsum("ipab,nib->niap", dE, h)
+
+
+def calibration_covariance(layout: Layout, quat: np.ndarray, phi_c: np.ndarray, gains: np.ndarray,
+                           solved: np.ndarray) -> np.ndarray:
+    """What the calibration's uncertainty (``layout.calibration_cov``) adds to the attitude
+    covariance in C, rad^2 (n, 3, 3).
+
+    An installation error ``dp`` the layout does not know turns each increment by ``L_n J_n
+    dp`` (:func:`calibration_jacobian`), the same ``dp`` in every row: the errors add up
+    coherently (a spin makes them grow linearly), ``eps_n = R_n sum_k R_k^T L_k J_k dp``, and
+    the covariance is ``F_n S F_n^T`` with ``F_n`` that sum and ``S`` the per-sensor blocks.
+    ``gains`` (n, 3, 2N): each row's gain (zero where unsolved, ``solved`` False).
+    """
+    n, N = len(quat), layout.n_sensors
+    J = calibration_jacobian(layout, phi_c)  # (n, N, 2, 3)
+    G = np.einsum("nkia,niap->nkip", gains.reshape(n, 3, N, 2), J)  # (n, 3, N, 3)
+    G[~solved] = 0.0
+    R = quat_as_matrix(quat)
+    Rt = np.swapaxes(R, 1, 2)
+    F = np.cumsum(np.einsum("nkl,nlip->nkip", Rt, G), axis=0)
+    F = np.einsum("nkl,nlip->nkip", R, F)
+    return np.einsum("nkip,ipq,nliq->nkl", F, layout.calibration_cov, F)
 
 
 def euler_sigma_deg(euler_deg: np.ndarray, cov_c: np.ndarray) -> np.ndarray:

@@ -108,6 +108,13 @@ class Layout:
     name : str, optional
     radius_mm : float, optional
         Informational.
+    calibration_cov : array_like, shape (N, 3, 3), optional
+        Covariance of each sensor's calibrated ``(misalignment_deg, kx, ky)`` (deg^2, deg,
+        1), as ``calibrate`` identified them (its Cramér-Rao bound); the attitude's 1-sigma
+        then includes the calibration's own uncertainty (:func:`optosphere.estimate`).
+        Sensors are taken as calibrated independently (the blocks of a reference
+        calibration are exact; a self-calibration's cross-sensor terms are left out).
+        None (default): the installation is taken as exact.
 
     Notes
     -----
@@ -123,8 +130,8 @@ class Layout:
     **TOML keys** (per ``[[sensor]]``): ``noise_mm`` (number, mm, white part) and
     ``rounding`` (true/false); either may be omitted (defaults above), so a hand-written
     layout without either describes a whole-count sensor without further noise, the same
-    as what ``simulate --rounding`` writes for noise-free readings.  ``calibration_cov``:
-    see :attr:`calibration_cov`.
+    as what ``simulate --rounding`` writes for noise-free readings.  ``calibration_cov``
+    (nested 3 x 3 list, optional): see the parameter.
 
     Construction validates everything and raises :class:`~optosphere.InputError`
     naming the sensor and field at fault; a layout whose sensors cannot observe
@@ -143,6 +150,7 @@ class Layout:
     name: str | None = None
     radius_mm: float | None = None
     source: str | None = field(default=None, repr=False)
+    calibration_cov: np.ndarray | None = None
 
     def __init__(
         self,
@@ -158,6 +166,7 @@ class Layout:
         radius_mm: float | None = None,
         source: str | None = None,
         rounding=None,
+        calibration_cov=None,
     ):
         path = source
         names = tuple(str(s) for s in names)
@@ -207,6 +216,15 @@ class Layout:
         noise = arr(0.0 if noise_mm is None else noise_mm, (n,), "noise_mm")
         mis = arr(0.0 if misalignment_deg is None else misalignment_deg, (n,), "misalignment_deg")
         sc = arr(1.0 if scale is None else scale, (n, 2), "scale")
+        ccov = None
+        if calibration_cov is not None:
+            ccov = arr(calibration_cov, (n, 3, 3), "calibration_cov")
+            for i in range(n):
+                c = ccov[i]
+                if not np.allclose(c, c.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(0.5 * (c + c.T))[0] < -1e-9 * max(
+                        np.abs(c).max(), 1e-300):
+                    raise InputError(f"sensor {names[i]}: calibration_cov must be a symmetric positive semi-definite "
+                                     "3 x 3 matrix", path=path, field="calibration_cov")
 
         for i, s in enumerate(names):
             if np.linalg.norm(r[i]) == 0.0:
@@ -251,6 +269,7 @@ class Layout:
         set_(self, "counts_per_mm", cpm)
         set_(self, "noise_mm", noise)
         set_(self, "rounding", rnd)
+        set_(self, "calibration_cov", ccov)
         set_(self, "misalignment_deg", mis)
         set_(self, "scale", sc)
         set_(self, "name", name)
@@ -298,8 +317,12 @@ class Layout:
                                   rounding=rounding)
 
     def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None,
-                    rounding=None) -> "Layout":
-        """A copy with installation errors (and/or noise model) replaced; ``None`` keeps them."""
+                    rounding=None, calibration_cov=None) -> "Layout":
+        """A copy with installation errors (and/or noise model) replaced; ``None`` keeps the
+        noise model; the calibration's covariance is kept only if neither misalignment nor
+        scale change (or is given)."""
+        if calibration_cov is None and misalignment_deg is None and scale is None:
+            calibration_cov = self.calibration_cov
         return Layout(
             self.names, self.position_mm, self.x_axis, self.y_axis, self.counts_per_mm,
             noise_mm=self.noise_mm if noise_mm is None else noise_mm,
@@ -308,6 +331,7 @@ class Layout:
             name=self.name if name is None else name,
             radius_mm=self.radius_mm,
             rounding=self.rounding if rounding is None else rounding,
+            calibration_cov=calibration_cov,
         )
 
     def subset(self, names: Sequence[str]) -> "Layout":
@@ -317,6 +341,7 @@ class Layout:
             [self.names[i] for i in idx], self.position_mm[idx], self.x_axis[idx], self.y_axis[idx],
             self.counts_per_mm[idx], self.noise_mm[idx], self.misalignment_deg[idx], self.scale[idx],
             name=self.name, radius_mm=self.radius_mm, rounding=self.rounding[idx],
+            calibration_cov=None if self.calibration_cov is None else self.calibration_cov[idx],
         )
 
     # ------------------------------------------------------------------ model
@@ -469,7 +494,7 @@ class Layout:
         if not isinstance(sensors, list) or not sensors:
             raise InputError("no [[sensor]] tables", path=source, field="sensor")
         required = ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm")
-        optional = {"noise_mm", "rounding", "misalignment_deg", "scale"}
+        optional = {"noise_mm", "rounding", "misalignment_deg", "scale", "calibration_cov"}
         cols: dict[str, list] = {k: [] for k in (*required, *optional)}
         for j, s in enumerate(sensors, start=1):
             label = f"sensor[{j}]" + (f" ({s.get('name')})" if isinstance(s, dict) and "name" in s else "")
@@ -490,6 +515,13 @@ class Layout:
                 if k == "rounding":
                     if not isinstance(v, bool):
                         raise InputError(f"{label}: rounding must be true or false, got {v!r}", path=source, field=k)
+                    continue
+                if k == "calibration_cov":
+                    if not (isinstance(v, list) and len(v) == 3 and all(
+                            isinstance(r, list) and len(r) == 3 and all(
+                                isinstance(e, (int, float)) and not isinstance(e, bool) for e in r) for r in v)):
+                        raise InputError(f"{label}: calibration_cov must be a 3 x 3 list of numbers", path=source,
+                                         field=k)
                     continue
                 want = shapes.get(k)
                 ok = (
@@ -517,6 +549,7 @@ class Layout:
             cols["name"], cols["position_mm"], cols["x_axis"], cols["y_axis"], cpm,
             noise_mm=opt("noise_mm", 0.0), misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
             name=doc.get("name"), radius_mm=radius, source=source, rounding=np.array(rounding, bool),
+            calibration_cov=_calibration_cov(cols["calibration_cov"], source),
         )
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
@@ -546,6 +579,8 @@ class Layout:
                 f"misalignment_deg = {num(self.misalignment_deg[i])}",
                 f"scale = {vec(self.scale[i])}",
             ]
+            if self.calibration_cov is not None:
+                lines.append("calibration_cov = [" + ", ".join(vec(r) for r in self.calibration_cov[i]) + "]")
         text = "\n".join(lines) + "\n"
         if path is not None:
             from ..io._csv import atomic_write_text
@@ -566,7 +601,21 @@ class Layout:
             (self.rounding, other.rounding),
             (self.misalignment_deg, other.misalignment_deg), (self.scale, other.scale),
         ]
+        if (self.calibration_cov is None) != (other.calibration_cov is None):
+            return False
+        if self.calibration_cov is not None:
+            pairs.append((self.calibration_cov, other.calibration_cov))
         return all(np.allclose(a, b, rtol=0, atol=atol) for a, b in pairs)
+
+
+def _calibration_cov(values: list, source) -> np.ndarray | None:
+    """Per-sensor calibration_cov of a TOML document: all or none of the sensors."""
+    if all(v is None for v in values):
+        return None
+    if any(v is None for v in values):
+        raise InputError("calibration_cov is given for some sensors only; give it for all or none",
+                         path=source, field="calibration_cov")
+    return np.array(values, float)
 
 
 def _toml_str(s: str) -> str:
