@@ -478,22 +478,22 @@ void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
     if (lay->any_rounding) {
         /* L S_e L^T = sum over classes c of G_c G_c^T / 12, G_c = sum_{a in c} sign_a L_a;
          * cov_pair = (that - sum_a L_a L_a^T / 12) for the classes of several readings. */
-        double G[2 * OSP_MAX_SENSORS][3];
+        /* (No per-class array: a small stack for firmware; set-up cost only, O(N^2).) */
         const int R = 2 * lay->n_sensors;
-        int c;
-        memset(G, 0, sizeof G);
+        int c, m;
         for (c = 0; c < R; c++) {
-            const int cl = lay->round_class[c];
-            if (cl < 0) continue;
-            for (k = 0; k < 3; k++) G[cl][k] += lay->round_sign[c] * g->gain_rad_per_count[k][c];
+            double G[3] = {0.0, 0.0, 0.0};
+            if (lay->round_class[c] < 0) continue;
             for (j = 0; j < 3; j++)
                 for (k = 0; k < 3; k++)
                     g->cov_pair_rad2[j][k] -= g->gain_rad_per_count[j][c] * g->gain_rad_per_count[k][c] / 12.0;
+            if (lay->round_class[c] != c) continue;
+            for (m = c; m < R; m++)
+                if (lay->round_class[m] == c)
+                    for (k = 0; k < 3; k++) G[k] += lay->round_sign[m] * g->gain_rad_per_count[k][m];
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++) g->cov_round_rad2[j][k] += G[j] * G[k] / 12.0;
         }
-        for (c = 0; c < R; c++)
-            if (lay->round_class[c] == c)
-                for (j = 0; j < 3; j++)
-                    for (k = 0; k < 3; k++) g->cov_round_rad2[j][k] += G[c][j] * G[c][k] / 12.0;
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) g->cov_pair_rad2[j][k] = lay->any_pairs ? g->cov_pair_rad2[j][k] + g->cov_round_rad2[j][k] : 0.0;
     }
@@ -661,24 +661,22 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                     const osp_gain *gp = est->prev_mask == lay->full_mask ? &lay->full
                                          : &est->memo[est->memo[0].mask == est->prev_mask ? 0 : 1];
                     /* X = sum over classes of Gp_c G_c^T / 12 (see osp_layout_gain). */
-                    double Gp[2 * OSP_MAX_SENSORS][3], Gc[2 * OSP_MAX_SENSORS][3];
                     const int nr = 2 * lay->n_sensors;
-                    int rc, m;
+                    int rc, m, q2;
                     memset(X, 0, sizeof X);
-                    memset(Gp, 0, sizeof Gp);
-                    memset(Gc, 0, sizeof Gc);
                     for (rc = 0; rc < nr; rc++) {
-                        const int cl = lay->round_class[rc];
-                        if (cl < 0) continue;
-                        for (m = 0; m < 3; m++) {
-                            Gp[cl][m] += lay->round_sign[rc] * gp->gain_rad_per_count[m][rc];
-                            Gc[cl][m] += lay->round_sign[rc] * g->gain_rad_per_count[m][rc];
+                        double Gp[3] = {0.0, 0.0, 0.0}, Gc[3] = {0.0, 0.0, 0.0};
+                        if (lay->round_class[rc] != rc) continue;
+                        for (q2 = rc; q2 < nr; q2++) {
+                            if (lay->round_class[q2] != rc) continue;
+                            for (m = 0; m < 3; m++) {
+                                Gp[m] += lay->round_sign[q2] * gp->gain_rad_per_count[m][q2];
+                                Gc[m] += lay->round_sign[q2] * g->gain_rad_per_count[m][q2];
+                            }
                         }
+                        for (j = 0; j < 3; j++)
+                            for (m = 0; m < 3; m++) X[j][m] += Gp[j] * Gc[m] / 12.0;
                     }
-                    for (rc = 0; rc < nr; rc++)
-                        if (lay->round_class[rc] == rc)
-                            for (j = 0; j < 3; j++)
-                                for (m = 0; m < 3; m++) X[j][m] += Gp[rc][j] * Gc[rc][m] / 12.0;
                 }
                 for (j = 0; j < 3; j++)
                     for (k = 0; k < 3; k++)

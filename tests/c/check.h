@@ -72,6 +72,7 @@ static void octant(osp_sensor s[8], double radius_mm)
         s[i].misalignment_deg = 0.0;
         s[i].scale[0] = s[i].scale[1] = 1.0;
         s[i].rounding = 0;
+        memset(s[i].calibration_cov, 0, sizeof s[i].calibration_cov);
     }
 }
 
