@@ -28,7 +28,8 @@ def test_paper_setup_over_seeds():
         sig.append(res.sigma_misalignment_deg)
         assert res.unobservable == [] and res.warnings == []
         assert np.all(res.settle_time_s <= 100.0)
-        assert res.layout.equals(design.with_errors(misalignment_deg=res.misalignment_deg, name=res.layout.name))
+        assert res.layout.equals(design.with_errors(misalignment_deg=res.misalignment_deg, name=res.layout.name,
+                                                    calibration_cov=res.layout.calibration_cov))
     errs, sig = np.array(errs), np.array(sig)
     assert np.all(np.abs(errs) <= z_limit(errs.size) * sig)
     # The goal is reachable at all only because the Cramér-Rao 1σ is a third of it ...
