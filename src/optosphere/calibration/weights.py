@@ -19,7 +19,8 @@ def reading_weights(log: Log, layout: Layout, *, squal_full: float = SQUAL_FULL,
                     squal_min: float = SQUAL_MIN) -> np.ndarray:
     """Weight of every reading, ``1 / sigma_eff^2`` in mm^-2, shape (n, N); 0 = not used.
 
-    ``sigma = noise_mm`` of the layout (per axis per sample, on the reported reading).
+    ``sigma = reading_sigma_mm`` of the layout (per axis per sample, on the reported reading: white
+    noise and, for a whole-count sensor, rounding).
     Where the log has a surface quality ``squal`` the noise is taken to grow as the
     feature count falls: ``sigma_eff^2 = sigma^2 * max(1, squal_full / squal)``, i.e. the
     weight is scaled by ``min(1, squal / squal_full)``; readings with ``squal < squal_min``
@@ -33,7 +34,7 @@ def reading_weights(log: Log, layout: Layout, *, squal_full: float = SQUAL_FULL,
     squal_full, squal_min : float
         See above (defaults :data:`SQUAL_FULL`, :data:`SQUAL_MIN`).
     """
-    w = np.broadcast_to(1.0 / layout.noise_mm**2, log.valid.shape).copy()
+    w = np.broadcast_to(1.0 / layout.reading_sigma_mm**2, log.valid.shape).copy()  # white + rounding
     if log.squal is not None:
         q = log.squal
         factor = np.where(np.isnan(q), 1.0, np.clip(q / squal_full, 0.0, 1.0))

@@ -111,7 +111,7 @@ def identification_information(layout: Layout, motion_cov: ArrayLike, n_samples:
     dE = installation_jacobian(np.radians(layout.misalignment_deg), layout.scale)[:, 0]  # (N, 2, 2)
     K = dE @ H                                                         # (N, 2, 3)
     B = layout.reading_matrix_mm()                                     # (N, 2, 3)
-    w = 1.0 / layout.noise_mm**2
+    w = 1.0 / layout.reading_sigma_mm**2  # one reading: white + rounding
     D = w * np.einsum("iak,kl,ial->i", K, S, K)
     info = np.diag(D)
     if not reference:

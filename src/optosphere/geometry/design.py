@@ -138,7 +138,7 @@ def layout_figures(layout: Layout) -> dict:
     Q = np.linalg.inv(layout.information())
     F = layout.information()
     N = layout.n_sensors
-    w = 1.0 / layout.noise_mm**2
+    w = 1.0 / layout.reading_sigma_mm**2  # one reading: white + rounding
     B = layout.reading_matrix_mm()
     Fi = w[:, None, None] * np.einsum("iak,ial->ikl", B, B)
     ideal = (N - 1) * 2.0 / 3.0 * np.mean(w * np.sum(layout.position_mm**2, axis=1))
