@@ -60,5 +60,8 @@ unsigned osp_update_solved(struct osp_estimator *est, const double counts[], uin
  * yz, zz}, by LDL^T on a / scale (scale > 0, e.g. its largest eigenvalue); returns 0 if not
  * positive definite. (optosphere.c) */
 int osp_internal_sym3_inverse(const double a[6], double scale, double inv[3][3]);
+/* The outputs of a row from the chain's state (optosphere.c; used by step() and osp_batch.c). */
+void osp_attitude_outputs(const double state[4], const double P[3][3], int unsolved, int want_euler, double quat[4],
+                          double euler_deg[3], double *cov, double *sigma);
 
 #endif

@@ -16,8 +16,8 @@ rows before, as in firmware, so one pass over the pieces gives the rows of :func
 >>> pieces = lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64))
 >>> tracks = []
 >>> summary = estimate_pieces(pieces, sim.layout, lambda ts: tracks.extend(ts))
->>> summary.rows, len(tracks)
-(200, 4)
+>>> summary.rows, [len(t) for t in tracks]   # a short last piece joins the one before
+(200, [64, 64, 72])
 """
 
 from __future__ import annotations
@@ -87,17 +87,37 @@ def _config(monitor) -> MonitorConfig | None:
 def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, uncertainty: bool, threads,
           summary: StreamSummary) -> Iterator[Track]:
     est = _engine_c.Estimator(layout, uncertainty=uncertainty, monitor=False if config is None else config,
-                              _stacklevel=5)
-    if threads is not None:
-        est.threads = threads
+                              threads=threads, _stacklevel=5)
     summary.monitored = config is not None
     summary.exclusion = est.exclusion
-    for log in pieces:
+    for log in _join_short(pieces, SHORT_ROWS):
         if log.names is not None and tuple(log.names) != tuple(layout.names):
             raise ValueError("log and layout name the sensors differently; read the log with this layout")
         track = est.batch(log.counts, log.t, squal=log.squal)
         summary.add(track)
         yield track
+
+
+#: A batch shorter than this runs the sequential loop even with threads (two blocks of the
+#: C core's threaded batch, 2 x 8192 rows): a short last piece is joined to the one before,
+#: so that the end of a log is not estimated differently from the whole log at once.
+SHORT_ROWS = 2 * 8192
+
+
+def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
+    """The pieces as given, except a last piece shorter than ``short`` rows, which is joined
+    to the one before it (one piece of look-ahead: memory stays bounded)."""
+    held: list[Log] = []
+    for log in pieces:
+        held.append(log)
+        if len(held) == 3:
+            yield held.pop(0)
+    if len(held) == 2 and len(held[1]) < short:
+        a, b = held
+        held = [Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
+                    None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
+                    a.names, a.source)]
+    yield from held
 
 
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
@@ -113,8 +133,12 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     consume : callable taking an iterator of Track
         Called once with the pieces' tracks, in order (e.g. writes them to a file).
     uncertainty, monitor : as :func:`~optosphere.estimate`
-    threads : int, optional
-        Threads of the C core (default: as :func:`~optosphere.estimate`).
+    threads : int or None
+        Cores of the C core (None, the default: all), as :func:`~optosphere.estimate`.  With
+        threads the pieces must be whole multiples of the C core's 8192-row blocks for the
+        one-piece result bit for bit (for logs of whole counts, as sensors report them; else
+        to rounding: a window sum of fractional counts depends on where it was started); a
+        last piece shorter than two blocks is joined to the one before.
 
     Returns
     -------
@@ -135,7 +159,7 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         log = Log(np.concatenate([p.t for p in pieces]), np.concatenate([p.counts for p in pieces]),
                   None if pieces[0].squal is None else np.concatenate([p.squal for p in pieces]),
                   pieces[0].names, pieces[0].source)
-        track = estimate(log, layout, uncertainty=uncertainty, monitor=monitor)
+        track = estimate(log, layout, uncertainty=uncertainty, monitor=monitor, threads=threads)
         summary.add(track)
         summary.monitored = track.excluded is not None
         consume(iter([track]))
