@@ -56,6 +56,10 @@ typedef struct osp_solution {
 unsigned osp_update_solved(struct osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
                            struct osp_sample *out);
 
+/* Inverse of a symmetric positive definite 3x3 given as its upper triangle {xx, xy, xz, yy,
+ * yz, zz}, by LDL^T on a / scale (scale > 0, e.g. its largest eigenvalue); returns 0 if not
+ * positive definite. (optosphere.c) */
+int osp_internal_sym3_inverse(const double a[6], double scale, double inv[3][3]);
 /* The outputs of a row from the chain's state (optosphere.c; used by step() and osp_batch.c). */
 void osp_attitude_outputs(const double state[4], const double P[3][3], int unsolved, int want_euler, double quat[4],
                           double euler_deg[3], double *cov, double *sigma);

@@ -90,8 +90,8 @@ static int get_i64(PyObject *obj, Py_buffer *v, Py_ssize_t count, const char *na
 static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
 {
     static char *kwlist[] = {"position_mm", "x_axis", "y_axis", "counts_per_mm", "noise_mm",
-                             "misalignment_deg", "scale", "uncertainty", NULL};
-    PyObject *o[7];
+                             "misalignment_deg", "scale", "uncertainty", "rounding", "calibration_cov", NULL};
+    PyObject *o[7], *ro = NULL, *cco = NULL;
     Py_buffer v[7];
     int uncertainty = 1, k, i, st, n;
     osp_sensor sensors[OSP_MAX_SENSORS];
@@ -103,8 +103,8 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         PyErr_SetString(PyExc_RuntimeError, "Estimator is in use by another thread");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOO|p", kwlist, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
-                                     &o[6], &uncertainty))
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOO|pOO", kwlist, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                                     &o[6], &uncertainty, &ro, &cco))
         return -1;
     /* The sensor count comes from counts_per_mm. */
     if (PyObject_GetBuffer(o[3], &v[3], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
@@ -133,8 +133,24 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         s->misalignment_deg = ((const double *)v[5].buf)[i];
         s->scale[0] = ((const double *)v[6].buf)[2 * i];
         s->scale[1] = ((const double *)v[6].buf)[2 * i + 1];
+        s->rounding = 0;
+        memset(s->calibration_cov, 0, sizeof s->calibration_cov);
     }
     for (k = 0; k < 7; k++) PyBuffer_Release(&v[k]);
+    if (ro != NULL && ro != Py_None) {
+        /* rounding: N values, nonzero = whole counts with the remainder carried. */
+        Py_buffer rv;
+        if (get_f64(ro, &rv, (Py_ssize_t)n, 0, "rounding") < 0) return -1;
+        for (i = 0; i < n; i++) sensors[i].rounding = ((const double *)rv.buf)[i] != 0.0;
+        PyBuffer_Release(&rv);
+    }
+    if (cco != NULL && cco != Py_None) {
+        /* calibration_cov: N 3x3 covariances of (misalignment_deg, kx, ky). */
+        Py_buffer cv;
+        if (get_f64(cco, &cv, (Py_ssize_t)n * 9, 0, "calibration_cov") < 0) return -1;
+        for (i = 0; i < n; i++) memcpy(sensors[i].calibration_cov, (const double *)cv.buf + 9 * i, 9 * sizeof(double));
+        PyBuffer_Release(&cv);
+    }
     /* __init__ may run again on a live object: until it succeeds, the object is unusable
      * (osp_layout_init clears the layout first, and the old monitor points at it). */
     self->initialised = 0;
@@ -536,8 +552,12 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
     if (have[9]) chi2 = (double *)v[9].buf;
     if (have[10]) dofs = (int64_t *)v[10].buf;
     if (have[11]) excl = (int64_t *)v[11].buf;
+    /* Blocks start from a zero covariance and add up by superposition: not so for the rounding
+     * errors shared across a block's first row, nor for the calibration's share (quadratic in
+     * its propagation): those layouts run the sequential loop when the covariance is wanted. */
     if (ok && (size_t)n >= 2 * block_rows && self->threads > 1 && out[0] && out[2] && ints[0] && ints[1] &&
-        (!self->est.with_cov || (out[3] && out[4])) && (self->mon == NULL || (chi2 && dofs && excl)) &&
+        (!self->est.with_cov || (out[3] && out[4] && !self->layout.any_rounding && !self->layout.any_cal)) &&
+        (self->mon == NULL || (chi2 && dofs && excl)) &&
         (self->mon == NULL || (size_t)self->mon->cfg.window <= block_rows)) {
         /* Both cores: blocks of rows in parallel (csrc/osp_batch.h). */
         batch_job *j = (batch_job *)calloc(1, sizeof(batch_job));
@@ -635,7 +655,7 @@ static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject
     Py_RETURN_NONE;
 }
 
-/* _set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal)
+/* _set_monitor(thresholds, fault2, ok2, hold_off, readmit_after, max_excluded, window, min_squal[, mismatch_rows])
  * thresholds: chi2.isf(p_false_alarm, d) for d = 1 .. 2N - 3. Returns (can_isolate,
  * undetectable mask, exclusion). Restarts monitoring (nothing excluded, empty window). */
 static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
@@ -644,11 +664,11 @@ static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
     Py_buffer tv;
     osp_monitor_config cfg;
     double fault2, ok2, min_squal;
-    int hold_off, readmit_after, max_excluded, window, d, st;
+    int hold_off, readmit_after, max_excluded, window, mismatch_rows = 50, d, st;
     const int N = self->layout.n_sensors;
     if (check_ready(self) < 0) return NULL;
-    if (!PyArg_ParseTuple(args, "Oddiiiid:_set_monitor", &to, &fault2, &ok2, &hold_off, &readmit_after, &max_excluded,
-                          &window, &min_squal))
+    if (!PyArg_ParseTuple(args, "Oddiiiid|i:_set_monitor", &to, &fault2, &ok2, &hold_off, &readmit_after,
+                          &max_excluded, &window, &min_squal, &mismatch_rows))
         return NULL;
     if (get_f64(to, &tv, 2 * N - 3, 0, "thresholds") < 0) return NULL;
     memset(&cfg, 0, sizeof cfg);
@@ -662,6 +682,7 @@ static PyObject *Estimator_set_monitor(EstimatorObject *self, PyObject *args)
     cfg.max_excluded = max_excluded;
     cfg.window = window;
     cfg.min_squal = min_squal;
+    cfg.mismatch_rows = mismatch_rows;
     if (self->mon == NULL) {
         self->mon = (osp_monitor *)PyMem_Calloc(1, sizeof(osp_monitor));
         if (self->mon == NULL) return PyErr_NoMemory();
@@ -714,6 +735,9 @@ static PyObject *get_cov(EstimatorObject *self, void *c)
 {
     (void)c;
     if (!self->est.with_cov) Py_RETURN_NONE;
+    /* With a calibration covariance the reported covariance (the last sample's) has its
+     * share too; the state holds the noise's only. */
+    if (self->layout.any_cal && self->est.n_samples > 0) return tuple_of(&self->out.cov_c_rad2[0][0], 9);
     return tuple_of(&self->est.cov_c_rad2[0][0], 9);
 }
 static PyObject *get_sigma(EstimatorObject *self, void *c)
@@ -853,7 +877,7 @@ static PyMethodDef Estimator_methods[] = {
 
 static PyType_Slot Estimator_slots[] = {
     {Py_tp_doc, "Estimator(position_mm, x_axis, y_axis, counts_per_mm, noise_mm, misalignment_deg, scale, "
-                "uncertainty=True)\n--\n\n"
+                "uncertainty=True, rounding=None, calibration_cov=None)\n--\n\n"
                 "C estimator state (see optosphere.Estimator, which builds it from a Layout)."},
     {Py_tp_init, (void *)Estimator_init},
     {Py_tp_new, (void *)PyType_GenericNew},

@@ -6,11 +6,9 @@ counters and window sums), so estimating a log piece by piece gives the rows, bi
 that one :func:`~._front.estimate` call on the whole log gives.  Memory is bounded by the
 piece size, whatever the length of the log.
 
-The one log-level rule of :func:`estimate` (a layout that does not fit its sensors: the
-residual test fails nearly everywhere even after exclusion, so the log is monitored again
-without exclusion) can only be decided after the last row: :func:`estimate_pieces` then runs
-a second pass over the pieces (the input is a file, read again) and the caller's sink gets
-the second pass's rows, which replace the first's.
+There is no log-level rule: the monitor's protection of a layout that does not fit its sensors
+(suspending exclusion where it does not resolve the failures) is decided row by row, from the
+rows before, as in firmware, so one pass over the pieces gives the rows of :func:`estimate`.
 
 >>> import optosphere as osp
 >>> from optosphere.estimation.stream import estimate_pieces
@@ -25,7 +23,7 @@ the second pass's rows, which replace the first's.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
@@ -33,8 +31,8 @@ import numpy as np
 from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c
-from ._front import estimate, mismatch, warn_mismatch
-from .monitor import MonitorConfig, RedundancyWarning, warn_unresolved_count
+from ._front import estimate
+from .monitor import MonitorConfig, warn_unresolved_count
 from .track import FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
 
 __all__ = ["estimate_pieces", "StreamSummary"]
@@ -57,7 +55,7 @@ class StreamSummary:
     last_sigma_deg : float or None
         1-sigma of the total attitude error at the last row, deg (None without uncertainty).
     relaxed : bool
-        The log-level rule fired: the rows were estimated again without exclusion.
+        Always False: there is no log-level rule any more (kept for callers that read it).
     """
 
     rows: int = 0
@@ -130,12 +128,10 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     Parameters
     ----------
     open_pieces : callable returning an iterable of Log
-        The log's consecutive pieces (e.g. ``lambda: iter_log(path, layout)``); called again
-        if the log-level rule needs a second pass.
+        The log's consecutive pieces (e.g. ``lambda: iter_log(path, layout)``); called once.
     layout : Layout
     consume : callable taking an iterator of Track
-        Called once per pass with the pieces' tracks, in order (e.g. writes them to a file
-        that the second pass, if any, replaces).
+        Called once with the pieces' tracks, in order (e.g. writes them to a file).
     uncertainty, monitor : as :func:`~optosphere.estimate`
     threads : int or None
         Cores of the C core (None, the default: all), as :func:`~optosphere.estimate`.  With
@@ -172,15 +168,6 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
         consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary))
-    n = max(summary.rows, 1)
-    if config is not None and mismatch(summary.exclusion, summary.alarms / n, summary.unresolved / n):
-        # The rule of estimate() (see _front.estimate): the layout does not fit the sensors.
-        warn_mismatch(summary.unresolved / n, stacklevel=2)
-        summary = StreamSummary(passes=2, relaxed=True)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RedundancyWarning)
-            consume(_pass(open_pieces(), layout, replace(config, max_excluded=0), uncertainty, threads, summary))
-        return summary
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if config is not None:
