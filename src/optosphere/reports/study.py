@@ -593,15 +593,16 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, client=None, schedule
             for c in todo:
                 keep(c, run_block(*args(c)))
         else:
-            own = None
-            if client is None:
-                client, own = make_client(scheduler, workers)
+            made = client is None
+            if made:
+                client, cluster = make_client(scheduler, workers)
             try:
                 _run_on(client, todo, args, keep)
             finally:
-                if own is not None:
+                if made:  # ours to close (the cluster too, if we started it)
                     client.close()
-                    own.close()
+                    if cluster is not None:
+                        cluster.close()
     per_point = _aggregate(study, chunks, chunk_dir, times)
     table = _table(study, per_point)
     files = _write_table(table, out)
