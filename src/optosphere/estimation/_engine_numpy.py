@@ -16,7 +16,7 @@ from ..geometry.rotation import quat_as_euler_zyx_deg, quat_chain, quat_from_rot
 from ..io.log import Log
 from . import coning
 from .monitor import MonitorConfig, redundancy, run_monitor
-from .solver import IncrementSolver, attitude_covariance, euler_sigma_deg
+from .solver import IncrementSolver, attitude_covariance, calibration_covariance, euler_sigma_deg
 from .track import FLAG_AFTER_GAP, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
 
 __all__ = ["run", "estimate_unmonitored"]
@@ -71,6 +71,8 @@ def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, unce
         restart = np.zeros(len(t), bool) if restart is None else restart
         phi, q_inc, applied, unsolved, Q = coning.fold(dtheta, solved, restart, motion_model, k,
                                                        row_cov if uncertainty else None)
+        if k == 1:
+            Q = None  # the per-sample covariance below, as the fixed-axis model's
         m = len(phi)
         t = t[k - 1: m * k: k]
         n_used = n_used[: m * k].reshape(m, k).min(axis=1)
@@ -81,7 +83,18 @@ def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, unce
     euler = quat_as_euler_zyx_deg(quat)
     cov = sig = None
     if uncertainty:
-        cov = attitude_covariance(quat, pattern, covs) if Q is None else attitude_covariance(quat, None, Q)
+        if Q is None:
+            # One attitude update per sample (no decimation): each increment's own covariance,
+            # the rounding errors shared by consecutive samples and the calibration's share, with
+            # the increment of the motion model (the C core's step, operation for operation).
+            cov = attitude_covariance(quat, pattern, covs, solver.rounding_cross(solver.last_keys))
+            if layout.calibration_cov is not None:
+                cov = cov + calibration_covariance(layout, quat, phi, solver.row_gains(solver.last_keys),
+                                                   solver.last_keys >= 0)
+        else:
+            # Decimated: an output interval's covariance is the sum of its samples' (coning.fold);
+            # the rounding cross term and the calibration share are not propagated (as the C core).
+            cov = attitude_covariance(quat, None, Q)
         sig = euler_sigma_deg(euler, cov)
     flags = np.where(unsolved, FLAG_UNSOLVED, 0).astype(np.int64)
     flags |= np.where(np.cumsum(unsolved) - unsolved > 0, FLAG_AFTER_GAP, 0)

@@ -6,11 +6,9 @@ counters and window sums), so estimating a log piece by piece gives the rows, bi
 that one :func:`~._front.estimate` call on the whole log gives.  Memory is bounded by the
 piece size, whatever the length of the log.
 
-The one log-level rule of :func:`estimate` (a layout that does not fit its sensors: the
-residual test fails nearly everywhere even after exclusion, so the log is monitored again
-without exclusion) can only be decided after the last row: :func:`estimate_pieces` then runs
-a second pass over the pieces (the input is a file, read again) and the caller's sink gets
-the second pass's rows, which replace the first's.
+There is no log-level rule: the monitor's protection of a layout that does not fit its sensors
+(suspending exclusion where it does not resolve the failures) is decided row by row, from the
+rows before, as in firmware, so one pass over the pieces gives the rows of :func:`estimate`.
 
 >>> import optosphere as osp
 >>> from optosphere.estimation.stream import estimate_pieces
@@ -18,8 +16,8 @@ the second pass's rows, which replace the first's.
 >>> pieces = lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64))
 >>> tracks = []
 >>> summary = estimate_pieces(pieces, sim.layout, lambda ts: tracks.extend(ts))
->>> summary.rows, len(tracks)
-(200, 4)
+>>> summary.rows, [len(t) for t in tracks]   # a short last piece joins the one before
+(200, [64, 64, 72])
 """
 
 from __future__ import annotations
@@ -33,8 +31,8 @@ import numpy as np
 from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c, coning
-from ._front import estimate, mismatch, warn_mismatch
-from .monitor import MonitorConfig, RedundancyWarning, warn_unresolved_count
+from ._front import estimate
+from .monitor import MonitorConfig, warn_unresolved_count
 from .track import FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
 
 __all__ = ["estimate_pieces", "StreamSummary"]
@@ -57,7 +55,7 @@ class StreamSummary:
     last_sigma_deg : float or None
         1-sigma of the total attitude error at the last row, deg (None without uncertainty).
     relaxed : bool
-        The log-level rule fired: the rows were estimated again without exclusion.
+        Always False: there is no log-level rule any more (kept for callers that read it).
     """
 
     rows: int = 0
@@ -91,15 +89,13 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
     est = None
     summary.monitored = config is not None
     t_before = np.zeros(0)  # the last two times of the pieces before: intervals across a boundary
-    for log in pieces:
+    for log in _join_short(pieces, SHORT_ROWS):
         if log.names is not None and tuple(log.names) != tuple(layout.names):
             raise ValueError("log and layout name the sensors differently; read the log with this layout")
         if est is None:  # the first piece says the log's motion model, if the file does
             model = motion_model or log.motion_model or "continuous"
             est = _engine_c.Estimator(layout, uncertainty=uncertainty, monitor=False if config is None else config,
-                                      motion_model=model, decimate=decimate, _stacklevel=6)
-            if threads is not None:
-                est.threads = threads
+                                      motion_model=model, decimate=decimate, threads=threads, _stacklevel=6)
             summary.exclusion = est.exclusion
         restart = coning.restarts(np.concatenate([t_before, log.t]))[len(t_before):]
         t_before = np.concatenate([t_before, log.t])[-2:]
@@ -107,6 +103,28 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
                         decimate=decimate)
         summary.add(track)
         yield track
+
+
+#: A batch shorter than this runs the sequential loop even with threads (two blocks of the
+#: C core's threaded batch, 2 x 8192 rows): a short last piece is joined to the one before,
+#: so that the end of a log is not estimated differently from the whole log at once.
+SHORT_ROWS = 2 * 8192
+
+
+def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
+    """The pieces as given, except a last piece shorter than ``short`` rows, which is joined
+    to the one before it (one piece of look-ahead: memory stays bounded)."""
+    held: list[Log] = []
+    for log in pieces:
+        held.append(log)
+        if len(held) == 3:
+            yield held.pop(0)
+    if len(held) == 2 and len(held[1]) < short:
+        a, b = held
+        held = [Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
+                    None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
+                    a.names, a.source, a.motion_model)]
+    yield from held
 
 
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
@@ -118,16 +136,19 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     Parameters
     ----------
     open_pieces : callable returning an iterable of Log
-        The log's consecutive pieces (e.g. ``lambda: iter_log(path, layout)``); called again
-        if the log-level rule needs a second pass.
+        The log's consecutive pieces (e.g. ``lambda: iter_log(path, layout)``); called once.
     layout : Layout
     consume : callable taking an iterator of Track
-        Called once per pass with the pieces' tracks, in order (e.g. writes them to a file
-        that the second pass, if any, replaces).
+        Called once with the pieces' tracks, in order (e.g. writes them to a file).
     uncertainty, monitor, motion_model, decimate : as :func:`~optosphere.estimate` (the
         default motion model is the log's own, as its first piece says, else continuous)
-    threads : int, optional
-        Threads of the C core (default: as :func:`~optosphere.estimate`).
+    threads : int or None
+        Cores of the C core (None, the default: all), as :func:`~optosphere.estimate`.  With
+        threads the pieces must be whole multiples of the C core's 8192-row blocks for the
+        one-piece result bit for bit (for logs of whole counts, as sensors report them; else
+        to rounding: a window sum of fractional counts depends on where it was started); a
+        last piece shorter than two blocks is joined to the one before.  Under the continuous
+        motion model the C core runs its sequential loop (threads are not used).
 
     Returns
     -------
@@ -149,7 +170,7 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
                   None if pieces[0].squal is None else np.concatenate([p.squal for p in pieces]),
                   pieces[0].names, pieces[0].source, pieces[0].motion_model)
         track = estimate(log, layout, uncertainty=uncertainty, monitor=monitor, motion_model=motion_model,
-                         decimate=decimate)
+                         decimate=decimate, threads=threads)
         summary.add(track)
         summary.monitored = track.excluded is not None
         consume(iter([track]))
@@ -158,16 +179,6 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
         consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate))
-    n = max(summary.rows, 1)
-    if config is not None and mismatch(summary.exclusion, summary.alarms / n, summary.unresolved / n):
-        # The rule of estimate() (see _front.estimate): the layout does not fit the sensors.
-        warn_mismatch(summary.unresolved / n, stacklevel=2)
-        summary = StreamSummary(passes=2, relaxed=True)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RedundancyWarning)
-            consume(_pass(open_pieces(), layout, replace(config, max_excluded=0), uncertainty, threads, summary,
-                          motion_model, decimate))
-        return summary
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if config is not None:
