@@ -377,7 +377,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
                          OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
         double dq[4], n;
         osp_quat_from_rotvec(phi, dq); /* eq. 8 */
-        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
+        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
         n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
         for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
         if (est->with_cov) {
@@ -403,7 +403,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
 
-    /* Output: w >= 0 (SPEC §1). */
+    /* Output: w >= 0 (docs/conventions.md §1). */
     for (j = 0; j < 4; j++) quat[j] = est->quat[0] < 0.0 ? -est->quat[j] : est->quat[j];
     if (want_euler || sigma != NULL) {
         lock = euler_zyx_rad(quat, e);

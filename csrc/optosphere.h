@@ -10,12 +10,12 @@
  *   (on the stack, static, wherever). Functions are re-entrant; one struct must not be
  *   used by two threads at once.
  * - One name prefix: `osp_` / `OSP_`.
- * - Conventions are those of the project's SPEC.md:
+ * - Conventions are those of the project's docs/conventions.md:
  *   - Frame C is fixed to the sphere that carries the sensors, frame S to the shell.
  *   - Quaternions are `double q[4] = {w, x, y, z}` (scalar first), Hamilton product,
  *     `v_C = q (x) v_S (x) q*`. Output quaternions have `w >= 0`.
  *   - The increment of interval n is the rotation vector `phi_n` (rad, in C), and the
- *     attitude follows `q_n = q(phi_n) (x) q_(n-1)` (paper eq. 13-15 as in SPEC §1).
+ *     attitude follows `q_n = q(phi_n) (x) q_(n-1)` (paper eq. 13-15 as in docs/conventions.md §1).
  *   - Euler angles are Z-Y-X, `R = Rz(psi_z) Ry(psi_y) Rx(psi_x)`, in degrees, ordered
  *     `{psi_z, psi_y, psi_x}`; psi_z, psi_x in (-180, 180], psi_y in [-90, 90].
  *   - Counts of sensor i over one interval are `counts[2*i + 0]` (dx) and
@@ -99,7 +99,7 @@ enum osp_status {
     OSP_ESINGULAR = -3      /**< a matrix that must be positive definite is not */
 };
 
-/** One sensor as installed (SPEC §2-3). All vectors in frame C. */
+/** One sensor as installed (docs/conventions.md §2-3). All vectors in frame C. */
 typedef struct osp_sensor {
     double position_mm[3];  /**< r_i: centre of the sphere to the observed point, mm */
     double x_axis[3];       /**< designed measuring x axis (normalised by init) */
@@ -208,7 +208,7 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[]);
 void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g);
 
 /**
- * Noise-free counts of a rotation (the forward model, SPEC §2): counts[2i + a] =
+ * Noise-free counts of a rotation (the forward model, docs/conventions.md §2): counts[2i + a] =
  * sum_k reading_counts_per_rad[i][a][k] phi_rad[k], for every sensor. For self-tests and
  * simulation; the estimator inverts it exactly for every solvable pattern.
  * @param counts 2N values out

@@ -1,4 +1,4 @@
-"""The command line of SPEC §4, end to end: files, exit status, one-line messages."""
+"""The command line of docs/conventions.md §4, end to end: files, exit status, one-line messages."""
 
 import subprocess
 import sys

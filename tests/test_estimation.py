@@ -12,7 +12,7 @@ from test_layout import irregular_layout
 
 
 def attitude_error_c(q_est, q_true):
-    """Rotation vector (rad, C frame) of q_est ⊗ q_true*: the left error of SPEC §1."""
+    """Rotation vector (rad, C frame) of q_est ⊗ q_true*: the left error of docs/conventions.md §1."""
     return quat_as_rotvec(quat_multiply(q_est, quat_conjugate(q_true)))
 
 

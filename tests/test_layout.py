@@ -1,4 +1,4 @@
-"""Layouts: the octant preset of SPEC §2, TOML round trip, validation with reasons."""
+"""Layouts: the octant preset of docs/conventions.md §2, TOML round trip, validation with reasons."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Conventions of SPEC §1 against scipy.spatial.transform, at tight tolerance."""
+"""Conventions of docs/conventions.md §1 against scipy.spatial.transform, at tight tolerance."""
 
 import numpy as np
 import pytest
@@ -96,7 +96,7 @@ def test_chain_equals_sequential_product():
         acc = np.array([1.0, 0, 0, 0])
         seq = np.empty((n, 4))
         for k in range(n):
-            acc = quat_multiply(p[k], acc)  # SPEC §1: q_n = q(phi_n) ⊗ q_(n-1)
+            acc = quat_multiply(p[k], acc)  # docs/conventions.md §1: q_n = q(phi_n) ⊗ q_(n-1)
             seq[k] = acc
         np.testing.assert_allclose(quat_chain(p), quat_canonical(seq), atol=1e-12)
 

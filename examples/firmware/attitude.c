@@ -35,7 +35,7 @@
 
 #define N_SENSORS 8
 
-/* The paper's octant layout at 100 mm, 10000 CPI (SPEC §2), as a layout file would give it.
+/* The paper's octant layout at 100 mm, 10000 CPI (docs/conventions.md §2), as a layout file would give it.
  * A calibrated instrument fills in misalignment_deg and scale from `optosphere calibrate`. */
 static const osp_sensor SENSORS[N_SENSORS] = {
     /* position_mm, x_axis, y_axis, counts_per_mm, noise_mm, misalignment_deg, scale */

@@ -4,7 +4,7 @@ Raw counts from N optical (mouse-type) sensors on a sphere -> the shell's attitu
 uncertainty, and the sensors' installation errors.  The subpackages follow the data flow:
 :mod:`.io` (files) -> :mod:`.geometry` (layouts) -> :mod:`.estimation` / :mod:`.calibration`
 -> :mod:`.reports`, with :mod:`.simulation` as the instrument's stand-in and :mod:`.cli` on top
-(``docs/architecture.md``).  Conventions: ``SPEC.md``; method:
+(``docs/architecture.md``).  Conventions: ``docs/conventions.md``; method:
 Liu, Cai, Bai, "Misalignment Angle Identification Method of Photoelectric Sensor for
 Floated Inertial Platform".
 

@@ -556,7 +556,7 @@ static PyMethodDef Estimator_methods[] = {
      "    sensor gave no reading. A C-contiguous float64 array takes the fast path.\n\n"
      "Returns\n-------\n"
      "tuple of 4 float\n"
-     "    Attitude ``(w, x, y, z)``, ``w >= 0`` (SPEC §1); all NaN if the sensors with a\n"
+     "    Attitude ``(w, x, y, z)``, ``w >= 0`` (docs/conventions.md §1); all NaN if the sensors with a\n"
      "    reading cannot observe all three axes (then ``flags & 1``; the next sample\n"
      "    carries on as if the shell had not turned). Euler angles, flags and\n"
      "    uncertainty of the sample are in the properties.\n"

@@ -1,4 +1,4 @@
-"""The one exception type for bad input (SPEC §4: exit status 2, one line, no traceback)."""
+"""The one exception type for bad input (docs/conventions.md §4: exit status 2, one line, no traceback)."""
 
 from __future__ import annotations
 

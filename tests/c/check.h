@@ -45,7 +45,7 @@ static double urand(void)
 }
 
 /* Needs optosphere.h (osp_sensor), included before this file. */
-/* The paper's octant layout with SPEC §2's axes: z = -r/|r|, y = e_z x r / |.|, x = y x z. */
+/* The paper's octant layout with docs/conventions.md §2's axes: z = -r/|r|, y = e_z x r / |.|, x = y x z. */
 static void octant(osp_sensor s[8], double radius_mm)
 {
     static const double sg[8][3] = {{1, 1, 1},  {-1, 1, 1},  {-1, -1, 1}, {1, -1, 1},

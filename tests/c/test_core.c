@@ -1,7 +1,7 @@
 /*
  * Unit tests of the C core against values known independently of it: quaternion
- * identities, hand-computed Euler angles, a noise-free round trip through the SPEC's
- * measurement model (written out here from SPEC §2, not taken from the library), missing
+ * identities, hand-computed Euler angles, a noise-free round trip through the conventions' (docs/conventions.md)
+ * measurement model (written out here from docs/conventions.md §2, not taken from the library), missing
  * and unobservable sensor patterns, and the RLS step against the closed-form weighted
  * least-squares solution. Run by tests/test_c_core.py (also under ASan/UBSan).
  *
@@ -155,7 +155,7 @@ static void test_euler(void)
 /* ------------------------------------------------------------------ layouts */
 
 
-/* Counts by SPEC §2, written out: d = phi x r, m = -[x.d, y.d],
+/* Counts by docs/conventions.md §2, written out: d = phi x r, m = -[x.d, y.d],
  * m' = diag(kx, ky) [[cos, sin], [-sin, cos]] m, c = counts_per_mm m'. */
 static void spec_counts(const osp_sensor *s, int n, const double phi[3], double *c)
 {
@@ -299,7 +299,7 @@ static void test_round_trip(void)
         for (k = 0; k < 3; k++) phi[k] = 0.01 * urand();
         spec_counts(s, 8, phi, c);
         {
-            double pred[16]; /* the library's forward model is SPEC §2's */
+            double pred[16]; /* the library's forward model is docs/conventions.md §2's */
             osp_layout_predict(&lay, phi, pred);
             for (k = 0; k < 16; k++) CHECK_CLOSE(pred[k], c[k], 1e-11 * fabs(c[k]) + 1e-13);
         }

@@ -404,10 +404,10 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         The designed instrument; its misalignment and scale are the starting values (and,
         without a reference, the gauge's reference for what cannot be identified).
     reference : path, (t, quat) or object with ``.t`` and ``.quat``, optional
-        Reference attitude (SPEC §3); None: from the sensors' redundancy alone.
+        Reference attitude (docs/conventions.md §3); None: from the sensors' redundancy alone.
     model : {"misalignment", "full"}
         ``misalignment``: ``theta_i`` only, the scale taken from the layout (the paper's).
-        ``full``: ``theta_i, kx_i, ky_i`` (SPEC §2).
+        ``full``: ``theta_i, kx_i, ky_i`` (docs/conventions.md §2).
     forgetting : float in (0, 1]
         RLS forgetting factor (reference method only): the estimate follows a slowly
         drifting mount with a memory of about ``1 / (1 - forgetting)`` samples.
@@ -470,7 +470,7 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
             d, sd = r["nonorthogonality_deg"], r["sigma_nonorthogonality_deg"]
             for i in np.flatnonzero((np.abs(d) > 5 * sd) & (np.abs(d) > 0.01)):
                 warnings.append(f"sensor {layout.names[i]}: its axes are {d[i]:+.4f} deg (±{sd[i]:.4f}) from "
-                                "perpendicular, which SPEC's model cannot represent; theta is their mean turn")
+                                "perpendicular, which the model of docs/conventions.md §2 cannot represent; theta is their mean turn")
         method, iterations, converged, phi = "reference", 0, True, None
     else:
         y = log.counts / layout.counts_per_mm[None, :, None]
@@ -528,7 +528,7 @@ def _identified(sigma_theta_rad, sigma_scale, model: str, max_sigma: float) -> n
 
 def calibrate(log: Log, layout: Layout, reference=None, *, model: str = "misalignment",
               full_output: bool = False, **kwargs):
-    """The layout with the identified installation errors filled in (SPEC §5).
+    """The layout with the identified installation errors filled in (docs/conventions.md §5).
 
     Same parameters as :func:`calibrate_report`; with ``full_output=True`` returns its
     :class:`CalibrationResult` instead of just the layout.

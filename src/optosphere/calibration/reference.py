@@ -3,7 +3,7 @@
 The paper identifies the misalignment from "the measurement ignoring the installation
 errors", i.e. the ideal readings ``H_i phi_n``, which need the true increments ``phi_n``.
 Those come from an external reference attitude (turntable, motion capture, or the truth of
-a simulation): ``phi_n = rotvec(q_n ⊗ q_(n-1)*)`` (SPEC §1), with the reference
+a simulation): ``phi_n = rotvec(q_n ⊗ q_(n-1)*)`` (docs/conventions.md §1), with the reference
 interpolated (slerp) to the ends of the log's intervals.  A constant offset of the
 reference's shell frame (``q_ref = q ⊗ q_off``) cancels in that product, so the reference
 need not share the log's zero attitude.
@@ -58,7 +58,7 @@ def reference_increments(log: Log, t_ref, q_ref, *, source: str | None = None,
     t_ref : array_like, shape (m,)
         Reference times, s, strictly increasing.
     q_ref : array_like, shape (m, 4)
-        Reference attitude (C axes -> S axes, SPEC §1), w first.
+        Reference attitude (C axes -> S axes, docs/conventions.md §1), w first.
     source : str, optional
         The reference's file name, for messages.
     time_tol : float

@@ -1,4 +1,4 @@
-"""The ``optosphere`` command (SPEC §4): one module per subcommand, each with ``add_parser(sub)``
+"""The ``optosphere`` command (docs/conventions.md §4): one module per subcommand, each with ``add_parser(sub)``
 and ``run(args) -> exit status``.
 
 Exit status 0 on success, 2 for bad input or usage (one line on stderr naming the file and
@@ -33,7 +33,7 @@ COMMANDS = (
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="optosphere", description=(
         "Attitude of a sphere's shell from optical displacement sensors, and the sensors' calibration. "
-        "Conventions and file formats: SPEC.md."))
+        "Conventions and file formats: docs/conventions.md."))
     p.add_argument("--version", action="version", version=f"optosphere {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for _, module in COMMANDS:

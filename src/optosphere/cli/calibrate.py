@@ -18,7 +18,7 @@ def add_parser(sub):
     c.add_argument("log", metavar="LOG")
     c.add_argument("--layout", required=True, metavar="L.toml", help="the designed layout (starting values)")
     c.add_argument("--reference", default=None, metavar="REF.csv",
-                   help="reference attitude (t,qw,qx,qy,qz; SPEC §3); without it: self-calibration")
+                   help="reference attitude (t,qw,qx,qy,qz; docs/conventions.md §3); without it: self-calibration")
     c.add_argument("--out", required=True, metavar="CAL.toml", help="calibrated layout")
     c.add_argument("--report", default=None, metavar="DIR",
                    help="write DIR/history.csv, DIR/summary.csv and a Fig.-6-like DIR/fig6-<sensor>.png per sensor")

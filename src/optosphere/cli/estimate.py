@@ -12,7 +12,7 @@ from ._common import EXIT_OK, Progress, check_output, load_layout
 
 def add_parser(sub):
     e = sub.add_parser("estimate", help="attitude of the shell for every log row",
-                       description="Read LOG (CSV or CSV.gz, SPEC §3) with the layout, write the attitude CSV: "
+                       description="Read LOG (CSV or CSV.gz, docs/conventions.md §3) with the layout, write the attitude CSV: "
                                    "t, quaternion, Euler Z-Y-X, their 1-sigma, sensors used and flags.")
     e.add_argument("log", metavar="LOG")
     e.add_argument("--layout", required=True, metavar="L.toml")

@@ -71,7 +71,7 @@ class Estimator(_Base):
 
     Notes
     -----
-    The estimator starts at the identity attitude (SPEC §1: S coincides with C before
+    The estimator starts at the identity attitude (docs/conventions.md §1: S coincides with C before
     the first sample).  ``update(counts_row)`` takes one (N, 2) row of counts (NaN = no
     reading) and returns the attitude quaternion ``(w, x, y, z)`` as a tuple; the other
     results of that sample are the properties ``euler_deg``, ``phi_c``, ``flags``,

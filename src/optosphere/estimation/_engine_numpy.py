@@ -1,7 +1,7 @@
 """The NumPy reference engine: the readable oracle the C engine is checked against (to 1e-12).
 
 Monitor (:mod:`.monitor`) over the whole log, then the increments of the sensors it kept
-(:mod:`.solver`), the quaternion chain (eq. 8-15 as in SPEC §1), Euler angles and 1-sigma.
+(:mod:`.solver`), the quaternion chain (eq. 8-15 as in docs/conventions.md §1), Euler angles and 1-sigma.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The NumPy reference arithmetic of estimation (paper Section 2, SPEC §1-2), vectorised over rows.
+"""The NumPy reference arithmetic of estimation (paper Section 2, docs/conventions.md §1-2), vectorised over rows.
 
 1. Per sample, the weighted least-squares increment ``phi_c`` (paper eq. 7) from the sensors
    that gave a reading; the gain matrix depends only on which sensors did, so it is computed
@@ -27,7 +27,7 @@ class IncrementSolver:
     """Weighted least-squares increments of a layout (paper eq. 5-7).
 
     ``phi_c = (B^T W B)^-1 B^T W m``, with ``B_i = E_i H_i`` the reading matrix that
-    includes the calibration (misalignment and scale, SPEC §2), ``m_i = c_i /
+    includes the calibration (misalignment and scale, docs/conventions.md §2), ``m_i = c_i /
     counts_per_mm_i`` and ``W_i = 1/noise_mm_i^2``.  Gains are cached per pattern of
     sensors with a reading, so rows where some sensors are missing cost no more.
 

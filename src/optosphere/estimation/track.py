@@ -42,7 +42,7 @@ class Track:
     ----------
     t : (n,) s
     quat : (n, 4)
-        Attitude ``q`` (C axes -> S axes, SPEC §1), w first, ``w >= 0``; NaN in unsolved rows.
+        Attitude ``q`` (C axes -> S axes, docs/conventions.md §1), w first, ``w >= 0``; NaN in unsolved rows.
     euler_deg : (n, 3)
         ``[psi_z, psi_y, psi_x]``, Z-Y-X, degrees.
     phi_c : (n, 3)
@@ -105,7 +105,7 @@ class Track:
         return np.cumsum((self.flags & FLAG_UNSOLVED) != 0)
 
     def extra_columns(self) -> tuple[list[str], np.ndarray, list[int]]:
-        """Columns after the SPEC's eight: names, data (n, k) and decimals of each.
+        """Columns after the eight of docs/conventions.md §3.3: names, data (n, k) and decimals of each.
 
         1-sigma in degrees (if computed), sensors used, flags, and with monitoring
         ``chi2``, ``chi2_dof`` and the ``excluded`` bit mask."""
@@ -124,6 +124,6 @@ class Track:
         return cols, np.hstack(parts).astype(float), decimals
 
     def write_csv(self, path: str | os.PathLike, progress=None) -> None:
-        """Write the attitude file of SPEC §3 (extra columns: 1-sigma, sensors used, flags)."""
+        """Write the attitude file of docs/conventions.md §3 (extra columns: 1-sigma, sensors used, flags)."""
         cols, data, decimals = self.extra_columns()
         write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress)

@@ -1,8 +1,8 @@
-"""Sensor layouts: where the sensors sit, how they are turned, how fine they count (SPEC §2-3).
+"""Sensor layouts: where the sensors sit, how they are turned, how fine they count (docs/conventions.md §2-3).
 
 A :class:`Layout` is the instrument's geometry in the sphere frame C plus each sensor's
 resolution, noise and installation errors.  It is read from and written to the TOML of
-SPEC §3 and validated on construction, so an estimator never sees a layout that cannot
+docs/conventions.md §3 and validated on construction, so an estimator never sees a layout that cannot
 measure all three rotation axes.
 """
 
@@ -22,7 +22,7 @@ from ..errors import InputError
 
 __all__ = ["Layout", "skew", "misalignment_matrix", "OCTANT_SIGNS"]
 
-#: Octant signs (sx, sy, sz) of sensors s1..s8, in the order fixed by SPEC §2.
+#: Octant signs (sx, sy, sz) of sensors s1..s8, in the order fixed by docs/conventions.md §2.
 OCTANT_SIGNS = np.array(
     [
         (+1, +1, +1), (-1, +1, +1), (-1, -1, +1), (+1, -1, +1),
@@ -58,7 +58,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def default_axes(position_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Measuring axes for sensors looking at the centre (SPEC §2).
+    """Measuring axes for sensors looking at the centre (docs/conventions.md §2).
 
     ``z = -r/|r|``, ``y = normalize(e_z × r)`` (``e_x`` instead of ``e_z`` within 5° of
     the z axis), ``x = y × z``.  Returns ``(x_axis, y_axis)``, each shape (N, 3).
@@ -233,7 +233,7 @@ class Layout:
         noise_mm: float | Sequence[float] | None = 0.0009,
         **kwargs,
     ) -> "Layout":
-        """Sensors at ``position_mm`` (N, 3) looking at the centre, axes per SPEC §2."""
+        """Sensors at ``position_mm`` (N, 3) looking at the centre, axes per docs/conventions.md §2."""
         r = np.atleast_2d(np.asarray(position_mm, dtype=float))
         x, y = default_axes(r)
         if names is None:
@@ -242,7 +242,7 @@ class Layout:
 
     @classmethod
     def octant(cls, radius_mm: float = 100.0, *, cpi: float = 10000.0, noise_mm: float | None = 0.0009) -> "Layout":
-        """The paper's layout: 8 sensors at the octant centres, ``s1..s8`` (SPEC §2).
+        """The paper's layout: 8 sensors at the octant centres, ``s1..s8`` (docs/conventions.md §2).
 
         Parameters
         ----------
@@ -352,7 +352,7 @@ class Layout:
     # ------------------------------------------------------------------ files
     @classmethod
     def from_toml(cls, path: str | os.PathLike) -> "Layout":
-        """Read a layout file (SPEC §3)."""
+        """Read a layout file (docs/conventions.md §3)."""
         path = Path(path)
         try:
             text = path.read_bytes().decode("utf-8-sig")
@@ -422,7 +422,7 @@ class Layout:
         )
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
-        """The layout as TOML (SPEC §3); written atomically to ``path`` if given."""
+        """The layout as TOML (docs/conventions.md §3); written atomically to ``path`` if given."""
         def num(v: float) -> str:
             return repr(float(v))
 

@@ -1,4 +1,4 @@
-"""Quaternions, rotation vectors and Z-Y-X Euler angles (SPEC §1).
+"""Quaternions, rotation vectors and Z-Y-X Euler angles (docs/conventions.md §1).
 
 One convention everywhere: Hamilton product, scalar first ``q = (w, x, y, z)``,
 ``v_C = q ⊗ v_S ⊗ q*``; outputs have ``w >= 0``.  All functions are vectorised
@@ -58,7 +58,7 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 
 def quat_canonical(q: np.ndarray) -> np.ndarray:
-    """Normalise to unit length and flip the sign so that ``w >= 0`` (SPEC §1)."""
+    """Normalise to unit length and flip the sign so that ``w >= 0`` (docs/conventions.md §1)."""
     q = np.asarray(q, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0.0, -q, q)
@@ -135,7 +135,7 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 
 def quat_as_euler_zyx_deg(q: np.ndarray) -> np.ndarray:
-    """Euler angles ``[psi_z, psi_y, psi_x]`` in degrees, ``R = Rz Ry Rx`` (SPEC §1).
+    """Euler angles ``[psi_z, psi_y, psi_x]`` in degrees, ``R = Rz Ry Rx`` (docs/conventions.md §1).
 
     ``psi_z`` and ``psi_x`` lie in (-180, 180], ``psi_y`` in [-90, 90]. At gimbal lock
     (``|psi_y| = 90``) ``psi_x`` is set to 0 and the whole rotation about z goes to
@@ -237,7 +237,7 @@ def _scan_left(p: np.ndarray) -> np.ndarray:
 
 
 def quat_chain(q_increment: np.ndarray, q0: np.ndarray | None = None) -> np.ndarray:
-    """Attitude after every increment: ``q_n = q_inc_n ⊗ q_(n-1)`` (SPEC §1, eq. 13-15).
+    """Attitude after every increment: ``q_n = q_inc_n ⊗ q_(n-1)`` (docs/conventions.md §1, eq. 13-15).
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """The installation model of one sensor and the regressors the calibrators use (paper Section 3).
 
 A sensor's reported reading is ``m' = E m`` with ``m = H phi`` the ideal reading (mm) and
-``E = diag(kx, ky) M'(theta)`` (SPEC §2, paper eq. 16-18).  This module holds ``E`` as a
+``E = diag(kx, ky) M'(theta)`` (docs/conventions.md §2, paper eq. 16-18).  This module holds ``E`` as a
 function of ``(theta, kx, ky)`` with its derivatives, the linear regressors of the paper's
 eq. 20 and of the full 2x2 model, the decomposition of a general 2x2 ``E`` back into
 ``(theta, kx, ky)`` plus the non-orthogonality of its two axes.  Everything is vectorised over
@@ -25,7 +25,7 @@ __all__ = [
 
 
 def installation_matrix(theta_rad, scale) -> np.ndarray:
-    """``E = diag(kx, ky) M'(theta)`` (SPEC §2, paper eq. 17-18).
+    """``E = diag(kx, ky) M'(theta)`` (docs/conventions.md §2, paper eq. 17-18).
 
     Parameters
     ----------
@@ -87,7 +87,7 @@ def decompose_installation(e) -> tuple[np.ndarray, np.ndarray]:
     whatever ``kx, ky`` (the rotation part of ``E``); ``kx, ky`` are the lengths of the
     rows (each row is one sensing axis); ``delta = atan2(e12, e11) - atan2(-e21, e22)``
     is the non-orthogonality: how far the x axis is turned beyond the y axis, zero for
-    the SPEC's model.
+    the model of docs/conventions.md §2.
 
     Parameters
     ----------

@@ -174,7 +174,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     if len(columns) == 1:
         for sep, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
             if sep in header_text:
-                raise InputError(f"the header is separated by {name}; SPEC §3 logs are comma-separated CSV",
+                raise InputError(f"the header is separated by {name}; a log is comma-separated CSV (docs/conventions.md §3.2)",
                                  path=path, row=header_line)
     body = raw[end + 1 :] if end >= 0 else b""
     seen: dict[str, int] = {}

@@ -1,4 +1,4 @@
-"""Attitude files (SPEC §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` and more columns."""
+"""Attitude files (docs/conventions.md §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` and more columns."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
 
 
 def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_decimals=(), progress=None) -> None:
-    """Write an attitude file (SPEC §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` + extras."""
+    """Write an attitude file (docs/conventions.md §3): ``t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg`` + extras."""
     parts = [np.asarray(t, float)[:, None], quat, euler_deg]
     if extra_data is not None:
         parts.append(np.asarray(extra_data, float).reshape(len(parts[0]), -1))
@@ -27,7 +27,7 @@ def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, 
 
 
 def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read an attitude file (SPEC §3): returns ``t`` (n,) and ``quat`` (n, 4), w first.
+    """Read an attitude file (docs/conventions.md §3): returns ``t`` (n,) and ``quat`` (n, 4), w first.
 
     Only ``t,qw,qx,qy,qz`` are required.  Quaternions must be unit length within 1e-6
     (they are renormalised); the sign is made ``w >= 0``.

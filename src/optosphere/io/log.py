@@ -1,4 +1,4 @@
-"""Sensor logs (SPEC §3): the :class:`Log` type and :func:`read_log`."""
+"""Sensor logs (docs/conventions.md §3): the :class:`Log` type and :func:`read_log`."""
 
 from __future__ import annotations
 
@@ -106,7 +106,7 @@ class Log:
         return Log(self.t[s], self.counts[s], None if self.squal is None else self.squal[s], self.names, self.source)
 
     def write_csv(self, path: str | os.PathLike) -> None:
-        """Write the log in the format of SPEC §3 (``.gz`` compresses)."""
+        """Write the log in the format of docs/conventions.md §3 (``.gz`` compresses)."""
         names = self.names or tuple(f"s{i + 1}" for i in range(self.n_sensors))
         cols = ["t"]
         data = [self.t[:, None]]
@@ -125,7 +125,7 @@ class Log:
 
 
 def read_log(path: str | os.PathLike, layout) -> Log:
-    """Read a sensor log (SPEC §3) for ``layout``'s sensors.
+    """Read a sensor log (docs/conventions.md §3) for ``layout``'s sensors.
 
     Parameters
     ----------

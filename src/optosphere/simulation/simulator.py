@@ -1,4 +1,4 @@
-"""Simulated instruments: motion of the shell, sensor readings, truth (paper Section 4, SPEC §2).
+"""Simulated instruments: motion of the shell, sensor readings, truth (paper Section 4, docs/conventions.md §2).
 
 The default is the paper's Section 4.1 set-up: 20 ms steps for 100 s, each step a turn
 about a random axis by an angle uniform in ±0.573°, Gaussian white noise of 0.0009 mm per
@@ -66,7 +66,7 @@ def motion(kind: str, n: int, dt_s: float, rng: np.random.Generator, *, max_step
 
 
 def readings_counts(layout: Layout, phi_c: np.ndarray) -> np.ndarray:
-    """Noise-free counts ``c_i = counts_per_mm_i · E_i · H_i · phi`` (SPEC §2), shape (n, N, 2).
+    """Noise-free counts ``c_i = counts_per_mm_i · E_i · H_i · phi`` (docs/conventions.md §2), shape (n, N, 2).
 
     ``H_i phi = -[x_i, y_i]·(phi × r_i)`` is the ideal reading (paper eq. 2-5); ``E_i``
     applies the sensor's misalignment and scale (eq. 16-18).
