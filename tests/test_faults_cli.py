@@ -17,7 +17,9 @@ def test_simulate_with_faults_and_estimate_excludes_them(tmp_path, capsys):
     assert "s3_squal" in header
     status, _, err = run(["estimate", d / "log.csv", "--layout", d / "layout.toml", "--out", d / "att.csv"], capsys)
     assert status == 0, err
-    assert "excluded at times: s3, s5, s6" in err
+    # Each excluded sensor is named with when it was out (the stuck s3 from 2 s on).
+    for name, start in (("s3", "2.02-"), ("s5", "8.02-"), ("s6", "8.02-")):
+        assert f"optosphere estimate: {name} excluded at {start}" in err, err
     cols = (d / "att.csv").read_text().splitlines()[0].split(",")
     ex = np.loadtxt(d / "att.csv", delimiter=",", skiprows=1, usecols=cols.index("excluded")).astype(int)
     t = np.loadtxt(d / "att.csv", delimiter=",", skiprows=1, usecols=0)

@@ -27,6 +27,8 @@ class InputError(ValueError):
 
     def __init__(self, message: str, *, path=None, row: int | None = None, field: str | None = None):
         self.path = os.fspath(path) if path is not None else None
+        if self.path == "-":
+            self.path = "standard input"
         self.row = row
         self.field = field
         self.reason = message

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, check_output, load_layout, positive
+from ._common import (EXIT_OK, Progress, add_out, add_verbosity, check_output, check_outputs_in, check_stdin,
+                      load_layout, positive)
 
 
 
@@ -15,18 +16,18 @@ def add_parser(sub):
                                    "--model full, its per-axis scale) from LOG, with a reference attitude "
                                    "(the paper's weighted RLS) or from the sensors' redundancy alone; write "
                                    "the layout with them filled in.")
-    c.add_argument("log", metavar="LOG")
+    c.add_argument("log", metavar="LOG", help="the sensor log (CSV or CSV.gz; '-' reads standard input)")
     c.add_argument("--layout", required=True, metavar="L.toml", help="the designed layout (starting values)")
     c.add_argument("--reference", default=None, metavar="REF.csv",
                    help="reference attitude (t,qw,qx,qy,qz; docs/conventions.md §3); without it: self-calibration")
-    c.add_argument("--out", required=True, metavar="CAL.toml", help="calibrated layout")
+    add_out(c, "CAL.toml", "calibrated layout to write ('-' writes standard output)")
     c.add_argument("--report", default=None, metavar="DIR",
                    help="write DIR/history.csv, DIR/summary.csv and a Fig.-6-like DIR/fig6-<sensor>.png per sensor")
     c.add_argument("--model", default="misalignment", choices=["misalignment", "full"],
                    help="misalignment: theta only (the paper's); full: theta, kx, ky (default misalignment)")
     c.add_argument("--forgetting", type=positive, default=1.0, metavar="LAMBDA",
                    help="RLS forgetting factor in (0, 1] for a drifting mount (with --reference; default 1)")
-    c.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_verbosity(c)
     return c
 
 
@@ -35,12 +36,17 @@ def run(a) -> int:
     from ..io.log import read_log
     from ..reports.figures import plot_identification, save_png
 
-    prog = Progress(a.quiet)
+    prog = Progress.from_args(a)
     if not a.forgetting <= 1.0:
         raise InputError(f"--forgetting must be in (0, 1], got {a.forgetting:g}")
     if a.forgetting != 1.0 and a.reference is None:
         raise InputError("--forgetting needs --reference (it applies to the recursive method)")
-    check_output(a.out)
+    check_stdin(a.log, a.layout, a.reference)
+    inputs = (a.log, a.layout, a.reference)
+    check_output(a.out, inputs=inputs, kind="layout", force=a.force)
+    if a.report:
+        check_outputs_in(a.report, [("history.csv", "csv"), ("summary.csv", "csv")], "--report",
+                         inputs=inputs, force=a.force)
     layout = load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
         log = read_log(a.log, layout)
@@ -67,11 +73,11 @@ def run(a) -> int:
                     band_deg=None if res.settle_band_deg is None else float(res.settle_band_deg[i]),
                     title=f"Misalignment of sensor {s} ({how}, {a.model} model)")
                 save_png(fig, out / f"fig6-{s}.png")
-    prog.say(res.table())
-    for msg in res.unobservable:
-        prog.say(f"not identifiable: {msg}")
+    prog.result(res.table())
+    for msg in res.unobservable:  # changes what the table means: printed even with --quiet
+        prog.warn(f"not identifiable: {msg}")
     for msg in res.warnings:
-        prog.say(f"warning: {msg}")
+        prog.warn(msg)
     k, n = int(res.identified.sum()), res.layout.n_sensors
     prog.say(f"{n} sensors calibrated -> {a.out}" if k == n else
              f"{k} of {n} sensors calibrated, the others kept at the layout's values -> {a.out}")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ._common import EXIT_OK, count, seed
+from ._common import EXIT_OK, add_out, add_verbosity, check_outputs_in, count, seed
 
 
 
@@ -11,9 +11,10 @@ def add_parser(sub):
                        description="Simulate every fault kind (one sensor, and two at once) on the paper's set-up, "
                                    "estimate with and without monitoring, write DIR/faults.md, DIR/faults.csv and "
                                    "figures.")
-    f.add_argument("--out", default="faults-out", metavar="DIR", help="output folder (default ./faults-out)")
+    add_out(f, "DIR", "output folder (default ./faults-out)", required=False, default="faults-out")
     f.add_argument("--seed", type=seed, default=0, help="seed of the runs shown in the figures (default 0)")
     f.add_argument("--seeds", type=count, default=10, metavar="K", help="seeds per scenario for the statistics (default 10)")
+    add_verbosity(f)
     return f
 
 
@@ -21,5 +22,7 @@ def add_parser(sub):
 def run(a) -> int:
     from ..reports.faults import fault_report
 
+    check_outputs_in(a.out, [("faults.md", "text"), ("faults.csv", "csv"), ("faults_error.png", "png"),
+                             ("faults_ratio.png", "png")], force=a.force)
     fault_report(a.out, seed=a.seed, seeds=a.seeds)
     return EXIT_OK

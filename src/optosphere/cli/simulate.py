@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, floats, load_layout, positive, seed
+from ._common import (EXIT_OK, Progress, add_out, add_verbosity, check_outputs_in, floats, load_layout, positive,
+                      seed)
 
 
 #: Longest simulation the command line makes (samples): 100 M rows, ~13 GB of counts.
@@ -21,7 +22,7 @@ def add_parser(sub):
                        description="Write DIR/layout.toml (designed), DIR/log.csv, DIR/truth.csv (true attitude) "
                                    "and DIR/truth-layout.toml (with the true installation errors). "
                                    "Defaults: the paper's Section 4.1 set-up.")
-    s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    add_out(s, "DIR", "output folder (created); layout.toml, log.csv, truth.csv, truth-layout.toml go there")
     s.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     s.add_argument("--duration", type=positive, default=100.0, metavar="S", help="length of the run, s (default 100)")
     s.add_argument("--dt", type=positive, default=0.02, metavar="S", help="sample interval, s (default 0.02)")
@@ -41,7 +42,7 @@ def add_parser(sub):
     s.add_argument("--rounding", action="store_true",
                    help="report whole counts (the sensor keeps its sub-count remainder)")
     s.add_argument("--gzip", action="store_true", help="write log.csv.gz instead of log.csv")
-    s.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_verbosity(s)
 
     s.add_argument(
         "--fault", action="append", default=[], metavar="KIND:SENSOR:START:DURATION[:PARAM]",
@@ -56,7 +57,7 @@ def run(a) -> int:
     from ..io.attitude import write_attitude
     from ..simulation import simulate
 
-    prog = Progress(a.quiet)
+    prog = Progress.from_args(a, stdout_taken=False)
     n_samples = round(a.duration / a.dt)
     if n_samples < 1:
         raise InputError(f"--duration {a.duration:g} s is shorter than one interval --dt {a.dt:g} s")
@@ -64,8 +65,9 @@ def run(a) -> int:
         raise InputError(f"--duration / --dt gives {n_samples:.3g} samples; at most {MAX_SIM_SAMPLES:.0e} "
                          "(simulate in pieces with other seeds)")
     out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        raise InputError("--out must be a folder; this is a file", path=out)
+    log_name = "log.csv.gz" if a.gzip else "log.csv"
+    check_outputs_in(out, [("layout.toml", "layout"), ("truth-layout.toml", "layout"), (log_name, "log"),
+                           ("truth.csv", "attitude")], inputs=(a.layout,), force=a.force)
     design = load_layout(a.layout) if a.layout else Layout.octant(radius_mm=a.radius)
     n = design.n_sensors
     if a.noise_mm is not None:
@@ -94,7 +96,6 @@ def run(a) -> int:
         out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=".simulate-", dir=out) as tmp:
             t = Path(tmp)
-            log_name = "log.csv.gz" if a.gzip else "log.csv"
             # sim.layout carries the noise the readings have (with --rounding, rounding's too);
             # the as-built layout is told the same, so either file weighs the readings right.
             sim.layout.to_toml(t / "layout.toml")

@@ -66,7 +66,11 @@ class Estimator(_Base):
         Integrity monitoring in the C core (``csrc/osp_monitor.h``, the same decisions as
         :mod:`optosphere.estimation.monitor`): every sample is tested, faulty sensors are excluded
         before the increment is solved and re-admitted later.  False (default): off;
-        True: the default :class:`~optosphere.MonitorConfig`.  Warns (or raises, with
+        True: the default :class:`~optosphere.MonitorConfig`.  The default differs from
+        :func:`optosphere.estimate` (on) on purpose: ``Estimator`` is the face of the C
+        library's per-sample call, where firmware opts into the monitor (``osp_update`` vs.
+        ``osp_update_monitored``, its own state and thresholds); ``estimate`` is the
+        user-level call, where monitoring is on (docs/conventions.md §5).  Warns (or raises, with
         ``strict``) when the layout has too little redundancy to isolate faults.
 
     Notes
@@ -190,7 +194,7 @@ class Estimator(_Base):
 def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool) -> Track:
     """Every sensor with a reading, no monitor: the C counterpart of
     :func:`._engine_numpy.estimate_unmonitored`."""
-    return Estimator(layout, uncertainty=uncertainty).batch(counts, t)
+    return Estimator(layout, uncertainty=uncertainty, monitor=False).batch(counts, t)
 
 
 def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool, *,

@@ -12,6 +12,7 @@ import gzip
 import io
 import os
 import re
+import sys
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -22,12 +23,14 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["write_csv", "atomic_write_text", "EXACT", "MAX_COUNT"]
+__all__ = ["write_csv", "atomic_write_text", "EXACT", "MAX_COUNT", "STDIO"]
 
 #: Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register
 #: (the C core's OSP_MAX_COUNT).  Anything larger is a corrupted value, refused before it
 #: can overflow the arithmetic or spoil the monitor's running window sums.
 MAX_COUNT = 2.0**31
+#: The file name that means standard input (reading) or standard output (writing).
+STDIO = "-"
 #: ``decimals`` value of :func:`write_csv` for 17 significant digits (exact round trip).
 EXACT = -1
 
@@ -46,11 +49,23 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 
 def _atomic_write(path, fill) -> None:
+    """Write through ``fill(binary_file)`` to ``path`` whole or not at all; ``-`` is stdout.
+
+    Errors name ``path`` (the file the user asked for), never the temporary file.
+    """
+    if str(path) == STDIO:
+        out = sys.stdout.buffer
+        fill(out)
+        out.flush()
+        return
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(21, "is a folder, not a file", str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot write: {exc.strerror}", str(path)) from None
     try:
         with os.fdopen(fd, "wb") as raw:
             if path.suffix == ".gz":
@@ -62,11 +77,13 @@ def _atomic_write(path, fill) -> None:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the result is an ordinary file
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError) and not isinstance(exc, InputError):
+            raise OSError(exc.errno, f"cannot write: {exc.strerror or exc}", str(path)) from None
         raise
 
 
@@ -116,8 +133,9 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray,
 
 
 def _read_bytes(path: Path) -> bytes:
+    """The file's bytes (``-``: all of standard input), gunzipped, without a byte-order mark."""
     try:
-        raw = path.read_bytes()
+        raw = sys.stdin.buffer.read() if str(path) == STDIO else path.read_bytes()
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
     except IsADirectoryError:
