@@ -8,10 +8,13 @@ measure all three rotation axes.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
+import sys
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -73,6 +76,40 @@ def default_axes(position_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     y = _unit(np.cross(ref, r))
     x = np.cross(y, -u)
     return x, y
+
+
+def spin_axes(x_axis: np.ndarray, y_axis: np.ndarray, spin_deg) -> tuple[np.ndarray, np.ndarray]:
+    """Turn measuring axes (N, 3) about their optical axes by ``spin_deg`` (N,) or scalar, degrees.
+
+    ``x' = cos(s) x + sin(s) y``, ``y' = -sin(s) x + cos(s) y`` (x towards y, right-handed
+    about ``z = x × y``; docs/conventions.md §2).
+    """
+    s = np.radians(np.broadcast_to(np.asarray(spin_deg, dtype=float), (len(x_axis),)))[:, None]
+    return np.cos(s) * x_axis + np.sin(s) * y_axis, -np.sin(s) * x_axis + np.cos(s) * y_axis
+
+
+#: Keys of a layout file (docs/conventions.md §3.1): the top level, and each [[sensor]] table.
+TOP_KEYS = {"name", "radius_mm", "sensor"}
+SENSOR_KEYS = {"name", "position_mm", "x_axis", "y_axis", "spin_deg", "counts_per_mm", "cpi", "noise_mm",
+               "misalignment_deg", "scale"}
+
+
+def _key_line(text: str, key: str, table: int | None) -> int | None:
+    """1-based line of ``key = ...`` at the top level (``table`` None) or in the table-th [[sensor]]."""
+    pat = re.compile(r'^\s*["\']?' + re.escape(key) + r'["\']?\s*=')
+    current = 0
+    for n, ln in enumerate(text.splitlines(), start=1):
+        if re.match(r"^\s*\[\[\s*sensor\s*\]\]", ln):
+            current += 1
+        elif re.match(r"^\s*\[", ln):
+            current = -1  # another table: neither the top level nor a sensor
+        elif pat.match(ln) and (current == (0 if table is None else table)):
+            return n
+    return None
+
+
+#: Radius spread tolerated between ``radius_mm`` and the sensors' ``|position_mm|`` (relative).
+RADIUS_TOLERANCE = 0.02
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,11 +268,31 @@ class Layout:
         names: Sequence[str] | None = None,
         cpi: float = 10000.0,
         noise_mm: float | Sequence[float] | None = 0.0009,
+        spin_deg: float | Sequence[float] | None = None,
         **kwargs,
     ) -> "Layout":
-        """Sensors at ``position_mm`` (N, 3) looking at the centre, axes per docs/conventions.md §2."""
+        """Sensors at ``position_mm`` (N, 3) looking at the centre, axes per docs/conventions.md §2.
+
+        Parameters
+        ----------
+        position_mm : array_like, shape (N, 3)
+            ``r_i`` in C, mm.
+        names : sequence of str, optional
+            Default ``s1``, ``s2``, ...
+        cpi : float
+            Resolution, counts per inch (``counts_per_mm = cpi / 25.4``).
+        noise_mm : float or (N,), optional
+            1-sigma per axis per sample, mm; None: one count's rounding noise.
+        spin_deg : float or (N,), optional
+            Designed turn of the standard axes about each optical axis, degrees
+            (``x`` towards ``y``); a layout file's ``spin_deg``.
+        **kwargs
+            Passed to :class:`Layout` (``misalignment_deg``, ``scale``, ``name``, ``radius_mm``).
+        """
         r = np.atleast_2d(np.asarray(position_mm, dtype=float))
         x, y = default_axes(r)
+        if spin_deg is not None:
+            x, y = spin_axes(x, y, spin_deg)
         if names is None:
             names = [f"s{i + 1}" for i in range(len(r))]
         return cls(names, r, x, y, np.full(len(r), cpi / 25.4), noise_mm=noise_mm, **kwargs)
@@ -355,7 +412,8 @@ class Layout:
         """Read a layout file (docs/conventions.md §3)."""
         path = Path(path)
         try:
-            text = path.read_bytes().decode("utf-8-sig")
+            raw = sys.stdin.buffer.read() if str(path) == "-" else path.read_bytes()
+            text = raw.decode("utf-8-sig")
         except FileNotFoundError:
             raise InputError("no such layout file", path=path) from None
         except (OSError, UnicodeDecodeError) as exc:
@@ -364,32 +422,59 @@ class Layout:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise InputError(f"not valid TOML: {exc}", path=path) from None
-        return cls.from_dict(doc, source=str(path))
+        return cls.from_dict(doc, source=str(path), text=text)
 
     @classmethod
-    def from_dict(cls, doc: dict, *, source: str | None = None) -> "Layout":
-        """Build a layout from the parsed TOML document (a dict)."""
-        known_top = {"name", "radius_mm", "sensor"}
+    def from_dict(cls, doc: dict, *, source: str | None = None, text: str | None = None) -> "Layout":
+        """Build a layout from the parsed TOML document (a dict); ``text``, the file's text, lets
+        messages give line numbers.
+
+        Keys (docs/conventions.md §3.1): per sensor ``name``, ``position_mm``, optional
+        ``x_axis`` and ``y_axis`` (both or neither; without them the standard axes, turned by
+        ``spin_deg``), ``counts_per_mm`` or ``cpi``, optional ``noise_mm``,
+        ``misalignment_deg``, ``scale``.
+        """
+        def line(key, table=None):
+            return None if text is None else _key_line(text, key, table)
+
+        def unknown(k, known, where, table=None):
+            near = difflib.get_close_matches(k, sorted(known), n=1, cutoff=0.6)
+            hint = f"; did you mean {near[0]!r}?" if near else f" (known keys: {', '.join(sorted(known))})"
+            return InputError(f"{where}unknown key {k!r}{hint}", path=source, row=line(k, table),
+                              field=None if text is not None else k)
+
         for k in doc:
-            if k not in known_top:
-                raise InputError(f"unknown key {k!r} (expected one of {sorted(known_top)})", path=source, field=k)
+            if k not in TOP_KEYS:
+                raise unknown(k, TOP_KEYS, "")
         sensors = doc.get("sensor")
         if not isinstance(sensors, list) or not sensors:
             raise InputError("no [[sensor]] tables", path=source, field="sensor")
-        required = ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm")
-        optional = {"noise_mm", "misalignment_deg", "scale"}
-        cols: dict[str, list] = {k: [] for k in (*required, *optional)}
+        shapes = {"position_mm": 3, "x_axis": 3, "y_axis": 3, "scale": 2}
+        cols: dict[str, list] = {k: [] for k in ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm",
+                                                 "noise_mm", "misalignment_deg", "scale")}
         for j, s in enumerate(sensors, start=1):
             label = f"sensor[{j}]" + (f" ({s.get('name')})" if isinstance(s, dict) and "name" in s else "")
             if not isinstance(s, dict):
                 raise InputError(f"{label} is not a table", path=source, field="sensor")
             for k in s:
-                if k not in cols:
-                    raise InputError(f"{label}: unknown key {k!r}", path=source, field=k)
-            for k in required:
+                if k not in SENSOR_KEYS:
+                    raise unknown(k, SENSOR_KEYS, f"{label}: ", j)
+            for k in ("name", "position_mm"):
                 if k not in s:
                     raise InputError(f"{label}: missing {k!r}", path=source, field=k)
-            shapes = {"position_mm": 3, "x_axis": 3, "y_axis": 3, "scale": 2}
+            if ("x_axis" in s) != ("y_axis" in s):
+                have, lack = ("x_axis", "y_axis") if "x_axis" in s else ("y_axis", "x_axis")
+                raise InputError(f"{label}: {have} without {lack}: give both, or neither for the standard axes "
+                                 "(docs/conventions.md §2)", path=source, field=lack)
+            if "spin_deg" in s and "x_axis" in s:
+                raise InputError(f"{label}: spin_deg turns the standard axes; with x_axis and y_axis given, "
+                                 "turn those instead", path=source, field="spin_deg")
+            if "counts_per_mm" in s and "cpi" in s:
+                raise InputError(f"{label}: both counts_per_mm and cpi; give one (counts_per_mm = cpi / 25.4)",
+                                 path=source, field="cpi")
+            if "counts_per_mm" not in s and "cpi" not in s:
+                raise InputError(f"{label}: missing the resolution: counts_per_mm, or cpi (counts per inch)",
+                                 path=source, field="counts_per_mm")
             for k, v in s.items():
                 if k == "name":
                     if not isinstance(v, str):
@@ -403,8 +488,23 @@ class Layout:
                 if not ok:
                     what = f"a list of {want} numbers" if want else "a number"
                     raise InputError(f"{label}: {k} must be {what}, got {v!r}", path=source, field=k)
-            for k in cols:
+            r = np.asarray(s["position_mm"], dtype=float)
+            if "x_axis" in s:
+                x, y = s["x_axis"], s["y_axis"]
+            elif np.linalg.norm(r) > 0 and np.all(np.isfinite(r)):
+                x, y = default_axes(r[None, :])
+                x, y = spin_axes(x, y, s.get("spin_deg", 0.0))
+                x, y = x[0].tolist(), y[0].tolist()
+            else:  # the centre: Layout's own check says so
+                x, y = [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
+            cols["name"].append(s["name"])
+            cols["position_mm"].append(s["position_mm"])
+            cols["x_axis"].append(x)
+            cols["y_axis"].append(y)
+            cols["counts_per_mm"].append(s["counts_per_mm"] if "counts_per_mm" in s else s["cpi"] / 25.4)
+            for k in ("noise_mm", "misalignment_deg", "scale"):
                 cols[k].append(s.get(k))
+
         def opt(k, default):
             vals = cols[k]
             return [default if v is None else v for v in vals]
@@ -414,12 +514,29 @@ class Layout:
         if radius is not None and (not isinstance(radius, (int, float)) or isinstance(radius, bool)):
             raise InputError("radius_mm must be a number", path=source, field="radius_mm")
         cpm = cols["counts_per_mm"]
-        noise = [1.0 / (c * math.sqrt(12.0)) if v is None else v for v, c in zip(cols["noise_mm"], cpm)]
-        return cls(
+        noise = [1.0 / (c * math.sqrt(12.0)) if v is None and c > 0 else v for v, c in zip(cols["noise_mm"], cpm)]
+        layout = cls(
             cols["name"], cols["position_mm"], cols["x_axis"], cols["y_axis"], cpm,
             noise_mm=noise, misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
             name=doc.get("name"), radius_mm=radius, source=source,
         )
+        layout._check_radius()
+        return layout
+
+    def _check_radius(self) -> None:
+        """``radius_mm`` is ``|position_mm|`` (docs/conventions.md §2): say so when they disagree."""
+        if self.radius_mm is None:
+            return
+        r = np.linalg.norm(self.position_mm, axis=1)
+        off = np.abs(r - self.radius_mm) > RADIUS_TOLERANCE * self.radius_mm
+        if off.any():
+            i = int(np.argmax(np.abs(r - self.radius_mm)))
+            hint = (" (a diameter? radius_mm is half the ball's diameter)"
+                    if abs(self.radius_mm - 2 * r[i]) <= RADIUS_TOLERANCE * self.radius_mm else "")
+            where = f"{self.source}: " if self.source else ""
+            warnings.warn(f"{where}radius_mm = {self.radius_mm:g} but sensor {self.names[i]} sits at "
+                          f"|position_mm| = {r[i]:.4g} mm{hint}; radius_mm is the distance from the centre to "
+                          "the observed points, and the positions are what the estimate uses", stacklevel=3)
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
         """The layout as TOML (docs/conventions.md §3); written atomically to ``path`` if given."""
