@@ -151,3 +151,38 @@ def test_an_unwritable_output_names_the_path_the_user_gave(run_dir, tmp_path, ca
     with pytest.raises(OSError) as exc:
         osp.Layout.octant().to_toml(tmp_path / "afile" / "l.toml")
     assert exc.value.filename == str(tmp_path / "afile" / "l.toml")
+
+
+@pytest.mark.parametrize("text, words", [
+    ("0.002,1,2,3,4\n0.004,1,2,3,4\n", ["line 1", "numbers, not a header", "header row"]),
+    ("t;s1_dx;s1_dy\n0,002;1;2\n", ["semicolons", "decimal commas", "'0.5', not '0,5'"]),
+    ("t," + ",".join(f"s{i}_d{a}" for i in range(1, 9) for a in "xy") + "\n0,002" + ",1" * 16 + "\n",
+     ["line 2", "decimal commas"]),
+    ("t,east_dx,east_dy,west_dx,west_dy\n0.1,1,2,3,4\n", ["east, west", "s1, s2, s3", "s8"]),
+])
+def test_log_messages_say_what_to_fix(tmp_path, capsys, text, words):
+    (tmp_path / "log.csv").write_text(text)
+    osp.Layout.octant().to_toml(tmp_path / "l.toml")
+    status, _, err = run(["estimate", tmp_path / "log.csv", "--layout", tmp_path / "l.toml", "-o",
+                          tmp_path / "a.csv"], capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("optosphere estimate: error: ")
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "a.csv").exists()
+
+
+def test_exclusions_are_reported_with_their_times(tmp_path, capsys):
+    from optosphere.simulation.faults import parse_fault
+
+    layout = osp.Layout.octant()
+    sim = osp.simulate(layout, duration_s=4.0, seed=3, faults=(parse_fault("stuck:s2:1:1.5"),))
+    sim.log.write_csv(tmp_path / "log.csv")
+    layout.to_toml(tmp_path / "l.toml")
+    status, _, err = run(["estimate", tmp_path / "log.csv", "--layout", tmp_path / "l.toml", "-o",
+                          tmp_path / "a.csv"], capsys)
+    assert status == 0
+    track = osp.estimate(sim.log, layout)
+    out = (track.excluded & 2) != 0
+    first, last = track.t[out][0], track.t[out][-1]
+    assert first >= 1.0 and f"s2 excluded at {first:.6g}-" in err and f"{last:.6g} s" in err, err

@@ -189,12 +189,18 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     except UnicodeDecodeError:
         raise InputError("the header is not plain ASCII", path=path, row=header_line) from None
     columns = [c.strip().strip('"').strip() for c in header_text.split(",")]
+    body = raw[end + 1 :] if end >= 0 else b""
     if len(columns) == 1:
         for sep, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
             if sep in header_text:
-                raise InputError(f"the header is separated by {name}; a log is comma-separated CSV (docs/conventions.md §3.2)",
-                                 path=path, row=header_line)
-    body = raw[end + 1 :] if end >= 0 else b""
+                decimal = re.search(rb"\d,\d", body[:65536]) is not None
+                hint = (" and its numbers have decimal commas; write numbers with a decimal point ('0.5', not "
+                        "'0,5') and separate the columns with commas" if decimal else "")
+                raise InputError(f"the header is separated by {name}{hint}; a table here is comma-separated CSV "
+                                 "(docs/conventions.md §3)", path=path, row=header_line)
+    if all(_NUMBER_RE.match(c) for c in columns if c):
+        raise InputError("the first line is numbers, not a header: the file needs a header row naming its columns "
+                         "(for a log: t,<sensor>_dx,<sensor>_dy,...; docs/conventions.md §3)", path=path, row=header_line)
     seen: dict[str, int] = {}
     for j, c in enumerate(columns):
         if c == "" and j == len(columns) - 1 and j > 0:
@@ -204,12 +210,12 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
         if c in seen:
             raise InputError(f"column {c!r} appears twice in the header (columns {seen[c] + 1} and {j + 1})", path=path, row=header_line)
         seen[c] = j
+    if callable(wanted):  # first: it may explain what is missing better than the list below
+        wanted = wanted([c for c in columns if c])
     missing = [c for c in required if c not in seen]
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
         raise InputError(f"missing column(s) {shown}", path=path, row=header_line)
-    if callable(wanted):
-        wanted = wanted([c for c in columns if c])
     names = list(wanted) if wanted is not None else [c for c in columns if c]
     usecols = [seen[c] for c in names]
 
@@ -281,6 +287,8 @@ def _locate_bad_cell(path, body: bytes, header_line: int, columns: list[str], us
             raise InputError("the header appears again (was the logger restarted? split the file there)", path=path, row=ln)
         if len(cells) != len(columns):
             hint = " (the last line was cut short: remove it)" if k == last and len(cells) < len(columns) else ""
+            if len(cells) > len(columns) and re.search(r"\d,\d", text):
+                hint = " (decimal commas? numbers need a decimal point: '0.5', not '0,5')"
             raise InputError(f"{len(cells)} fields, the header has {len(columns)}{hint}", path=path, row=ln)
         for j in wanted:
             c = cells[j].strip()

@@ -143,12 +143,18 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     InputError
         With the line and column at fault, for anything that is not a valid log.
     """
-    path = Path(path)
+    path = Path(path)  # "-": standard input
     names = list(layout.names)
     need = ["t"] + [f"{s}_{a}" for s in names for a in ("dx", "dy")]
     squal_cols: list[str] = []
 
     def pick(head: list[str]) -> list[str]:
+        have = sorted({c[:-3] for c in head if c.endswith("_dx")} | {c[:-3] for c in head if c.endswith("_dy")})
+        lacking = [s for s in names if f"{s}_dx" not in head or f"{s}_dy" not in head]
+        if lacking and set(have) - set(names):  # other sensors' columns: another instrument's layout?
+            raise InputError(f"the log's columns name the sensors {', '.join(have)}; the layout's sensors are "
+                             f"{', '.join(names)} (no columns for {', '.join(lacking)}): is it the layout of this "
+                             "log? Names must match (<name>_dx, <name>_dy)", path=path)
         squal_cols.extend(f"{s}_squal" for s in names if f"{s}_squal" in head)
         known = set(need) | {f"{s}_squal" for s in names}
         stray = sorted({c.rsplit("_", 1)[0] for c in head if re.fullmatch(r".+_(dx|dy)", c) and c not in known})
