@@ -111,8 +111,9 @@ def test_bad_input(run, capsys, tmp_path):
     other.to_toml(tmp_path / "other.toml")
     rc, err = _bad(["calibrate", str(d / "log.csv"), "--layout", str(tmp_path / "other.toml"), "--out",
                     str(tmp_path / "x.toml"), "--quiet"], capsys)
-    # (plus the reader's warning that the log's s1..s8 columns are not in that layout)
-    assert rc == 2 and "log.csv: line 1: missing column(s) a0_dx" in err[0]
+    # Both sets of names, so the user sees the layout is not this log's.
+    assert rc == 2 and len(err) == 1 and "log.csv: line 1:" in err[0]
+    assert "sensors s1, s2, s3" in err[0] and "a0, a1" in err[0]
     assert not (tmp_path / "x.toml").exists()
 
 

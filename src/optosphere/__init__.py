@@ -21,12 +21,14 @@ from .errors import InputError
 from .estimation import Estimator, IncrementSolver, MonitorConfig, Track, estimate
 from .geometry import Layout
 from .io import Log, read_attitude, read_log
+from .reports.compare import Comparison, compare
 from .simulation import Fault, Simulation, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CalibrationResult",
+    "Comparison",
     "Estimator",
     "InputError",
     "IncrementSolver",
@@ -38,6 +40,7 @@ __all__ = [
     "Track",
     "calibrate",
     "calibrate_report",
+    "compare",
     "estimate",
     "read_attitude",
     "read_log",

@@ -17,7 +17,7 @@ import warnings
 
 from .. import __version__
 from ..errors import InputError
-from . import calibrate, estimate, faults, reproduce, simulate
+from . import calibrate, compare, estimate, faults, reproduce, simulate
 from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError, prefix
 
 __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
@@ -26,6 +26,7 @@ __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "
 COMMANDS = (
     ("simulate", simulate),
     ("estimate", estimate),
+    ("compare", compare),
     ("calibrate", calibrate),
     ("reproduce", reproduce),
     ("faults", faults),

@@ -54,7 +54,7 @@ def run(a) -> int:
         from ..reports.figures import plot_track, save_png
 
         with prog.stage(f"drawing {a.plot}"):
-            save_png(plot_track(track, layout.names, title=f"{_name(a.log)} with {_name(a.layout)}"), a.plot)
+            save_png(plot_track(track, layout.names, valid=log.valid, title=f"{_name(a.log)} with {_name(a.layout)}"), a.plot)
     unsolved = int(track.gaps[-1])
     msg = f"{len(track)} rows -> {a.out}"
     if track.sigma_deg is not None:

@@ -211,7 +211,12 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
             raise InputError(f"column {c!r} appears twice in the header (columns {seen[c] + 1} and {j + 1})", path=path, row=header_line)
         seen[c] = j
     if callable(wanted):  # first: it may explain what is missing better than the list below
-        wanted = wanted([c for c in columns if c])
+        try:
+            wanted = wanted([c for c in columns if c])
+        except InputError as exc:
+            if exc.row is not None:
+                raise
+            raise InputError(exc.reason, path=path, row=header_line) from None  # the header's line
     missing = [c for c in required if c not in seen]
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")

@@ -10,7 +10,7 @@ import numpy as np
 from ..errors import InputError
 from ._csv import _check_finite_time, _read_table, write_csv
 
-__all__ = ["read_attitude", "write_attitude", "ATTITUDE_COLUMNS"]
+__all__ = ["read_attitude", "read_attitude_columns", "write_attitude", "ATTITUDE_COLUMNS", "SIGMA_COLUMNS"]
 
 ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
 # Decimals per column: quaternions to 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
@@ -24,6 +24,39 @@ def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, 
         parts.append(np.asarray(extra_data, float).reshape(len(parts[0]), -1))
     write_csv(path, list(ATTITUDE_COLUMNS) + list(extra_columns), np.hstack(parts),
               list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress)
+
+
+#: The 1-sigma columns ``optosphere estimate`` writes after the eight (docs/conventions.md §3.3), degrees.
+SIGMA_COLUMNS = ("psi_z_sigma_deg", "psi_y_sigma_deg", "psi_x_sigma_deg", "sigma_deg")
+
+
+def read_attitude_columns(path: str | os.PathLike, optional=SIGMA_COLUMNS + ("flags",)
+                          ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Read an attitude file with some of its extra columns (docs/conventions.md §3.3).
+
+    Returns ``t`` (n,), ``quat`` (n, 4) w first (NaN rows kept: unsolved), and a dict of the
+    ``optional`` columns the file has, each (n,).  ``-`` reads standard input.
+    """
+    path = Path(path)
+    need = ["t", "qw", "qx", "qy", "qz"]
+    found: list[str] = []
+
+    def pick(head):
+        found.extend(c for c in optional if c in head)
+        return need + found
+
+    table = _read_table(path, pick, need)
+    t, q = table.data[:, 0], table.data[:, 1:5]
+    _check_finite_time(path, t, table.line_of_row)
+    norm = np.linalg.norm(q, axis=1)
+    bad = ~(np.abs(norm - 1.0) <= 1e-6) & ~np.isnan(norm)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise InputError(f"quaternion is not unit length (|q| = {norm[k]:.9g})", path=path,
+                         row=table.line_of_row(k), field="qw")
+    q = q / norm[:, None]
+    q = np.where(q[:, :1] < 0, -q, q)
+    return t, q, {c: table.data[:, 5 + j] for j, c in enumerate(found)}
 
 
 def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

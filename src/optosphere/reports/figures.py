@@ -9,7 +9,7 @@ import numpy as np
 
 from ..io._csv import _atomic_write
 
-__all__ = ["plot_attitude", "plot_attitude_error", "plot_identification", "plot_identification_grid", "save_png"]
+__all__ = ["plot_attitude", "plot_attitude_error", "plot_comparison", "plot_track", "plot_identification", "plot_identification_grid", "save_png"]
 
 EULER_LABELS = ("$\\psi_z$ (paper: pitch)", "$\\psi_y$ (paper: yaw)", "$\\psi_x$ (paper: roll)")
 
@@ -162,5 +162,149 @@ def plot_identification_grid(t, theta_deg, sigma_deg, names, *, final_deg, true_
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_comparison(cmp, *, title: str):
+    """Errors of an attitude against a reference (:class:`~optosphere.reports.compare.Comparison`):
+    the error angle and each Euler angle's error over time, with the reported ±3σ band."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(4, 1, figsize=(8, 8.5), sharex=True)
+    t = cmp.t
+    ax = axes[0]
+    ax.plot(t, cmp.angle_deg, lw=0.9, color="C3", label=f"error angle (max {cmp.max_angle_deg:.3g}°, "
+                                                        f"RMS {cmp.rms_angle_deg:.3g}°)")
+    if cmp.sigma_deg is not None:
+        s = np.where(np.isfinite(cmp.sigma_deg), cmp.sigma_deg, np.nan)
+        ax.fill_between(t, 0, 3 * s, color="C0", alpha=0.15, lw=0, label="3σ reported")
+    ax.set_ylabel("error angle\n[deg]")
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper left", fontsize=8)
+    for k, ax in enumerate(axes[1:]):
+        ax.plot(t, cmp.euler_err_deg[:, k], lw=0.8, color="C3",
+                label=f"error (max {cmp.max_euler_deg[k]:.3g}°, RMS {cmp.rms_euler_deg[k]:.3g}°)")
+        if cmp.sigma_euler_deg is not None:
+            s = np.where(np.isfinite(cmp.sigma_euler_deg[:, k]), cmp.sigma_euler_deg[:, k], np.nan)
+            w3 = cmp.within_3sigma
+            band = "±3σ reported" + (f" ({100 * w3[k]:.1f} % inside)" if w3 is not None else "")
+            ax.fill_between(t, -3 * s, 3 * s, color="C0", alpha=0.15, lw=0, label=band)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(f"{EULER_LABELS[k]} error\n[deg]")
+        ax.legend(loc="upper left", fontsize=8, ncol=2)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    m = cmp.nees_mean
+    fig.suptitle(title + ("" if m is None else f"\nNEES mean {m:.3g} (3 if the σ is honest)"))
+    fig.tight_layout()
+    return fig
+
+
+#: Most points a line of :func:`plot_track` draws (longer tracks are thinned, their sensor
+#: states binned): a figure of a 1-hour 1 kHz log draws as fast as one of 10 s.
+TRACK_POINTS = 4000
+
+
+def _bins(n: int, most: int) -> np.ndarray:
+    """Edges splitting ``n`` rows into at most ``most`` consecutive bins."""
+    return np.unique(np.linspace(0, n, min(n, most) + 1).round().astype(int))
+
+
+def _track_summary(track, names) -> str:
+    """One line under the title: rows, time span, who was excluded."""
+    from ..estimation.track import FLAG_UNSOLVED
+
+    parts = [f"{len(track)} rows, {track.t[0]:.4g}-{track.t[-1]:.4g} s"]
+    unsolved = int(np.count_nonzero(track.flags & FLAG_UNSOLVED))
+    if unsolved:
+        parts.append(f"{unsolved} unsolved")
+    if track.excluded is not None:
+        out = [nm for i, nm in enumerate(names) if np.any((track.excluded.astype(np.int64) >> i) & 1)]
+        parts.append("excluded: " + ", ".join(out) if out else "no sensor excluded")
+    else:
+        parts.append("not monitored")
+    return "; ".join(parts)
+
+
+def plot_track(track, names, *, valid=None, title: str = "attitude"):
+    """What ``optosphere estimate --plot`` draws: one figure to understand a run at a glance.
+
+    Top: the Euler angles over time; middle: their 1σ (how sure the estimate is, growing as a
+    random walk); bottom: each sensor's state over time -- used, no reading, excluded by the
+    fault monitor -- with the monitor's alarms and unresolved rows marked above it.
+
+    Parameters
+    ----------
+    track : Track
+    names : sequence of str, the layout's sensor names (bit i of ``excluded``)
+    valid : (n, N) bool, optional
+        Which sensors gave a reading (``Log.valid``); without it only exclusions are shown.
+    title : str
+    """
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from ..estimation.track import FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED
+
+    plt = _pyplot()
+    n, N = len(track), len(names)
+    t = track.t
+    step = max(1, n // TRACK_POINTS)
+    has_sigma = track.sigma_euler_deg is not None
+    fig, axes = plt.subplots(3 if has_sigma else 2, 1, figsize=(9, 7.5 if has_sigma else 5.5), sharex=True,
+                             gridspec_kw=dict(height_ratios=[3, 1.6, 0.5 + 0.28 * N] if has_sigma else [3, 0.5 + 0.28 * N]))
+    ax = axes[0]
+    labels = ("$\\psi_z$", "$\\psi_y$", "$\\psi_x$")
+    for k in range(3):
+        ax.plot(t[::step], track.euler_deg[::step, k], lw=1.0, color=f"C{k}", label=labels[k])
+    ax.set_ylabel("Euler angle Z-Y-X\n[deg]")
+    ax.legend(loc="upper left", fontsize=8, ncol=3)
+    ax.set_title(title + "\n" + _track_summary(track, names), fontsize=10)
+    if has_sigma:
+        ax = axes[1]
+        for k in range(3):
+            s = np.where(np.isfinite(track.sigma_euler_deg[:, k]), track.sigma_euler_deg[:, k], np.nan)
+            ax.plot(t[::step], s[::step], lw=1.0, color=f"C{k}", label=f"1σ of {labels[k]}")
+        ax.set_ylabel("1σ\n[deg]")
+        ax.set_ylim(bottom=0)
+        ax.legend(loc="upper left", fontsize=8, ncol=3)
+        final = track.sigma_deg[-1] if np.isfinite(track.sigma_deg[-1]) else np.nan
+        ax.text(0.99, 0.08, f"final 1σ of the error angle: {final:.3g}°", transform=ax.transAxes,
+                ha="right", va="bottom", fontsize=8)
+    # Sensor states: 0 used, 1 no reading, 2 excluded (the worst in each bin of rows).
+    state = np.zeros((n, N), np.int8)
+    if valid is not None:
+        state[~np.asarray(valid, bool)] = 1
+    if track.excluded is not None:
+        ex = (track.excluded[:, None].astype(np.int64) >> np.arange(N)) & 1
+        state[ex.astype(bool)] = 2
+    edges = _bins(n, 2000)
+    binned = np.maximum.reduceat(state, edges[:-1], axis=0) if n else state
+    te = np.concatenate([t[edges[:-1]], [t[-1]]]) if n else np.array([0.0, 1.0])
+    ax = axes[-1]
+    cmap = ListedColormap(["#8fd18f", "#c8c8c8", "#d62728"])
+    ax.pcolormesh(te, np.arange(N + 1) - 0.5, binned.T, cmap=cmap, vmin=0, vmax=2, shading="flat")
+    ax.set_yticks([-1.07] + list(range(N)))
+    ax.set_yticklabels(["monitor"] + list(names), fontsize=8)
+    ax.axhline(-0.5, color="0.5", lw=0.6)
+    ax.set_ylim(N - 0.5, -1.6)  # first sensor on top; a strip above for the monitor's marks
+    for bit, y, color, what in ((FLAG_ALARM, -0.85, "#ff7f0e", "alarm"), (FLAG_UNRESOLVED, -1.3, "k", "unresolved"),
+                                (FLAG_UNSOLVED, -1.3, "#9467bd", "unsolved")):
+        hit = (track.flags & bit) != 0
+        if hit.any():
+            ax.plot(t[hit], np.full(hit.sum(), y), "|", color=color, ms=6, mew=1.0)
+    ax.set_ylabel("sensors")
+    handles = [Patch(color="#8fd18f", label="used"), Patch(color="#c8c8c8", label="no reading"),
+               Patch(color="#d62728", label="excluded by the monitor")]
+    from matplotlib.lines import Line2D
+
+    handles += [Line2D([], [], ls="", marker="|", color="#ff7f0e", label="alarm"),
+                Line2D([], [], ls="", marker="|", color="k", label="unresolved / unsolved")]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.32 if N < 6 else -0.2), ncol=5,
+              fontsize=8, frameon=False)
+    axes[-1].set_xlabel("t [s]")
+    for a in axes[:-1]:
+        a.grid(alpha=0.3)
     fig.tight_layout()
     return fig
