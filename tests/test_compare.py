@@ -124,3 +124,18 @@ def test_track_figure_shows_exclusions_and_missing_readings():
     state = np.asarray(mesh.get_array()).reshape(8, -1)
     assert state[2].max() == 2 and state[5].max() == 1 and state[[0, 1, 3, 4, 6, 7]].max() == 0
     assert "excluded: s3" in fig.axes[0].get_title()
+
+
+def test_the_example_log_ships_with_its_truth():
+    # With the true mounting (examples/logs/README.md) and before sw loses tracking at 3 s, the
+    # estimate stays within 5 of its own 1-sigma of trackball-truth.csv: the truth is this log's.
+    from pathlib import Path
+
+    ex = Path(__file__).resolve().parent.parent / "examples" / "logs"
+    design = osp.Layout.from_toml(ex / "trackball-layout.toml")
+    truth = design.with_errors(misalignment_deg=[1.5, -2.0, 0.7, 3.0])
+    track = osp.estimate(osp.read_log(ex / "trackball.csv", design), truth, monitor=False)
+    cmp = osp.compare(track, ex / "trackball-truth.csv")
+    assert len(cmp) == len(track) and not cmp.interpolated
+    before = cmp.t < 3.0
+    assert np.all(cmp.angle_deg[before] < 5 * np.maximum(cmp.sigma_deg[before], 0.01))
