@@ -7,6 +7,8 @@ a comment line and CRLF line ends.  The sensors are mounted turned about their o
 the angles below, which ``trackball-layout.toml`` (the rig as designed) does not know.
 
     python examples/logs/make_trackball.py
+
+(It rewrites ``trackball.csv`` byte for byte as shipped, with this version of the simulator.)
 """
 
 from pathlib import Path
@@ -25,7 +27,9 @@ TRUE_MISALIGNMENT_DEG = [1.5, -2.0, 0.7, 3.0]
 
 def main() -> None:
     design = osp.Layout.from_toml(HERE / "trackball-layout.toml")
-    truth = design.with_errors(misalignment_deg=TRUE_MISALIGNMENT_DEG)
+    # The sensors' own noise, 0.004 mm per axis per sample; with the rounding to whole counts
+    # (1/6 count^2) the readings have the layout's noise_mm, 0.0076 mm.
+    truth = design.with_errors(misalignment_deg=TRUE_MISALIGNMENT_DEG, noise_mm=np.full(design.n_sensors, 0.004))
     sim = osp.simulate(design, truth_layout=truth, duration_s=6.0, dt_s=0.002, seed=11, motion_kind="smooth",
                        rate_dps=60.0, rounding=True, faults=(parse_fault("zero:sw:3.0:0.5"),))
     tmp = HERE / "trackball.tmp.csv"
