@@ -112,6 +112,9 @@ def test_dash_is_stdin_and_stdout(run_dir, tmp_path):
     piped = _cli("estimate", "-", "--layout", d / "layout.toml", "-o", "-", "-q", stdin=(d / "log.csv").read_bytes())
     assert piped.returncode == 0, piped.stderr
     assert piped.stdout == (tmp_path / "a.csv").read_bytes() and piped.stderr == b""
+    # From a file in pieces to stdout: the same bytes.
+    pieces = _cli("estimate", d / "log.csv", "--layout", d / "layout.toml", "-o", "-", "-q", "--chunk-rows", 37)
+    assert pieces.returncode == 0 and pieces.stdout == piped.stdout, pieces.stderr
     # A calibrated layout on stdout: the table goes to stderr, stdout stays a valid layout.
     cal = _cli("calibrate", "-", "--layout", d / "layout.toml", "-o", "-", stdin=(d / "log.csv").read_bytes())
     assert cal.returncode == 0, cal.stderr

@@ -151,15 +151,19 @@ class CsvTableWriter:
     """
 
     def __init__(self, path, columns: Sequence[str], decimals: Sequence[int]):
+        self.stdout = str(path) == STDIO  # "-": standard output, written as it comes
         self.path = Path(path)
-        if self.path.is_dir():
+        if not self.stdout and self.path.is_dir():
             raise IsADirectoryError(21, "is a folder, not a file", str(self.path))
         if len(decimals) != len(columns):
             raise ValueError("columns and decimals do not match")
         self.decimals = list(decimals)
         self.k = len(columns)
-        fd, self.tmp = _temporary_beside(self.path)
-        self.raw = os.fdopen(fd, "wb")
+        if self.stdout:
+            self.tmp, self.raw = None, sys.stdout.buffer
+        else:
+            fd, self.tmp = _temporary_beside(self.path)
+            self.raw = os.fdopen(fd, "wb")
         self.f = (gzip.GzipFile(fileobj=self.raw, mode="wb", compresslevel=6, mtime=0)
                   if self.path.suffix == ".gz" else self.raw)
         self.f.write((",".join(columns) + "\n").encode("ascii"))
@@ -176,6 +180,9 @@ class CsvTableWriter:
 
     def close(self) -> None:
         """Finish the file and move it into place."""
+        if self.stdout:
+            self.raw.flush()
+            return
         if self.f is not self.raw:
             self.f.close()
         self.raw.close()
@@ -186,6 +193,8 @@ class CsvTableWriter:
 
     def abort(self) -> None:
         """Drop everything written (the destination is untouched)."""
+        if self.stdout:
+            return  # what reached standard output stays there
         try:
             self.raw.close()
         finally:
