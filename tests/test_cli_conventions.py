@@ -189,3 +189,17 @@ def test_exclusions_are_reported_with_their_times(tmp_path, capsys):
     out = (track.excluded & 2) != 0
     first, last = track.t[out][0], track.t[out][-1]
     assert first >= 1.0 and f"s2 excluded at {first:.6g}-" in err and f"{last:.6g} s" in err, err
+
+
+def test_a_parquet_output_is_told_by_its_columns(run_dir, tmp_path, capsys):
+    from test_stream_parquet import need_pyarrow
+
+    need_pyarrow()
+    d = run_dir
+    log = osp.read_log(d / "log.csv", osp.Layout.octant())
+    log.write(tmp_path / "log.parquet")
+    args = ["estimate", d / "log.csv", "--layout", d / "layout.toml", "-q"]
+    assert run(args + ["-o", tmp_path / "att.parquet"], capsys)[0] == 0
+    assert run(args + ["-o", tmp_path / "att.parquet"], capsys)[0] == 0  # attitude over attitude
+    status, _, err = run(args + ["-o", tmp_path / "log.parquet"], capsys)  # a log: needs --force
+    assert status == 2 and "is a sensor log" in err

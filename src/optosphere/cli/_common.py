@@ -200,6 +200,13 @@ def file_kind(path) -> str | None:
         return None
     if head.startswith(b"\x89PNG"):
         return "png"
+    if head.startswith(b"PAR1"):  # Parquet: the same kinds, told by the column names
+        try:
+            from ..io.parquet import _open
+
+            return _kind_of_columns(list(_open(path)[1].schema_arrow.names)) or "binary"
+        except Exception:  # noqa: BLE001 -- no pyarrow, or damaged: a binary file
+            return "binary"
     if b"\x00" in head:
         return "binary"
     text = head.decode("latin-1").lstrip("\ufeff\xef\xbb\xbf")
@@ -210,12 +217,16 @@ def file_kind(path) -> str | None:
         if not s or s.startswith("#"):
             continue
         cols = [c.strip().strip('"') for c in s.split(",")]
-        if "qw" in cols and "t" in cols:
-            return "attitude"
-        if "t" in cols and any(c.endswith("_dx") for c in cols):
-            return "log"
-        return "csv" if len(cols) > 1 else "text"
+        return _kind_of_columns(cols) or ("csv" if len(cols) > 1 else "text")
     return "text"
+
+
+def _kind_of_columns(cols: list[str]) -> str | None:
+    if "qw" in cols and "t" in cols:
+        return "attitude"
+    if "t" in cols and any(c.endswith("_dx") for c in cols):
+        return "log"
+    return None
 
 
 def _same_file(a: Path, b: Path) -> bool:
