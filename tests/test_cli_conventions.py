@@ -105,29 +105,50 @@ def _cli(*args, stdin=None):
                           capture_output=True)
 
 
-def test_dash_is_stdin_and_stdout(run_dir, tmp_path):
+class _Stdin:
+    def __init__(self, data: bytes):
+        import io
+
+        self.buffer = io.BytesIO(data)
+
+
+def test_dash_is_stdin_and_stdout(run_dir, tmp_path, capsysbinary, monkeypatch):
     d = run_dir
-    ref = _cli("estimate", d / "log.csv", "--layout", d / "layout.toml", "-o", tmp_path / "a.csv", "-q")
-    assert ref.returncode == 0, ref.stderr
-    piped = _cli("estimate", "-", "--layout", d / "layout.toml", "-o", "-", "-q", stdin=(d / "log.csv").read_bytes())
-    assert piped.returncode == 0, piped.stderr
-    assert piped.stdout == (tmp_path / "a.csv").read_bytes() and piped.stderr == b""
+
+    def run_b(args, stdin=None):
+        if stdin is not None:
+            monkeypatch.setattr(sys, "stdin", _Stdin(stdin))
+        status = main([str(x) for x in args])
+        out, err = capsysbinary.readouterr()
+        return status, out, err
+
+    status, _, err = run_b(["estimate", d / "log.csv", "--layout", d / "layout.toml", "-o", tmp_path / "a.csv", "-q"])
+    assert status == 0, err
+    status, out, err = run_b(["estimate", "-", "--layout", d / "layout.toml", "-o", "-", "-q"],
+                             stdin=(d / "log.csv").read_bytes())
+    assert status == 0, err
+    assert out == (tmp_path / "a.csv").read_bytes() and err == b""
     # From a file in pieces to stdout: the same bytes.
-    pieces = _cli("estimate", d / "log.csv", "--layout", d / "layout.toml", "-o", "-", "-q", "--chunk-rows", 37)
-    assert pieces.returncode == 0 and pieces.stdout == piped.stdout, pieces.stderr
+    status, pieces, err = run_b(["estimate", d / "log.csv", "--layout", d / "layout.toml", "-o", "-", "-q",
+                                 "--chunk-rows", 37])
+    assert status == 0 and pieces == out, err
     # A calibrated layout on stdout: the table goes to stderr, stdout stays a valid layout.
-    cal = _cli("calibrate", "-", "--layout", d / "layout.toml", "-o", "-", stdin=(d / "log.csv").read_bytes())
-    assert cal.returncode == 0, cal.stderr
-    (tmp_path / "c.toml").write_bytes(cal.stdout)
+    status, out, err = run_b(["calibrate", "-", "--layout", d / "layout.toml", "-o", "-"],
+                             stdin=(d / "log.csv").read_bytes())
+    assert status == 0, err
+    (tmp_path / "c.toml").write_bytes(out)
     assert osp.Layout.from_toml(tmp_path / "c.toml").names == osp.Layout.octant().names
-    assert b"s8" in cal.stderr
-    bad = _cli("estimate", "-", "--layout", d / "layout.toml", "-o", "-", stdin=b"t,s1_dx\n0.1,abc\n")
-    assert bad.returncode == 2 and b"standard input" in bad.stderr
+    assert b"s8" in err
+    status, _, err = run_b(["estimate", "-", "--layout", d / "layout.toml", "-o", "-"], stdin=b"t,s1_dx\n0.1,abc\n")
+    assert status == 2 and b"standard input" in err
+    # And through a real pipe, once.
+    piped = _cli("compare", "-", d / "truth.csv", stdin=(tmp_path / "a.csv").read_bytes())
+    assert piped.returncode == 0 and b"error angle" in piped.stdout, piped.stderr
 
 
 def test_version_and_help_for_every_argument():
     r = _cli("-V")
-    assert r.returncode == 0 and r.stdout.decode().strip() == f"optosphere {osp.__version__}"
+    assert r.returncode == 0 and r.stdout.decode().strip() == f"optosphere {osp.__version__}"  # the entry point
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     assert [name for name, _ in COMMANDS] == list(sub.choices)

@@ -261,7 +261,7 @@ def check_output(path, what: str = "--out", *, inputs=(), kind: str | None = Non
         if inp is None or str(inp) == STDIO:
             continue
         if _same_file(p, Path(inp)):
-            raise InputError(f"{what} is the input file {inp}; writing it would destroy the input "
+            raise InputError(f"{what} is the same file as the input {inp}; writing it would destroy the input "
                              "(give another output name)", path=p)
     if p.is_dir():
         raise InputError(f"{what} {p} is a folder; give a file name", path=p)
