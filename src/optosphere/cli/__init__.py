@@ -17,7 +17,7 @@ import warnings
 
 from .. import __version__
 from ..errors import InputError
-from . import calibrate, compare, convert, estimate, faults, reproduce, simulate
+from . import calibrate, compare, convert, design, estimate, faults, reproduce, simulate, study
 from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError, prefix
 
 __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
@@ -31,6 +31,8 @@ COMMANDS = (
     ("reproduce", reproduce),
     ("faults", faults),
     ("convert", convert),
+    ("design", design),
+    ("study", study),
 )
 
 

@@ -1,9 +1,12 @@
-"""``optosphere estimate``: the shell's attitude for every row of a log."""
+"""``optosphere estimate``: the shell's attitude for every row of a log (or of many logs)."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
+from ..errors import InputError
 from ..io._tables import CHUNK_ROWS
 from ._common import (STDIO, EXIT_OK, Progress, add_out, add_verbosity, check_output, check_stdin, count,
                       load_layout)
@@ -14,13 +17,24 @@ def add_parser(sub):
                        description="Read LOG (CSV, CSV.gz or Parquet, docs/conventions.md §3.2) with the layout, write "
                                    "the attitude file (§3.3; CSV, or Parquet for a .parquet name): t, quaternion, "
                                    "Euler Z-Y-X, their 1-sigma, sensors used, flags and the fault monitor's columns.")
-    e.add_argument("log", metavar="LOG", help="the sensor log: .csv, .csv.gz or .parquet ('-' reads standard input)")
+    e.add_argument("log", metavar="LOG", nargs="+",
+                   help="the sensor log: .csv, .csv.gz or .parquet ('-' reads standard input); several, or a quoted "
+                        "glob ('runs/*.csv'), estimate many at once: then --out is a folder that gets one attitude "
+                        "file per log and summary.csv")
     e.add_argument("--layout", required=True, metavar="L.toml",
                    help="the instrument: sensor positions, axes, resolution, noise, calibration (§3.1)")
-    add_out(e, "ATT.csv", "attitude file to write: .csv, .csv.gz or .parquet ('-' writes CSV to standard output)")
+    add_out(e, "ATT.csv", "attitude file to write: .csv, .csv.gz or .parquet ('-' writes CSV to standard output; "
+                          "a folder for several logs)")
     e.add_argument("--plot", default=None, metavar="FIG.png",
                    help="also draw the attitude, its 1-sigma, the sensors used and the monitor's exclusions "
-                        "(keeps those columns in memory)")
+                        "(one log; keeps those columns in memory)")
+    e.add_argument("--format", choices=["csv", "csv.gz", "parquet"], default="csv",
+                   help="several logs: the attitude files' format (default csv)")
+    e.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="several logs: run on this Dask cluster (the logs' paths must be readable there)")
+    e.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="several logs: processes of a local Dask cluster (default: the cores); 0: one after "
+                        "another in this process")
     e.add_argument("--no-uncertainty", action="store_true", help="skip the 1-sigma columns (faster)")
     e.add_argument("--threads", type=count, default=None, metavar="T",
                    help="threads of the C core (default: all cores; 1: the single-thread path)")
@@ -38,28 +52,89 @@ def add_parser(sub):
 
 
 def run(a) -> int:
+    logs = _expand(a.log)
+    if len(logs) == 1 and len(a.log) == 1 and not any(ch in a.log[0] for ch in "*?["):
+        return _run_one(a, logs[0], a.out)   # one log named: --out is the attitude file
+    if a.plot:
+        raise InputError("--plot draws one log; give one LOG (or draw each with its own estimate)")
+    return _run_many(a, logs)
+
+
+def _expand(patterns) -> list[str]:
+    """Paths and globs (for shells that pass them quoted) -> the log files, in order, once each."""
+    import glob
+
+    out: list[str] = []
+    for p in patterns:
+        hits = sorted(glob.glob(p)) if any(ch in p for ch in "*?[") else [p]
+        if not hits:
+            raise InputError(f"no log matches {p!r}")
+        out += [h for h in hits if h not in out]
+    return out
+
+
+def _run_one(a, log_path, out_path) -> int:
+    from pathlib import Path
+
+    prog = Progress.from_args(a)
+    check_stdin(log_path, a.layout)
+    inputs = (log_path, a.layout)
+    check_output(out_path, inputs=inputs, kind="attitude", force=a.force)
+    check_output(a.plot, "--plot", inputs=inputs, kind="png", force=a.force)
+    layout = load_layout(a.layout)
+    prog.detail(f"layout {a.layout}: {layout.n_sensors} sensors ({', '.join(layout.names)})")
+    with prog.stage(f"estimating {log_path} -> {out_path}"):
+        res = estimate_file(log_path, layout, out_path, _options(a), keep_all=bool(a.plot))
+    for w in res["warnings"]:
+        prog.warn(w)
+    if a.plot:
+        from ..reports.figures import plot_track, save_png
+
+        digest = res["digest"]
+        name = "standard input" if str(log_path) == STDIO else Path(log_path).name
+        with prog.stage(f"drawing {a.plot}"):
+            save_png(plot_track(digest.track(), layout.names, valid=digest.all_valid(),
+                                title=f"{name} with {Path(a.layout).name}"), a.plot)
+    prog.say(res["message"])
+    for line in res["lines"]:
+        (prog.warn if line.startswith("!") else prog.say)(line.lstrip("!"))
+    return EXIT_OK
+
+
+def _options(a) -> dict:
+    return {"uncertainty": not a.no_uncertainty, "monitor": _monitor_from_args(a), "threads": a.threads,
+            "chunk_rows": a.chunk_rows}
+
+
+def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool = False) -> dict:
+    """Estimate one log file into one attitude file (``-``: stdin / stdout; a task of
+    ``estimate`` over many logs).
+
+    Returns a dict: ``log``, ``out``, ``rows``, ``final_sigma_deg`` (NaN without uncertainty),
+    ``unsolved``, ``alarms``, ``excluded`` (names), ``seconds``, ``message`` (one line),
+    ``lines`` (what the monitor did, with times; a line starting with ``!`` is a warning),
+    ``warnings``; with ``keep_all`` also ``digest`` (:class:`Digest`, the figure's columns).
+    """
+    import time
+
     from ..estimation.stream import estimate_pieces
     from ..io.attitude import attitude_writer
     from ..io.log import iter_log, read_log
 
-    prog = Progress.from_args(a)
-    check_stdin(a.log, a.layout)
-    inputs = (a.log, a.layout)
-    check_output(a.out, inputs=inputs, kind="attitude", force=a.force)
-    check_output(a.plot, "--plot", inputs=inputs, kind="png", force=a.force)
-    layout = load_layout(a.layout)
-    prog.detail(f"layout {a.layout}: {layout.n_sensors} sensors ({', '.join(layout.names)})")
+    t0 = time.perf_counter()
+    seen = np.zeros(layout.n_sensors, dtype=bool)
+    digest = Digest(layout.n_sensors, keep_all=keep_all)
+    to_stdout = str(out_path) == STDIO
+    held: list = []
     # The log is read, estimated and written in pieces (bounded memory for logs of any
     # length), with the estimator's state carried from piece to piece: the result is that of
     # one estimate() of the whole log.  Standard input cannot be read twice (the log-level
     # rule may need a second pass), so it is held in memory.
-    if str(a.log) == STDIO:
+    if str(log_path) == STDIO:
         whole = read_log(STDIO, layout)
         open_log = lambda: iter([whole])  # noqa: E731
     else:
-        open_log = lambda: iter_log(a.log, layout, chunk_rows=a.chunk_rows)  # noqa: E731
-    seen = np.zeros(layout.n_sensors, dtype=bool)
-    digest = Digest(layout.n_sensors, keep_all=bool(a.plot))
+        open_log = lambda: iter_log(log_path, layout, chunk_rows=options["chunk_rows"])  # noqa: E731
 
     def pieces():
         seen[:] = False
@@ -71,19 +146,18 @@ def run(a) -> int:
 
     def write(tracks):
         digest.reset()  # a second pass replaces the first
-        if str(a.out) == STDIO:  # nothing reaches stdout before the last pass is whole
-            held = []
+        if to_stdout:  # nothing reaches stdout before the last pass is whole
+            held.clear()
             for track in tracks:
                 digest.add(track)
-                held.append(track)
-            write.held = held
+                held.append(track.rows())
             return
         writer = None
         try:
             for track in tracks:
                 cols, rows, decimals = track.rows()
                 if writer is None:
-                    writer = attitude_writer(a.out, cols, decimals)
+                    writer = attitude_writer(out_path, cols, decimals)
                 writer.write(rows)
                 digest.add(track)
             if writer is not None:
@@ -93,42 +167,128 @@ def run(a) -> int:
             if writer is not None:
                 writer.abort()
 
-    with prog.stage(f"estimating {a.log} -> {a.out}"):
-        summary = estimate_pieces(pieces, layout, write, uncertainty=not a.no_uncertainty,
-                                  monitor=_monitor_from_args(a), threads=a.threads)
-    if str(a.out) == STDIO:
-        from ..io.attitude import ATTITUDE_COLUMNS, ATTITUDE_DECIMALS
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = estimate_pieces(pieces, layout, write, uncertainty=options["uncertainty"],
+                                  monitor=options["monitor"], threads=options["threads"])
+    if to_stdout and held:
         from ..io._csv import write_csv
+        from ..io.attitude import ATTITUDE_COLUMNS, ATTITUDE_DECIMALS
 
-        parts = [t.rows() for t in write.held]
-        if parts:
-            cols, _, decimals = parts[0]
-            write_csv(STDIO, list(ATTITUDE_COLUMNS) + cols, np.vstack([p[1] for p in parts]),
-                      list(ATTITUDE_DECIMALS) + decimals)
+        cols, _, decimals = held[0]
+        write_csv(STDIO, list(ATTITUDE_COLUMNS) + cols, np.vstack([h[1] for h in held]),
+                  list(ATTITUDE_DECIMALS) + decimals)
+    notes = list(dict.fromkeys(str(w.message) for w in caught))
     silent = [s for s, v in zip(layout.names, seen) if not v]
     if silent:
-        prog.warn(f"{a.log}: sensor(s) {', '.join(silent)} gave no reading in any row; "
-                  "the attitude comes from the others")
-    if a.plot:
-        from pathlib import Path
-
-        from ..reports.figures import plot_track, save_png
-
-        name = "standard input" if str(a.log) == STDIO else Path(a.log).name
-        with prog.stage(f"drawing {a.plot}"):
-            save_png(plot_track(digest.track(), layout.names, valid=digest.all_valid(),
-                                title=f"{name} with {Path(a.layout).name}"), a.plot)
-    msg = f"{summary.rows} rows -> {a.out}"
+        notes.append(f"{log_path}: sensor(s) {', '.join(silent)} gave no reading in any row; "
+                     "the attitude comes from the others")
+    if summary.unsolved:
+        notes.append(f"{summary.unsolved} row(s) could not be solved (too few sensors with a reading; flags & 1): "
+                     "their attitude is empty and later rows lack that rotation (flags & 32)")
+    msg = f"{summary.rows} rows -> {out_path}"
     if summary.last_sigma_deg is not None:
         msg += f"; final 1-sigma {summary.last_sigma_deg:.4g} deg"
-    prog.say(msg)
-    if summary.unsolved:
-        prog.warn(f"{summary.unsolved} row(s) could not be solved (too few sensors with a reading; flags & 1): "
-                  "their attitude is empty and later rows lack that rotation (flags & 32)")
-    if summary.monitored:
-        for line in digest.monitor_summary(layout.names, summary.alarms):
-            (prog.warn if line.startswith("!") else prog.say)(line.lstrip("!"))
+    monitored = getattr(summary, "monitored", False)
+    lines = digest.monitor_summary(layout.names, summary.alarms) if monitored else []
+    excluded = ([n for i, n in enumerate(layout.names) if (summary.excluded_any >> i) & 1] if monitored else [])
+    res = {"log": str(log_path), "out": str(out_path), "rows": int(summary.rows),
+           "final_sigma_deg": float("nan") if summary.last_sigma_deg is None else float(summary.last_sigma_deg),
+           "unsolved": int(summary.unsolved), "alarms": int(summary.alarms) if monitored else 0,
+           "excluded": excluded, "seconds": time.perf_counter() - t0, "message": msg, "lines": lines,
+           "warnings": notes}
+    if keep_all:
+        res["digest"] = digest
+    return res
+
+
+def _task(log_path, layout_toml, out_path, options):
+    """A worker's part: the layout travels as its TOML text."""
+    import tomllib
+
+    from ..geometry.layout import Layout
+
+    return estimate_file(log_path, Layout.from_dict(tomllib.loads(layout_toml)), out_path, options)
+
+
+def _run_many(a, logs) -> int:
+    import os
+    from pathlib import Path
+
+    from ..io._csv import atomic_write_text
+
+    prog = Progress.from_args(a, stdout_taken=False)
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out must be a folder when several logs are given; this is a file", path=out)
+    out.mkdir(parents=True, exist_ok=True)
+    if a.workers is not None and a.workers < 0:
+        raise InputError(f"--workers must be >= 0, got {a.workers}")
+    layout = load_layout(a.layout)
+    targets = []
+    for log in logs:
+        name = os.path.basename(log)
+        for suffix in (".csv.gz", ".csv", ".parquet", ".pq"):
+            if name.lower().endswith(suffix):
+                name = name[: -len(suffix)]
+                break
+        target = out / f"{name}-attitude.{a.format}"
+        if target in targets:
+            raise InputError(f"two logs are named {name!r}: their attitude files would collide in {out}")
+        if os.path.abspath(target) == os.path.abspath(log):
+            raise InputError("the attitude file would replace the log itself", path=log)
+        check_output(target, f"--out {target}", inputs=[*logs, a.layout], kind="attitude"
+                     if a.format != "parquet" else None, force=a.force)
+        targets.append(target)
+    opts = _options(a)
+    results = []
+    if a.workers == 0 and not a.scheduler:
+        for i, (log, target) in enumerate(zip(logs, targets), 1):
+            results.append(estimate_file(log, layout, target, opts))
+            prog.say(f"[{i}/{len(logs)}] {results[-1]['message']}")
+            for line in results[-1]["lines"]:
+                prog.detail(f"  {line.lstrip('!')}")
+    else:
+        from dask.distributed import as_completed
+
+        from ..reports.study import make_client
+
+        if opts["threads"] is None:
+            opts["threads"] = 1  # one process per core already: no threads on top
+        client, cluster = make_client(a.scheduler, a.workers)
+        try:
+            text = layout.to_toml()
+            futures = {client.submit(_task, os.path.abspath(log), text, str(target.resolve()), opts, pure=False): i
+                       for i, (log, target) in enumerate(zip(logs, targets))}
+            got = {}
+            for k, f in enumerate(as_completed(futures), 1):
+                got[futures[f]] = f.result()
+                prog.say(f"[{k}/{len(logs)}] {got[futures[f]]['message']}")
+            results = [got[i] for i in range(len(logs))]
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    for r in results:
+        for w in r["warnings"]:
+            prog.warn(w)
+        for line in r["lines"]:
+            if line.startswith("!"):
+                prog.warn(f"{r['log']}: {line[1:]}")
+    lines = ["log,attitude,rows,final_sigma_deg,unsolved,alarms,excluded,seconds"]
+    for log, r, target in zip(logs, results, targets):
+        sig = "" if r["final_sigma_deg"] != r["final_sigma_deg"] else repr(r["final_sigma_deg"])
+        lines.append(",".join([_csv_cell(log), _csv_cell(target.name), str(r["rows"]), sig, str(r["unsolved"]),
+                               str(r["alarms"]), _csv_cell(" ".join(r["excluded"])), f"{r['seconds']:.3f}"]))
+    text = "\n".join(lines) + "\n"
+    atomic_write_text(out / "summary.csv", text)
+    prog.result(text.rstrip("\n"))  # the table of results: stdout
+    prog.say(f"{len(logs)} logs, {sum(r['rows'] for r in results)} rows -> {out}/ (summary.csv)")
     return EXIT_OK
+
+
+def _csv_cell(s: str) -> str:
+    return '"' + s.replace('"', '""') + '"' if any(ch in s for ch in ',"\n') else s
 
 
 def _monitor_from_args(a):
