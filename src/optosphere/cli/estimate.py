@@ -270,8 +270,8 @@ def _run_many(a, logs) -> int:
             if cluster is not None:
                 cluster.close()
     for r in results:
-        for w in r["warnings"]:
-            prog.warn(w)
+        for w in r["warnings"]:  # which log each is about
+            prog.warn(w if w.startswith(r["log"]) else f"{r['log']}: {w}")
         for line in r["lines"]:
             if line.startswith("!"):
                 prog.warn(f"{r['log']}: {line[1:]}")
