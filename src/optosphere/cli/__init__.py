@@ -17,7 +17,7 @@ import warnings
 
 from .. import __version__
 from ..errors import InputError
-from . import calibrate, compare, convert, design, estimate, faults, reproduce, simulate, study
+from . import calibrate, compare, convert, design, emulate, estimate, faults, record, replay, reproduce, simulate, study
 from ._common import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, Parser, Progress, UsageError, prefix
 
 __all__ = ["main", "entry", "build_parser", "Progress", "COMMANDS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL"]
@@ -33,6 +33,9 @@ COMMANDS = (
     ("convert", convert),
     ("design", design),
     ("study", study),
+    ("record", record),
+    ("replay", replay),
+    ("emulate", emulate),
 )
 
 

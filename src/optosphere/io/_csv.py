@@ -258,7 +258,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     if b"\n" not in raw and b"\r" in raw:
         raw = raw.replace(b"\r", b"\n")  # CR-only line ends (some serial terminals)
     columns, header_line, end = _parse_header(path, raw, required)
-    body = raw[end + 1 :] if end >= 0 else b""
+    body = _drop_partial_last_line(path, raw[end + 1 :] if end >= 0 else b"", len(columns), header_line)
     names, usecols = _pick_columns(columns, wanted)
 
     def line_of_row(k: int) -> int:
@@ -441,7 +441,7 @@ def _iter_table(path: Path, wanted, required: Sequence[str], chunk_bytes: int | 
                     eof = not more
                     pending += more
                 if eof:
-                    body, pending = pending, b""
+                    body, pending = _drop_partial_last_line(path, pending, len(columns), line0), b""
                 else:
                     cut = pending.rfind(b"\n")
                     if cut < 0:
@@ -460,6 +460,22 @@ def _iter_table(path: Path, wanted, required: Sequence[str], chunk_bytes: int | 
                 raise InputError("has a header but no data rows", path=path)
 
     return names, gen()
+
+
+def _drop_partial_last_line(path, body: bytes, n_columns: int, header_line: int) -> bytes:
+    """A last line without its newline and with fewer fields than the header was cut short
+    (a recorder killed, power lost): skip it, with a warning.  A whole last line without a
+    newline (a hand-edited file) is kept."""
+    if not body or body.endswith(b"\n"):
+        return body
+    cut = body.rfind(b"\n") + 1
+    last = body[cut:]
+    if not last.strip() or last.lstrip().startswith(b"#") or last.count(b",") >= n_columns - 1:
+        return body
+    line = header_line + 1 + body.count(b"\n")
+    warnings.warn(f"{path}: line {line} was cut short (no newline, {last.count(b',') + 1} of {n_columns} fields): "
+                  "skipped, as the end of a recording that was interrupted", stacklevel=4)
+    return body[:cut]
 
 
 _NUMBER_RE = re.compile(r"^\s*[+-]?((\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?|nan|NaN|NAN|inf|Inf|INF)\s*$")
