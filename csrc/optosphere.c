@@ -139,6 +139,18 @@ static void ldl3_inverse(const double d[3], const double l[3], double inv[3][3])
     }
 }
 
+int osp_internal_sym3_inverse(const double a[6], double scale, double inv[3][3])
+{
+    double b[6], d[3], l[3];
+    int j, k;
+    for (j = 0; j < 6; j++) b[j] = a[j] / scale;
+    if (!ldl3(b, d, l)) return 0;
+    ldl3_inverse(d, l, inv);
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) inv[j][k] /= scale;
+    return 1;
+}
+
 /* Largest eigenvalue of a symmetric 3x3 by cyclic Jacobi rotations (set-up only). */
 static double sym3_max_eigenvalue(const double a[6])
 {
@@ -236,7 +248,8 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
         double ax[2][3], h[2][3], e[2][2], c, sn, dot;
         const double cpm = s->counts_per_mm, noise = s->noise_mm;
         if (!finite3(s->position_mm) || !isfinite(s->misalignment_deg) || !isfinite(s->scale[0]) ||
-            !isfinite(s->scale[1]) || !(cpm > 0.0) || !isfinite(cpm) || !(noise > 0.0) || !isfinite(noise))
+            !isfinite(s->scale[1]) || !(cpm > 0.0) || !isfinite(cpm) || !(noise >= 0.0) || !isfinite(noise) ||
+            (noise == 0.0 && !s->rounding))
             return OSP_EINVAL;
         if (!normalize3(s->x_axis, ax[0]) || !normalize3(s->y_axis, ax[1])) return OSP_EINVAL;
         dot = ax[0][0] * ax[1][0] + ax[0][1] * ax[1][1] + ax[0][2] * ax[1][2];
@@ -244,6 +257,27 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
         /* H_i = [x_i y_i]^T [r_i x] (paper eq. 5): row a is axis_a^T [r x] = (axis_a x r)^T. */
         cross3(ax[0], s->position_mm, h[0]);
         cross3(ax[1], s->position_mm, h[1]);
+        {
+            /* The calibration's covariance and dE/dp (solver.calibration_jacobian). */
+            const double th = s->misalignment_deg * OSP_RAD_PER_DEG, ct = cos(th), st = sin(th);
+            const double kx = s->scale[0], ky = s->scale[1];
+            const double de[3][2][2] = {{{-kx * st * OSP_RAD_PER_DEG, kx * ct * OSP_RAD_PER_DEG},
+                                         {-ky * ct * OSP_RAD_PER_DEG, -ky * st * OSP_RAD_PER_DEG}},
+                                        {{ct, st}, {0.0, 0.0}},
+                                        {{0.0, 0.0}, {-st, ct}}};
+            int p2, b2;
+            for (p2 = 0; p2 < 3; p2++)
+                for (a = 0; a < 2; a++)
+                    for (b2 = 0; b2 < 2; b2++) lay->cal_de[i][p2][a][b2] = de[p2][a][b2] * cpm;
+            for (a = 0; a < 2; a++)
+                for (k = 0; k < 3; k++) lay->sens_mm_per_rad[i][a][k] = h[a][k];
+            for (p2 = 0; p2 < 3; p2++)
+                for (k = 0; k < 3; k++) {
+                    if (!isfinite(s->calibration_cov[p2][k])) return OSP_EINVAL;
+                    lay->cal_cov[i][p2][k] = s->calibration_cov[p2][k];
+                    if (s->calibration_cov[p2][k] != 0.0) lay->any_cal = 1;
+                }
+        }
         /* E_i = diag(kx, ky) M'(theta), M' = [[cos, sin], [-sin, cos]] (paper eq. 17-18). */
         c = cos(s->misalignment_deg * OSP_RAD_PER_DEG);
         sn = sin(s->misalignment_deg * OSP_RAD_PER_DEG);
@@ -254,7 +288,12 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
         for (a = 0; a < 2; a++)
             for (k = 0; k < 3; k++)
                 lay->reading_counts_per_rad[i][a][k] = (e[a][0] * h[0][k] + e[a][1] * h[1][k]) * cpm;
-        lay->weight_per_count2[i] = 1.0 / ((noise * cpm) * (noise * cpm));
+        /* One reading's variance: white noise plus, for a whole-count sensor, the difference
+         * of two rounding errors (2 x 1/12 count^2). */
+        lay->white_var_count2[i] = (noise * cpm) * (noise * cpm);
+        lay->round_var_count2[i] = s->rounding ? 1.0 / 12.0 : 0.0;
+        if (s->rounding) lay->any_rounding = 1;
+        lay->weight_per_count2[i] = 1.0 / (lay->white_var_count2[i] + 2.0 * lay->round_var_count2[i]);
         {
             const double *b0 = lay->reading_counts_per_rad[i][0], *b1 = lay->reading_counts_per_rad[i][1];
             const double w = lay->weight_per_count2[i];
@@ -263,6 +302,39 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
                 const int r = idx[j][0], q = idx[j][1];
                 lay->info_rad2inv[i][j] = (w * b0[r]) * b0[q] + (w * b1[r]) * b1[q];
                 info[j] += lay->info_rad2inv[i][j];
+            }
+        }
+    }
+    /* Classes of readings sharing their rounding errors (as Layout.rounding_classes). */
+    {
+        double bmax = 0.0, tol;
+        const int R = 2 * n_sensors;
+        for (i = 0; i < n_sensors; i++)
+            for (a = 0; a < 2; a++)
+                for (k = 0; k < 3; k++)
+                    if (fabs(lay->reading_counts_per_rad[i][a][k]) > bmax) bmax = fabs(lay->reading_counts_per_rad[i][a][k]);
+        tol = 1e-9 * bmax;
+        for (j = 0; j < R; j++) {
+            lay->round_class[j] = -1;
+            lay->round_sign[j] = 1.0;
+        }
+        for (j = 0; j < R; j++) {
+            const double *bj = lay->reading_counts_per_rad[j / 2][j % 2];
+            int m;
+            if (!sensors[j / 2].rounding || lay->round_class[j] >= 0) continue;
+            lay->round_class[j] = j;
+            for (m = j + 1; m < R; m++) {
+                const double *bm = lay->reading_counts_per_rad[m / 2][m % 2];
+                double sg;
+                if (!sensors[m / 2].rounding || lay->round_class[m] >= 0) continue;
+                for (sg = 1.0; sg >= -1.0; sg -= 2.0) {
+                    if (fabs(bm[0] - sg * bj[0]) <= tol && fabs(bm[1] - sg * bj[1]) <= tol && fabs(bm[2] - sg * bj[2]) <= tol) {
+                        lay->round_class[m] = j;
+                        lay->round_sign[m] = sg;
+                        lay->any_pairs = 1;
+                        break;
+                    }
+                }
             }
         }
     }
@@ -382,7 +454,7 @@ int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 
 void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
 {
-    int i, k;
+    int i, j, k;
     mask &= lay->full_mask;
     memset(g, 0, sizeof *g);
     g->mask = mask;
@@ -402,6 +474,28 @@ void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
                 g->gain_rad_per_count[k][2 * i + a] =
                     g->cov_rad2[k][0] * bw[0] + g->cov_rad2[k][1] * bw[1] + g->cov_rad2[k][2] * bw[2];
         }
+    }
+    if (lay->any_rounding) {
+        /* L S_e L^T = sum over classes c of G_c G_c^T / 12, G_c = sum_{a in c} sign_a L_a;
+         * cov_pair = (that - sum_a L_a L_a^T / 12) for the classes of several readings. */
+        /* (No per-class array: a small stack for firmware; set-up cost only, O(N^2).) */
+        const int R = 2 * lay->n_sensors;
+        int c, m;
+        for (c = 0; c < R; c++) {
+            double G[3] = {0.0, 0.0, 0.0};
+            if (lay->round_class[c] < 0) continue;
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++)
+                    g->cov_pair_rad2[j][k] -= g->gain_rad_per_count[j][c] * g->gain_rad_per_count[k][c] / 12.0;
+            if (lay->round_class[c] != c) continue;
+            for (m = c; m < R; m++)
+                if (lay->round_class[m] == c)
+                    for (k = 0; k < 3; k++) G[k] += lay->round_sign[m] * g->gain_rad_per_count[k][m];
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++) g->cov_round_rad2[j][k] += G[j] * G[k] / 12.0;
+        }
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) g->cov_pair_rad2[j][k] = lay->any_pairs ? g->cov_pair_rad2[j][k] + g->cov_round_rad2[j][k] : 0.0;
     }
     g->solved = 1;
 }
@@ -426,7 +520,9 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     est->with_euler = 1;
     est->quat[0] = 1.0;
     /* The memo never holds the full pattern (that one is precomputed): mark it empty. */
-    est->last.mask = lay->full_mask;
+    est->memo[0].mask = est->memo[1].mask = lay->full_mask;
+    est->memo_last = 0;
+    est->prev_solved = 2; /* the start: the sensors' remainders are zero */
 }
 
 int osp_estimator_reset(osp_estimator *est, const double quat[4], const double cov_c_rad2[3][3])
@@ -471,100 +567,44 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
     est->n_unsolved = 0;
+    est->prev_solved = 2; /* a new start, as init: the sensors' remainders are zero */
+    memset(est->cal_f, 0, sizeof est->cal_f);
     return OSP_OK;
 }
 
 
-/* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
- * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
-static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
-                     double *quat, double *euler_deg, double *phi, double *cov, double *sigma)
+/* The gain of a pattern with missing sensors, solved on the fly (a 3x3 LDL^T) and kept for
+ * the next rows, which usually have the same sensors missing. Two slots: the previous row's
+ * gain stays while this one's is computed (the rounding cross term needs both). */
+static const osp_gain *memo_gain(osp_estimator *est, uint32_t mask)
 {
-    const osp_layout *lay = est->layout;
-    const double(*P)[3];
-    unsigned flags = 0;
-    double q[4], e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0, solved;
-
-    mask &= lay->full_mask;
-    if (sol != NULL) {
-        solved = sol->solved;
-        P = sol->cov_rad2;
-        for (k = 0; k < 3; k++) phi[k] = sol->phi_rad[k];
-    } else {
-        const osp_gain *g;
-        if (mask == lay->full_mask) {
-            g = &lay->full;
-        } else {
-            /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
-             * and kept for the next row, which usually has the same sensors missing. */
-            if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
-            g = &est->last;
-        }
-        solved = g->solved;
-        P = g->cov_rad2;
-#if OSP_SP_FPU
-        if (solved && mask == lay->full_mask && osp_solve_full_fixed(lay, c, phi)) solved = 2;
-#endif
-        if (solved == 1) {
-            /* phi = L c over the sensors with a reading (paper eq. 7). */
-            phi[0] = phi[1] = phi[2] = 0.0;
-            for (i = 0; i < lay->n_sensors; i++) {
-                if (!((mask >> i) & 1u)) continue;
-                for (k = 0; k < 3; k++)
-                    phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
-            }
-        }
+    int slot = est->memo_last;
+    if (est->memo[slot].mask != mask) {
+        slot = 1 - slot;
+        if (est->memo[slot].mask != mask) osp_layout_gain(est->layout, mask, &est->memo[slot]);
     }
-    /* A corrupted count (finite but absurd) must not enter the state (the test is false
-     * for NaN too). */
-    if (solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
-                         OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
-        double dq[4], n;
-        osp_quat_from_rotvec(phi, dq); /* eq. 8 */
-        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
-        n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
-        if (fabs(n - 1.0) < 1e-6) {
-            /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
-             * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
-            const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
-            for (j = 0; j < 4; j++) est->quat[j] = q[j] * inv;
-        } else {
-            n = sqrt(n);
-            for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
-        }
-        if (est->with_cov) {
-            /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n: the recursion of
-             * estimate.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k) R_n^T. */
-            double R[3][3], T[3][3];
-            osp_quat_to_matrix(dq, R);
-            for (j = 0; j < 3; j++)
-                for (k = 0; k < 3; k++)
-                    T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
-                              R[j][2] * est->cov_c_rad2[2][k];
-            for (j = 0; j < 3; j++)
-                for (k = j; k < 3; k++)
-                    est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k];
-        }
-    } else {
-        /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
-        flags |= OSP_FLAG_UNSOLVED;
-        phi[0] = phi[1] = phi[2] = OSP_NAN;
-    }
-    if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
-    if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
-    est->n_samples++;
+    est->memo_last = slot;
+    return &est->memo[slot];
+}
 
+/* What a row outputs from the chain's state (quaternion, not sign-canonical, and covariance):
+ * the attitude with w >= 0, Euler angles (if want_euler or sigma), the covariance copied to cov
+ * and the Euler 1-sigma (each may be NULL); NaN attitude in an unsolved row. Shared by step()
+ * and the blocked batch's fix-up (osp_batch.c), so both give the same outputs of a state. */
+void osp_attitude_outputs(const double state[4], const double P[3][3], int unsolved, int want_euler, double quat[4],
+                          double euler_deg[3], double *cov, double *sigma)
+{
+    double e[3] = {0.0, 0.0, 0.0};
+    int i, j, k, lock = 0;
     /* Output: w >= 0 (docs/conventions.md §1). */
-    for (j = 0; j < 4; j++) quat[j] = est->quat[0] < 0.0 ? -est->quat[j] : est->quat[j];
+    for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
     if (want_euler || sigma != NULL) {
         lock = euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
     }
     if (cov != NULL)
         for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) cov[3 * j + k] = est->cov_c_rad2[j][k];
+            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
     if (sigma != NULL) {
         /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
          * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
@@ -600,16 +640,181 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                     continue;
                 }
                 for (j = 0; j < 3; j++)
-                    for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
+                    for (k = 0; k < 3; k++) v += rows[i][j] * P[j][k] * rows[i][k];
                 /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
                 sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
             }
         }
     }
-    if (flags & OSP_FLAG_UNSOLVED) {
+    if (unsolved) {
         quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
         euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
     }
+}
+
+/* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
+ * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
+static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
+                     double *quat, double *euler_deg, double *phi, double *cov, double *sigma)
+{
+    const osp_layout *lay = est->layout;
+    const double(*P)[3];
+    unsigned flags = 0;
+    double q[4], Pout[3][3];
+    int i, j, k, solved;
+    const osp_gain *g = NULL;
+
+    mask &= lay->full_mask;
+    if (sol != NULL) {
+        solved = sol->solved;
+        P = sol->cov_rad2;
+        for (k = 0; k < 3; k++) phi[k] = sol->phi_rad[k];
+    } else {
+        g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
+        solved = g->solved;
+        P = g->cov_rad2;
+#if OSP_SP_FPU
+        if (solved && mask == lay->full_mask && osp_solve_full_fixed(lay, c, phi)) solved = 2;
+#endif
+        if (solved == 1) {
+            /* phi = L c over the sensors with a reading (paper eq. 7). */
+            phi[0] = phi[1] = phi[2] = 0.0;
+            for (i = 0; i < lay->n_sensors; i++) {
+                if (!((mask >> i) & 1u)) continue;
+                for (k = 0; k < 3; k++)
+                    phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
+            }
+        }
+    }
+    /* A corrupted count (finite but absurd) must not enter the state (the test is false
+     * for NaN too). */
+    if (solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
+                         OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
+        double dq[4], n;
+        osp_quat_from_rotvec(phi, dq); /* eq. 8 */
+        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
+        n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+        if (fabs(n - 1.0) < 1e-6) {
+            /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
+             * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
+            const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
+            for (j = 0; j < 4; j++) est->quat[j] = q[j] * inv;
+        } else {
+            n = sqrt(n);
+            for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+        }
+        if (est->with_cov) {
+            /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n - (A X + X^T A^T): the recursion of
+             * solver.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k - cross) R_n^T. */
+            double R[3][3], T[3][3], AX[3][3];
+            int cross = 0;
+            osp_quat_to_matrix(dq, R);
+            if (lay->any_rounding && g == NULL) g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
+            if (lay->any_rounding && est->prev_solved) {
+                /* X = L_(n-1) S_e L_n^T: the rounding error e_(n-1) enters the previous
+                 * increment with +, this one with - (a reading is e_n - e_(n-1)). */
+                double X[3][3];
+                if (est->prev_solved == 2) {
+                    /* First sample: it carries e_1 only (zero remainder at the start), i.e.
+                     * P_inc - L S_e L^T: X = L S_e L^T / 2 against A X + X^T A^T with A = I
+                     * (as solver.rounding_cross's row 0; R_prev = R_0 there). */
+                    for (j = 0; j < 3; j++)
+                        for (k = 0; k < 3; k++) X[j][k] = 0.5 * g->cov_round_rad2[j][k];
+                } else if (est->prev_mask == mask) {
+                    memcpy(X, g->cov_round_rad2, sizeof X);
+                } else {
+                    const osp_gain *gp = est->prev_mask == lay->full_mask ? &lay->full
+                                         : &est->memo[est->memo[0].mask == est->prev_mask ? 0 : 1];
+                    /* X = sum over classes of Gp_c G_c^T / 12 (see osp_layout_gain). */
+                    const int nr = 2 * lay->n_sensors;
+                    int rc, m, q2;
+                    memset(X, 0, sizeof X);
+                    for (rc = 0; rc < nr; rc++) {
+                        double Gp[3] = {0.0, 0.0, 0.0}, Gc[3] = {0.0, 0.0, 0.0};
+                        if (lay->round_class[rc] != rc) continue;
+                        for (q2 = rc; q2 < nr; q2++) {
+                            if (lay->round_class[q2] != rc) continue;
+                            for (m = 0; m < 3; m++) {
+                                Gp[m] += lay->round_sign[q2] * gp->gain_rad_per_count[m][q2];
+                                Gc[m] += lay->round_sign[q2] * g->gain_rad_per_count[m][q2];
+                            }
+                        }
+                        for (j = 0; j < 3; j++)
+                            for (m = 0; m < 3; m++) X[j][m] += Gp[j] * Gc[m] / 12.0;
+                    }
+                }
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++)
+                        AX[j][k] = est->prev_solved == 2 ? X[j][k]
+                                                         : R[j][0] * X[0][k] + R[j][1] * X[1][k] + R[j][2] * X[2][k];
+                cross = 1;
+            }
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++)
+                    T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
+                              R[j][2] * est->cov_c_rad2[2][k];
+            for (j = 0; j < 3; j++)
+                for (k = j; k < 3; k++)
+                    est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
+                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k] +
+                        (cross ? -(AX[j][k] + AX[k][j]) : 0.0) + (lay->any_pairs ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+            if (lay->any_cal) {
+                /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */
+                const int np3 = 3 * lay->n_sensors;
+                int col;
+                if (g == NULL) g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
+                for (col = 0; col < np3; col++) {
+                    const double f0 = est->cal_f[0][col], f1 = est->cal_f[1][col], f2 = est->cal_f[2][col];
+                    for (j = 0; j < 3; j++) est->cal_f[j][col] = R[j][0] * f0 + R[j][1] * f1 + R[j][2] * f2;
+                }
+                for (i = 0; i < lay->n_sensors; i++) {
+                    double hv[2], Jm[2][3];
+                    int a, pp;
+                    if (!((mask >> i) & 1u)) continue;
+                    for (a = 0; a < 2; a++)
+                        hv[a] = lay->sens_mm_per_rad[i][a][0] * phi[0] + lay->sens_mm_per_rad[i][a][1] * phi[1] +
+                                lay->sens_mm_per_rad[i][a][2] * phi[2];
+                    for (a = 0; a < 2; a++)
+                        for (pp = 0; pp < 3; pp++) Jm[a][pp] = lay->cal_de[i][pp][a][0] * hv[0] + lay->cal_de[i][pp][a][1] * hv[1];
+                    for (j = 0; j < 3; j++)
+                        for (pp = 0; pp < 3; pp++)
+                            est->cal_f[j][3 * i + pp] +=
+                                g->gain_rad_per_count[j][2 * i] * Jm[0][pp] + g->gain_rad_per_count[j][2 * i + 1] * Jm[1][pp];
+                }
+            }
+        }
+        est->prev_mask = mask;
+        est->prev_solved = 1;
+    } else {
+        /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
+        flags |= OSP_FLAG_UNSOLVED;
+        est->prev_solved = 0;
+        phi[0] = phi[1] = phi[2] = OSP_NAN;
+    }
+    if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
+    if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
+    est->n_samples++;
+
+    /* The reported covariance: the noise's and, with a calibration covariance, F S F^T. */
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) Pout[j][k] = est->cov_c_rad2[j][k];
+    if (lay->any_cal && est->with_cov) {
+        for (i = 0; i < lay->n_sensors; i++) {
+            const double(*S)[3] = lay->cal_cov[i];
+            double FS[3][3];
+            int m;
+            for (j = 0; j < 3; j++)
+                for (k = 0; k < 3; k++)
+                    FS[j][k] = est->cal_f[j][3 * i] * S[0][k] + est->cal_f[j][3 * i + 1] * S[1][k] +
+                               est->cal_f[j][3 * i + 2] * S[2][k];
+            for (j = 0; j < 3; j++)
+                for (m = 0; m < 3; m++)
+                    Pout[j][m] += FS[j][0] * est->cal_f[m][3 * i] + FS[j][1] * est->cal_f[m][3 * i + 1] +
+                                  FS[j][2] * est->cal_f[m][3 * i + 2];
+        }
+    }
+    osp_attitude_outputs(est->quat, (const double(*)[3])Pout, (flags & OSP_FLAG_UNSOLVED) != 0, want_euler, quat,
+                         euler_deg, cov, sigma);
     return flags;
 }
 

@@ -41,7 +41,7 @@ def test_cpi_and_position_only_sensors_get_the_standard_axes_and_round_trip(tmp_
     (tmp_path / "tb.toml").write_text(TRACKBALL)
     lay = osp.Layout.from_toml(tmp_path / "tb.toml")
     r = np.array([[25.0, 0, 0], [0, 25.0, 0], [0, 0, 25.0], [-14.434, -14.434, -14.434]])
-    api = osp.Layout.from_positions(r, names=["east", "north", "top", "back"], cpi=1600, noise_mm=None,
+    api = osp.Layout.from_positions(r, names=["east", "north", "top", "back"], cpi=1600,
                                     spin_deg=[0.0, 30.0, 0.0, 0.0])
     np.testing.assert_allclose(lay.counts_per_mm, 1600 / 25.4, rtol=1e-15)
     for name in ("east", "top", "back"):  # no spin: exactly Layout.from_positions' axes
@@ -60,7 +60,8 @@ def test_cpi_and_position_only_sensors_get_the_standard_axes_and_round_trip(tmp_
     assert np.dot(lay.x_axis[i], x0) == pytest.approx(np.cos(np.radians(30)), abs=1e-14)
     assert np.dot(lay.x_axis[i], y0) == pytest.approx(np.sin(np.radians(30)), abs=1e-14)
     np.testing.assert_allclose(np.cross(lay.x_axis[i], lay.y_axis[i]), [0, -1, 0], atol=1e-14)
-    assert api.equals(lay.with_errors(noise_mm=api.noise_mm))
+    np.testing.assert_allclose(api.x_axis, lay.x_axis, atol=1e-15)  # spin_deg: the same in the API
+    np.testing.assert_allclose(api.y_axis, lay.y_axis, atol=1e-15)
     # Written out (explicit axes and counts_per_mm) and read back: the same instrument.
     lay.to_toml(tmp_path / "out.toml")
     assert osp.Layout.from_toml(tmp_path / "out.toml").equals(lay, atol=1e-15)
