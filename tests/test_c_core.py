@@ -139,7 +139,7 @@ def test_bad_sensor_limit_is_a_compile_error(tmp_path):
 
 def test_clang_builds_warning_free(tmp_path):
     if not shutil.which("clang"):
-        pytest.skip("clang not installed")
+        missing("clang is not installed (apt-get install clang)")
     exe = tmp_path / "test_core_clang"
     for unit, sources in UNITS.items():
         _build("clang", sources, exe, STRICT + ["-O2"])
