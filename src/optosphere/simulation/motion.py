@@ -1,7 +1,7 @@
 """Continuous motion of the shell: attitude and angular velocity as smooth functions of time.
 
 A physical shell does not turn about a fixed axis within each sample interval (the paper's
-simulation does).  Here the attitude ``R(t)`` (C axes -> S axes, SPEC §1) is a smooth function
+simulation does).  Here the attitude ``R(t)`` (C axes -> S axes, docs/conventions.md §1) is a smooth function
 of time with ``dR/dt = [omega_C x] R``; the sensors, fixed in C, measure over each interval the
 integral of ``omega_C`` (``dtheta_c``), which differs from the interval's rotation vector
 ``phi_c = Log(R_n R_(n-1)^T)`` by the non-commutativity ("coning") of the motion.
@@ -74,7 +74,7 @@ class Motion:
 
     def dtheta_c(self, t0_s: np.ndarray, t1_s: np.ndarray) -> np.ndarray:
         """Integral of ``omega_C`` over each interval ``[t0, t1]``, rad, (n, 3): what the
-        sensors measure (SPEC §2).  Gauss-Legendre on each piece between break points."""
+        sensors measure (docs/conventions.md §2).  Gauss-Legendre on each piece between break points."""
         t0 = np.atleast_1d(np.asarray(t0_s, float))
         t1 = np.atleast_1d(np.asarray(t1_s, float))
         out = self._gauss(t0, t1)
