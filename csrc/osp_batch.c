@@ -55,7 +55,7 @@ int osp_block_clean(const osp_monitor *mon)
     return mon->excluded == 0;
 }
 
-/* q_r = L_r (x) q0, renormalised (the chain's product, SPEC §1's order). */
+/* q_r = L_r (x) q0, renormalised (the chain's product, docs/conventions.md §1's order). */
 static void chain(const double L[4], const double q0[4], double q[4])
 {
     double n;

@@ -1,4 +1,4 @@
-"""The command line of SPEC §4, end to end: files, exit status, one-line messages."""
+"""The command line of docs/conventions.md §4, end to end: files, exit status, one-line messages."""
 
 import subprocess
 import sys
@@ -165,3 +165,7 @@ def test_the_shipped_example_log(tmp_path, capsys):
     t = np.loadtxt(tmp_path / "att.csv", delimiter=",", skiprows=1, usecols=(0, 16))
     lost = (t[:, 0] > 3.02) & (t[:, 0] < 3.5)
     assert np.all(t[lost, 1].astype(int) & 4)  # sw excluded while it reports zeros
+    # ... and its truth ships with it: the calibrated estimate is within its own 3 sigma.
+    cmp = osp.compare(tmp_path / "att.csv", ex / "trackball-truth.csv")
+    assert len(cmp) == 3000 and cmp.max_angle_deg < 1.0 and np.all(cmp.within_3sigma == 1.0)
+    assert np.all(t[~lost & (t[:, 0] < 3.0), 1] == 0)  # before the loss nothing is excluded

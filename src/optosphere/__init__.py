@@ -4,7 +4,7 @@ Raw counts from N optical (mouse-type) sensors on a sphere -> the shell's attitu
 uncertainty, and the sensors' installation errors.  The subpackages follow the data flow:
 :mod:`.io` (files) -> :mod:`.geometry` (layouts) -> :mod:`.estimation` / :mod:`.calibration`
 -> :mod:`.reports`, with :mod:`.simulation` as the instrument's stand-in and :mod:`.cli` on top
-(``docs/architecture.md``).  Conventions: ``SPEC.md``; method:
+(``docs/architecture.md``).  Conventions: ``docs/conventions.md``; method:
 Liu, Cai, Bai, "Misalignment Angle Identification Method of Photoelectric Sensor for
 Floated Inertial Platform".
 
@@ -21,12 +21,14 @@ from .errors import InputError
 from .estimation import Estimator, IncrementSolver, MonitorConfig, Prediction, Track, estimate, predict
 from .geometry import Layout
 from .io import Log, read_attitude, read_log
+from .reports.compare import Comparison, compare
 from .simulation import Fault, Simulation, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CalibrationResult",
+    "Comparison",
     "Estimator",
     "InputError",
     "IncrementSolver",
@@ -38,6 +40,7 @@ __all__ = [
     "Track",
     "calibrate",
     "calibrate_report",
+    "compare",
     "estimate",
     "predict",
     "Prediction",

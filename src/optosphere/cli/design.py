@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import math
-import sys
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, check_output, count, positive, seed
+from ._common import EXIT_OK, Progress, add_out, add_verbosity, check_output, count, positive, seed
 
 
 def add_parser(sub):
@@ -19,7 +18,7 @@ def add_parser(sub):
                     "beside the paper's octant.")
     d.add_argument("--sensors", type=count, required=True, metavar="N", help="number of sensors (>= 3)")
     d.add_argument("--radius", type=positive, required=True, metavar="MM", help="radius of the observed points, mm")
-    d.add_argument("--out", required=True, metavar="L.toml", help="layout file to write")
+    add_out(d, "L.toml", "layout file to write ('-' writes standard output)")
     d.add_argument("--cpi", type=positive, default=10000.0, help="sensor resolution, counts per inch (default 10000)")
     d.add_argument("--noise-mm", type=positive, default=0.0009, metavar="SIGMA",
                    help="1-sigma noise per axis per sample, mm (default 0.0009)")
@@ -40,7 +39,7 @@ def add_parser(sub):
                    help="read rate the random walk is quoted at (default 50, the paper's 20 ms)")
     d.add_argument("--starts", type=count, default=12, help="random starts of the optimiser (default 12)")
     d.add_argument("--seed", type=seed, default=0, help="seed of the starts (default 0)")
-    d.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_verbosity(d)
     return d
 
 
@@ -50,8 +49,8 @@ def run(a) -> int:
     from ..geometry.design import DesignConstraints, design_layout, layout_figures, zones_from_text
     from ..geometry.layout import Layout
 
-    prog = Progress(a.quiet)
-    check_output(a.out)
+    prog = Progress.from_args(a)
+    check_output(a.out, kind="layout", force=a.force)
     if not 0 <= a.min_spacing_deg < 180:
         raise InputError(f"--min-spacing-deg must be in [0, 180), got {a.min_spacing_deg:g}")
     if not 0 <= a.loo_margin < 1:
@@ -81,7 +80,7 @@ def run(a) -> int:
         f"{'smallest spacing, deg':<44} {res.min_spacing_deg:>12.2f} {fo['min_spacing_deg']:>12.2f}",
         f"{'can isolate a faulty sensor':<44} {'yes' if iso_d else 'no':>12} {'yes' if iso_o else 'no':>12}",
     ]
-    print("\n".join(lines), file=sys.stdout)
+    prog.result("\n".join(lines))  # the table: stdout (stderr when the layout goes to stdout)
     ratio = res.trace_q_rad2 / fo["trace_q_rad2"]
     prog.say(f"{a.sensors} sensors -> {a.out}; random walk {math.sqrt(ratio):.4f} x the octant's "
              f"({res.feasible_starts} of {res.starts} starts met every constraint)")

@@ -7,7 +7,7 @@ import tempfile
 from pathlib import Path
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, load_layout, positive, seed
+from ._common import EXIT_OK, Progress, add_out, add_verbosity, load_layout, positive, seed
 
 
 def add_parser(sub):
@@ -28,7 +28,7 @@ def add_parser(sub):
     e.add_argument("--layout", metavar="L.toml", help="without --run: the instrument (default octant)")
     e.add_argument("--seed", type=seed, default=0, help="seed of the run and of the link faults (default 0)")
     e.add_argument("--fast", action="store_true", help="as fast as the reader takes it (default: real time)")
-    e.add_argument("--out", metavar="DIR", help="write the instrument's log.csv, truth.csv, layout.toml, link-faults.csv")
+    add_out(e, "DIR", "write the instrument's log.csv, truth.csv, layout.toml, link-faults.csv", required=False)
     e.add_argument("--header-every", type=int, default=None, metavar="N", help="data frames between headers (default 1 s)")
     e.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability a frame is dropped")
     e.add_argument("--flip", type=float, default=0.0, metavar="P", help="probability of 1-3 flipped bits in a frame")
@@ -37,7 +37,7 @@ def add_parser(sub):
     e.add_argument("--disconnect-every", type=float, default=0.0, metavar="S",
                    help="drop the link every S s of sensor time (TCP: close; pty: replace the pty)")
     e.add_argument("--down-frames", type=int, default=10, metavar="K", help="frames measured while the link is down")
-    e.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_verbosity(e)
     return e
 
 
@@ -61,7 +61,7 @@ def run(a) -> int:
     from ..io.attitude import write_attitude
     from ..simulation.emulator import Emulator, LinkFaults, PtyLink, TcpLink
 
-    prog = Progress(a.quiet)
+    prog = Progress.from_args(a, stdout_taken=False)
     try:
         faults = LinkFaults(a.drop, a.flip, a.garbage, a.truncate, a.disconnect_every, a.down_frames, a.seed)
     except ValueError as exc:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._common import EXIT_OK, load_layout
+from ._common import EXIT_OK, add_out, add_verbosity, load_layout
 from .record import _attitude, check_new_folder
 
 
@@ -12,11 +12,11 @@ def add_parser(sub):
     r = sub.add_parser("replay", help="turn a raw link capture (raw.bin) into the files record writes",
                        description="Decode RAW (the raw.bin of a recording, with its raw-events.csv beside it if "
                                    "there) into DIR: the same files record wrote, byte for byte.")
-    r.add_argument("raw", metavar="RAW")
-    r.add_argument("--layout", required=True, metavar="L.toml")
-    r.add_argument("--out", required=True, metavar="DIR", help="a new (or empty) folder")
+    r.add_argument("raw", metavar="RAW", help="the raw link bytes a recording kept (docs/link.md)")
+    r.add_argument("--layout", required=True, metavar="L.toml", help="the instrument (docs/conventions.md §3.1)")
+    add_out(r, "DIR", "a new (or empty) folder")
     r.add_argument("--no-monitor", action="store_true", help="attitude without the fault monitor")
-    r.add_argument("--quiet", action="store_true")
+    add_verbosity(r)
     return r
 
 

@@ -1,7 +1,7 @@
 """Increments from integrated rates: the coning correction and decimation (docs/motion.md).
 
 The sensors measure over interval n the integral ``d_n`` of the shell's angular velocity in C
-(SPEC §2); the attitude needs the interval's rotation vector ``phi_n`` (SPEC §1).  They are
+(docs/conventions.md §2); the attitude needs the interval's rotation vector ``phi_n`` (docs/conventions.md §1).  They are
 equal when the rotation axis is fixed within the interval (the paper's model,
 ``"fixed-axis"``).  For physical motion (``"continuous"``) Bortz's equation in the C-frame
 form ``dphi/dt = omega - 1/2 phi x omega + ...`` gives, with the previous-sample algorithm of

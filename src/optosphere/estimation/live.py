@@ -1,6 +1,6 @@
 """The live attitude of a recording: the streaming C :class:`Estimator`, monitor on, as table rows.
 
-Rows are those of the attitude file ``estimate`` writes (SPEC §3 columns, then the 1-sigma,
+Rows are those of the attitude file ``estimate`` writes (docs/conventions.md §3 columns, then the 1-sigma,
 sensors used, flags and the monitor's columns), so a recording's ``attitude.csv`` reads like
 any other.  Fed in pieces of any size, it gives the same rows (``batch`` continues from the
 state, bit for bit as repeated ``update``).

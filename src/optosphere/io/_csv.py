@@ -12,6 +12,7 @@ import gzip
 import io
 import os
 import re
+import sys
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -22,12 +23,14 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["write_csv", "atomic_write_text", "CsvTableWriter", "EXACT", "MAX_COUNT"]
+__all__ = ["write_csv", "atomic_write_text", "CsvTableWriter", "EXACT", "MAX_COUNT", "STDIO"]
 
 #: Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register
 #: (the C core's OSP_MAX_COUNT).  Anything larger is a corrupted value, refused before it
 #: can overflow the arithmetic or spoil the monitor's running window sums.
 MAX_COUNT = 2.0**31
+#: The file name that means standard input (reading) or standard output (writing).
+STDIO = "-"
 #: ``decimals`` value of :func:`write_csv` for 17 significant digits (exact round trip).
 EXACT = -1
 
@@ -45,12 +48,33 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     _atomic_write(path, lambda f: f.write(text.encode("utf-8")))
 
 
+def _cannot_write(exc: OSError, path) -> OSError:
+    """The error of writing ``path``, naming the file the user asked for (not a temporary file)."""
+    return OSError(exc.errno, f"cannot write: {exc.strerror or exc}", str(path))
+
+
+def _temporary_beside(path: Path) -> tuple[int, str]:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    except OSError as exc:
+        raise _cannot_write(exc, path) from None
+
+
 def _atomic_write(path, fill) -> None:
+    """Write through ``fill(binary_file)`` to ``path`` whole or not at all; ``-`` is stdout.
+
+    Errors name ``path`` (the file the user asked for), never the temporary file.
+    """
+    if str(path) == STDIO:
+        out = sys.stdout.buffer
+        fill(out)
+        out.flush()
+        return
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(21, "is a folder, not a file", str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    fd, tmp = _temporary_beside(path)
     try:
         with os.fdopen(fd, "wb") as raw:
             if path.suffix == ".gz":
@@ -62,11 +86,13 @@ def _atomic_write(path, fill) -> None:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the result is an ordinary file
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError) and not isinstance(exc, InputError):
+            raise _cannot_write(exc, path) from None
         raise
 
 
@@ -157,16 +183,19 @@ class CsvTableWriter:
     """
 
     def __init__(self, path, columns: Sequence[str], decimals: Sequence[int], comments: Sequence[str] = ()):
+        self.stdout = str(path) == STDIO  # "-": standard output, written as it comes
         self.path = Path(path)
-        if self.path.is_dir():
+        if not self.stdout and self.path.is_dir():
             raise IsADirectoryError(21, "is a folder, not a file", str(self.path))
         if len(decimals) != len(columns):
             raise ValueError("columns and decimals do not match")
         self.decimals = list(decimals)
         self.k = len(columns)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
-        self.raw = os.fdopen(fd, "wb")
+        if self.stdout:
+            self.tmp, self.raw = None, sys.stdout.buffer
+        else:
+            fd, self.tmp = _temporary_beside(self.path)
+            self.raw = os.fdopen(fd, "wb")
         self.f = (gzip.GzipFile(fileobj=self.raw, mode="wb", compresslevel=6, mtime=0)
                   if self.path.suffix == ".gz" else self.raw)
         self.f.write(_header(columns, comments))
@@ -183,6 +212,9 @@ class CsvTableWriter:
 
     def close(self) -> None:
         """Finish the file and move it into place."""
+        if self.stdout:
+            self.raw.flush()
+            return
         if self.f is not self.raw:
             self.f.close()
         self.raw.close()
@@ -193,6 +225,8 @@ class CsvTableWriter:
 
     def abort(self) -> None:
         """Drop everything written (the destination is untouched)."""
+        if self.stdout:
+            return  # what reached standard output stays there
         try:
             self.raw.close()
         finally:
@@ -216,8 +250,9 @@ class CsvTableWriter:
 
 
 def _read_bytes(path: Path) -> bytes:
+    """The file's bytes (``-``: all of standard input), gunzipped, without a byte-order mark."""
     try:
-        raw = path.read_bytes()
+        raw = sys.stdin.buffer.read() if str(path) == STDIO else path.read_bytes()
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
     except IsADirectoryError:
@@ -302,8 +337,14 @@ def _parse_header(path, raw: bytes, required: Sequence[str]) -> tuple[list[str],
     if len(columns) == 1:
         for sep, name in ((";", "semicolons"), ("\t", "tabs"), (" ", "spaces")):
             if sep in header_text:
-                raise InputError(f"the header is separated by {name}; SPEC §3 logs are comma-separated CSV",
-                                 path=path, row=header_line)
+                decimal = re.search(rb"\d,\d", raw[:65536]) is not None
+                hint = (" and its numbers have decimal commas; write numbers with a decimal point ('0.5', not "
+                        "'0,5') and separate the columns with commas" if decimal else "")
+                raise InputError(f"the header is separated by {name}{hint}; a table here is comma-separated CSV "
+                                 "(docs/conventions.md §3)", path=path, row=header_line)
+    if all(_NUMBER_RE.match(c) for c in columns if c):
+        raise InputError("the first line is numbers, not a header: the file needs a header row naming its columns "
+                         "(for a log: t,<sensor>_dx,<sensor>_dy,...; docs/conventions.md §3)", path=path, row=header_line)
     seen: dict[str, int] = {}
     for j, c in enumerate(columns):
         if c == "" and j == len(columns) - 1 and j > 0:
@@ -316,7 +357,9 @@ def _parse_header(path, raw: bytes, required: Sequence[str]) -> tuple[list[str],
     missing = [c for c in required if c not in seen]
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
-        raise InputError(f"missing column(s) {shown}", path=path, row=header_line)
+        exc = InputError(f"missing column(s) {shown}", path=path, row=header_line)
+        exc.columns = [c for c in columns if c]  # for a reader that can say more (read_log)
+        raise exc
     return columns, header_line, end
 
 
@@ -366,9 +409,9 @@ CHUNK_BYTES = 32 << 20
 
 
 def _open_stream(path: Path):
-    """A binary stream of the file's text, gunzipped when it is gzip data."""
+    """A binary stream of the file's text, gunzipped when it is gzip data (``-``: standard input)."""
     try:
-        f = open(path, "rb")
+        f = sys.stdin.buffer if str(path) == STDIO else open(path, "rb")
     except FileNotFoundError:
         raise InputError("no such file", path=path) from None
     except IsADirectoryError:
@@ -489,6 +532,8 @@ def _locate_bad_cell(path, body: bytes, header_line: int, columns: list[str], us
             raise InputError("the header appears again (was the logger restarted? split the file there)", path=path, row=ln)
         if len(cells) != len(columns):
             hint = " (the last line was cut short: remove it)" if k == last and len(cells) < len(columns) else ""
+            if len(cells) > len(columns) and re.search(r"\d,\d", text):
+                hint = " (decimal commas? numbers need a decimal point: '0.5', not '0,5')"
             raise InputError(f"{len(cells)} fields, the header has {len(columns)}{hint}", path=path, row=ln)
         for j in wanted:
             c = cells[j].strip()

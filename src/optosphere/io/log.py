@@ -1,9 +1,10 @@
-"""Sensor logs (SPEC §3): the :class:`Log` type and :func:`read_log`."""
+"""Sensor logs (docs/conventions.md §3): the :class:`Log` type and :func:`read_log`."""
 
 from __future__ import annotations
 
 import os
 import re
+from contextlib import contextmanager
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -115,7 +116,7 @@ class Log:
                    self.motion_model)
 
     def write(self, path: str | os.PathLike) -> None:
-        """Write the log in the format of SPEC §3: CSV (``.gz`` compresses) or, for a
+        """Write the log in the format of docs/conventions.md §3: CSV (``.gz`` compresses) or, for a
         ``.parquet`` path, the same columns as Parquet (needs pyarrow)."""
         cols, data, decimals = self.table()
         write_table(path, cols, data, decimals, comments=[f"motion_model: {self.motion_model}"] if self.motion_model else [])
@@ -135,7 +136,7 @@ class Log:
 
 
 def log_columns(names, squal: bool = False, integral=None) -> tuple[list[str], list[int]]:
-    """Columns of a log (SPEC §3) and their CSV decimals: ``t``, ``<name>_dx``, ``<name>_dy``
+    """Columns of a log (docs/conventions.md §3) and their CSV decimals: ``t``, ``<name>_dx``, ``<name>_dy``
     per sensor, then ``<name>_squal`` if ``squal``.  ``integral[i]``: sensor i's counts are whole
     (0 decimals; else the exact round trip of simulated counts)."""
     cols = ["t"]
@@ -150,7 +151,7 @@ def log_columns(names, squal: bool = False, integral=None) -> tuple[list[str], l
 
 
 def read_log(path: str | os.PathLike, layout) -> Log:
-    """Read a sensor log (SPEC §3) for ``layout``'s sensors.
+    """Read a sensor log (docs/conventions.md §3) for ``layout``'s sensors.
 
     Parameters
     ----------
@@ -168,9 +169,10 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     InputError
         With the line and column at fault, for anything that is not a valid log.
     """
-    path = Path(path)
+    path = Path(path)  # "-": standard input
     pick, need, squal_cols = _picker(path, layout)
-    table = read_table(path, pick, need)
+    with _explained(path, layout):
+        table = read_table(path, pick, need)
     return _to_log(path, layout, table.data, table.line_of_row, squal_cols, _motion_model(path))
 
 
@@ -188,7 +190,8 @@ def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS) -> I
     """
     path = Path(path)
     pick, need, squal_cols = _picker(path, layout)
-    _, pieces = iter_table(path, pick, need, chunk_rows)
+    with _explained(path, layout):
+        _, pieces = iter_table(path, pick, need, chunk_rows)
 
     def gen():
         last_t = None
@@ -203,6 +206,25 @@ def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS) -> I
             yield log
 
     return gen()
+
+
+@contextmanager
+def _explained(path: Path, layout):
+    """A log whose columns name other sensors than the layout's: say both sets of names."""
+    try:
+        yield
+    except InputError as exc:
+        head = getattr(exc, "columns", None)
+        if head is None:
+            raise
+        names = list(layout.names)
+        have = sorted({c[:-3] for c in head if c.endswith(("_dx", "_dy"))})
+        lacking = [s for s in names if f"{s}_dx" not in head or f"{s}_dy" not in head]
+        if not (lacking and set(have) - set(names)):
+            raise
+        raise InputError(f"the log's columns name the sensors {', '.join(have)}; the layout's sensors are "
+                         f"{', '.join(names)} (no columns for {', '.join(lacking)}): is it the layout of this "
+                         "log? Names must match (<name>_dx, <name>_dy)", path=exc.path, row=exc.row) from None
 
 
 def _picker(path: Path, layout):
