@@ -159,7 +159,7 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
             held.clear()
             for track in tracks:
                 digest.add(track)
-                held.append(track.rows())
+                held.append(track.rows() + (track.header_comments(),))
             return
         writer = None
         try:
@@ -185,9 +185,9 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
         from ..io._csv import write_csv
         from ..io.attitude import ATTITUDE_COLUMNS, ATTITUDE_DECIMALS
 
-        cols, _, decimals = held[0]
+        cols, _, decimals, comments = held[0]
         write_csv(STDIO, list(ATTITUDE_COLUMNS) + cols, np.vstack([h[1] for h in held]),
-                  list(ATTITUDE_DECIMALS) + decimals)
+                  list(ATTITUDE_DECIMALS) + decimals, comments=comments)
     notes = list(dict.fromkeys(str(w.message) for w in caught))
     silent = [s for s, v in zip(layout.names, seen) if not v]
     if silent:
