@@ -8,6 +8,7 @@ import pytest
 import optosphere as osp
 
 from optosphere.io import _csv as files
+from optosphere.io.attitude import write_attitude
 
 
 @pytest.fixture(autouse=True, params=["c", "numpy"])
@@ -206,3 +207,46 @@ def test_log_from_a_pipe(tmp_path):
     log = osp.read_log(fifo, L2)
     writer.join()
     assert log.counts.shape == (1, 2, 2)
+
+
+def test_fixed_decimals_round_as_printf(tmp_path, file_path):
+    # The C writer used to scale by 10^d in floating point and round that: the last digit
+    # differed from printf in 4-52 % of values (issue 14 item 12).  printf rounds the exact
+    # binary value, ties to even.
+    rng = np.random.default_rng(12)
+    cases = {9: np.r_[rng.uniform(0, 1e5, 3000), 1.7e9 + rng.uniform(0, 1e6, 3000)],
+             15: rng.uniform(-1, 1, 3000), 12: rng.uniform(-180, 180, 3000),
+             0: np.r_[np.arange(-20, 20) + 0.5, rng.uniform(-1e6, 1e6, 500)],
+             3: np.arange(-400, 400) / 16.0}  # exact ties at the last decimal
+    for d, vals in cases.items():
+        def unsigned_zero(w):  # the C writer writes no "-0.000"; this test is about rounding
+            return w[1:] if w.startswith("-") and not w.strip("-0.") else w
+
+        text = [unsigned_zero(w) for w in files._format_rows(vals[:, None], [d]).decode().splitlines()]
+        assert text == [unsigned_zero(f"%.{d}f" % v) for v in vals], f"decimals {d}"
+
+
+def test_exact_columns_read_back_epoch_time_stamps(tmp_path, file_path):
+    # Epoch time stamps (1.7e9 s) written by the attitude and log writers read back to the
+    # same double: the attitude file of a log serves as its reference (issue 14 item 12).
+    t = 1.7e9 + np.cumsum(np.full(3000, 0.001))
+    q = np.tile([1.0, 0, 0, 0], (len(t), 1))
+    write_attitude(tmp_path / "att.csv", t, q, np.zeros((len(t), 3)))
+    t_back, _ = osp.read_attitude(tmp_path / "att.csv")
+    np.testing.assert_array_equal(t_back, t)
+    log = osp.Log(t, np.ones((len(t), 2, 2)), names=["a", "b"])
+    log.write_csv(tmp_path / "log.csv")
+    np.testing.assert_array_equal(osp.read_log(tmp_path / "log.csv", L2).t, t)
+    # The shortest such text: no more significant digits than Python's repr, whose
+    # shortest-round-trip property is the reference; values of every magnitude.
+    rng = np.random.default_rng(3)
+    x = np.r_[t[:500], np.arange(2000) * 0.001, rng.standard_normal(2000) * 10.0 ** rng.integers(-20, 20, 2000),
+              -0.0, 1e300, 2.0**53 + 2]
+    cells = files._format_rows(x[:, None], [files.EXACT]).decode().splitlines()
+    back = np.array([float(c) for c in cells])
+    assert np.array_equal(back.view(np.int64), x.view(np.int64))  # bit for bit, -0 included
+
+    def digits(s):
+        return len(s.lower().lstrip("-").split("e")[0].replace(".", "").strip("0"))
+
+    assert [c for c, v in zip(cells, x) if digits(c) > digits(repr(float(v)))] == []

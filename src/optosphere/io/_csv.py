@@ -28,7 +28,8 @@ __all__ = ["write_csv", "atomic_write_text", "EXACT", "MAX_COUNT"]
 #: (the C core's OSP_MAX_COUNT).  Anything larger is a corrupted value, refused before it
 #: can overflow the arithmetic or spoil the monitor's running window sums.
 MAX_COUNT = 2.0**31
-#: ``decimals`` value of :func:`write_csv` for 17 significant digits (exact round trip).
+#: ``decimals`` value of :func:`write_csv` for the shortest text that reads back to the same
+#: double (exact round trip, e.g. ``0.001``, ``1700000000.000123``, ``0.30000000000000004``).
 EXACT = -1
 
 try:  # the C file path (built by pip install); the NumPy path below is the reference
@@ -75,8 +76,9 @@ def _format_rows(data: np.ndarray, decimals: Sequence[int]) -> bytes:
     if _fastio is not None:
         block = np.ascontiguousarray(data, dtype=np.float64)
         return _fastio.format_table(block, block.shape[0], block.shape[1], tuple(int(d) for d in decimals))
-    row_fmt = ",".join("%.17g" if d == EXACT else f"%.{d}f" for d in decimals)
-    text = "\n".join([row_fmt % tuple(r) for r in data.tolist()])
+    # repr is Python's shortest text that reads back to the same double.
+    cell = [repr if d == EXACT else f"%.{d}f".__mod__ for d in decimals]
+    text = "\n".join([",".join([f(x) for f, x in zip(cell, r)]) for r in data.tolist()])
     block = (text + "\n").encode("ascii") if len(data) else b""
     return re.sub(rb"(?<![0-9a-z])nan(?![a-z])", b"", block) if b"nan" in block else block
 
@@ -91,7 +93,8 @@ def write_csv(path: str | os.PathLike, columns: Sequence[str], data: np.ndarray,
     columns : sequence of str, length k
     data : ndarray, shape (n, k)
     decimals : int per column (or one for all)
-        Fixed decimals (0: integer); ``EXACT`` (-1): 17 significant digits.
+        Fixed decimals (0: integer), rounded as printf rounds; ``EXACT`` (-1): the shortest
+        text that reads back to the same double.
     progress : callable(done_rows, total_rows), optional
     """
     data = np.asarray(data, dtype=float)

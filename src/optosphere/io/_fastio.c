@@ -8,6 +8,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -149,20 +150,9 @@ static const char DIGITS2[201] =
 static const double POW10[19] = {1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9,
                                  1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18};
 
-/* Write v with `dec` decimals at p (dec < 0: "%.17g", the shortest exact form); returns the
- * end.  NaN -> nothing (an empty cell). */
-static char *put_fixed(char *p, double v, int dec)
+/* The digits of u at p; returns the end. */
+static char *put_uint(char *p, uint64_t u)
 {
-    if (isnan(v)) return p;
-    if (dec < 0 && isfinite(v)) return p + sprintf(p, "%.17g", v);
-    if (isinf(v)) {
-        if (v < 0) *p++ = '-';
-        memcpy(p, "inf", 3);
-        return p + 3;
-    }
-    double a = fabs(v) * POW10[dec];
-    if (a >= 9.0e18) return p + sprintf(p, "%.17g", v); /* beyond int64: rare; exact round trip */
-    uint64_t u = (uint64_t)llrint(a);
     char tmp[24];
     int n = 0;
     while (u >= 100) { /* two digits per division: the writer's hot loop */
@@ -172,13 +162,24 @@ static char *put_fixed(char *p, double v, int dec)
         tmp[n++] = DIGITS2[2 * r];
     }
     do { tmp[n++] = (char)('0' + u % 10); u /= 10; } while (u);
-    while (n <= dec) tmp[n++] = '0'; /* at least one integer digit */
-    int negative = v < 0;
-    if (negative) {
-        int nonzero = 0;
-        for (int i = 0; i < n; i++) nonzero |= tmp[i] != '0';
-        if (nonzero) *p++ = '-';
+    while (n) *p++ = tmp[--n];
+    return p;
+}
+
+/* u / 10^dec written with exactly `dec` decimals (at least one integer digit). */
+static char *put_scaled(char *p, uint64_t u, int dec, int negative)
+{
+    char tmp[24];
+    int n = 0;
+    while (u >= 100) { /* two digits per division: the writer's hot loop */
+        const unsigned r = (unsigned)(u % 100);
+        u /= 100;
+        tmp[n++] = DIGITS2[2 * r + 1];
+        tmp[n++] = DIGITS2[2 * r];
     }
+    do { tmp[n++] = (char)('0' + u % 10); u /= 10; } while (u);
+    while (n <= dec) tmp[n++] = '0';
+    if (negative) *p++ = '-';
     for (int i = n - 1; i >= 0; i--) {
         *p++ = tmp[i];
         if (i == dec && dec > 0) *p++ = '.';
@@ -186,9 +187,139 @@ static char *put_fixed(char *p, double v, int dec)
     return p;
 }
 
+/* 2^53: integers below it are exact doubles, so u / 10^dec (dec <= 18, 10^dec exact for
+ * dec <= 22) is one correctly rounded division -- the same double strtod gives for the text
+ * "u" with the point `dec` digits from the right.  That makes the round-trip test exact
+ * without reading the text back. */
+#define EXACT_INT 9007199254740992.0
+
+/* An integer u with u / 10^dec == a exactly, if one exists (then 1, else 0).  The nearest
+ * integer to the exact a 10^dec is the best candidate; the rounded product is at most one
+ * off it (a 10^dec < 2^53), so r - 1, r, r + 1 cover it. */
+static int reads_back(double a, int dec, uint64_t *u)
+{
+    const double s = a * POW10[dec];
+    const double r = nearbyint(s);
+    if (r / POW10[dec] == a) { *u = (uint64_t)r; return 1; }
+    /* Below 2^52 s is within 1/4 of the exact product: far from a half, r was the nearest. */
+    if (s < EXACT_INT / 2 && fabs(s - r) < 0.25) return 0;
+    if ((r + 1.0) / POW10[dec] == a) { *u = (uint64_t)(r + 1.0); return 1; }
+    if (r >= 1.0 && (r - 1.0) / POW10[dec] == a) { *u = (uint64_t)(r - 1.0); return 1; }
+    return 0;
+}
+
+/* The shortest text that reads back (strtod) to exactly v.  Fixed notation with the fewest
+ * decimals when the scaled value stays below 2^53 (time stamps, counts and angles at their
+ * usual magnitudes); otherwise %.15g, %.16g, %.17g, the first that reads back (%.17g
+ * always does).  DBL_DIG = 15 makes the first success the shortest (subnormals aside). */
+static char *put_shortest(char *p, double v)
+{
+    const double a = fabs(v);
+    if (a == 0.0) { /* keep the sign: -0 is a different double */
+        if (signbit(v)) *p++ = '-';
+        *p++ = '0';
+        return p;
+    }
+    if (a < EXACT_INT && a >= 1e-4) {
+        /* If dec decimals read back, so do dec + 1 (the same number with a trailing zero):
+         * the few short cases one by one, then a bisection up to the last exact scale. */
+        uint64_t u;
+        int hi = 0;
+        while (hi < 18 && a * POW10[hi + 1] < EXACT_INT) hi++;
+        for (int dec = 0; dec <= 3 && dec <= hi; dec++)
+            if (reads_back(a, dec, &u)) return put_scaled(p, u, dec, v < 0);
+        if (hi > 3 && reads_back(a, hi, &u)) {
+            int lo = 3; /* invariant: lo fails, hi reads back with u */
+            while (hi - lo > 1) {
+                const int mid = (lo + hi) / 2;
+                uint64_t um;
+                if (reads_back(a, mid, &um)) { hi = mid; u = um; }
+                else lo = mid;
+            }
+            return put_scaled(p, u, hi, v < 0);
+        }
+    }
+    for (int prec = 15; prec <= 16; prec++) {
+        const int n = sprintf(p, "%.*g", prec, v);
+        if (strtod(p, NULL) == v) return p + n;
+    }
+    return p + sprintf(p, "%.17g", v);
+}
+
+/* The integer nearest the exact product x 10^dec, ties to even, as printf rounds (x >= 0,
+ * x 10^dec < 2^52).  a = fl(x 10^dec) is within half an ulp of the product (10^dec is
+ * exact for dec <= 22); fma gives the residual exactly, so the decision at a half is exact. */
+static double round_scaled(double x, int dec)
+{
+    const double a = x * POW10[dec];
+    const double e = fma(x, POW10[dec], -a); /* x 10^dec = a + e exactly */
+    double r = nearbyint(a);
+    const double d = a - r; /* exact: |d| <= 1/2 and a < 2^52 */
+    const double hi = d - 0.5, lo = d + 0.5;
+    if (hi > -e) r += 1.0;                                   /* above r + 1/2 */
+    else if (hi == -e) r += (fmod(r, 2.0) != 0.0) ? 1.0 : 0.0; /* exactly r + 1/2 */
+    else if (lo < -e) r -= 1.0;                              /* below r - 1/2 */
+    else if (lo == -e) r -= (fmod(r, 2.0) != 0.0) ? 1.0 : 0.0; /* exactly r - 1/2 */
+    return r;
+}
+
+/* Write v with `dec` decimals at p, exactly as printf("%.*f") rounds it (dec < 0: the
+ * shortest text that reads back to v); returns the end.  NaN -> nothing (an empty cell).
+ * Unlike printf, a value that rounds to zero is written without a minus sign. */
+static char *put_fixed(char *p, double v, int dec)
+{
+    if (isnan(v)) return p;
+    if (isinf(v)) {
+        if (v < 0) *p++ = '-';
+        memcpy(p, "inf", 3);
+        return p + 3;
+    }
+    if (dec < 0) return put_shortest(p, v);
+    const double x = fabs(v);
+    if (x >= 1.8e19) return put_shortest(p, v); /* more than 20 digits: rare; exact round trip */
+    /* Integer part and fraction separately: the fraction x - I is exact, and I 10^dec is an
+     * integer, so the rounding is decided by the fraction alone (epoch time stamps of
+     * 1.7e9 s keep all their digits). */
+    uint64_t whole = (uint64_t)x;
+    const double frac = x - (double)whole;
+    if (frac * POW10[dec] >= EXACT_INT / 2) { /* dec >= 16: beyond the exact rounding */
+        char *q = p;
+        const int n = sprintf(p, "%.*f", dec, v);
+        if (p[0] == '-') { /* drop the sign of a zero, as above */
+            int nonzero = 0;
+            for (int i = 1; i < n; i++) nonzero |= (p[i] >= '1' && p[i] <= '9');
+            if (!nonzero) { memmove(p, p + 1, (size_t)n - 1); return p + n - 1; }
+        }
+        return q + n;
+    }
+    if (dec == 0) { /* ties go to the even integer: the whole part's parity decides */
+        if (x < EXACT_INT / 2) whole = (uint64_t)round_scaled(x, 0);
+        return put_uint(v < 0 && whole ? (*p = '-', p + 1) : p, whole);
+    }
+    uint64_t f = (uint64_t)round_scaled(frac, dec);
+    if ((double)f >= POW10[dec]) { whole += 1; f = 0; }
+    if (v < 0 && (whole | f)) *p++ = '-';
+    p = put_uint(p, whole);
+    if (dec > 0) {
+        *p++ = '.';
+        char *end = p + dec;
+        char *c = end;
+        while (c - p >= 2) {
+            const unsigned r = (unsigned)(f % 100);
+            f /= 100;
+            c -= 2;
+            c[0] = DIGITS2[2 * r];
+            c[1] = DIGITS2[2 * r + 1];
+        }
+        if (c > p) *--c = (char)('0' + f % 10);
+        p = end;
+    }
+    return p;
+}
+
 /* format_table(data: buffer of doubles, nrows, ncols, decimals: tuple[int]) -> bytes
  * One line per row, fields joined by ',', each with its column's number of decimals
- * (0: integer, -1: 17 significant digits).  NaN is written as an empty cell. */
+ * (0: integer, -1: the shortest text that reads back to the same double).  NaN is written as an empty cell. */
 static PyObject *format_table(PyObject *self, PyObject *args)
 {
     Py_buffer data;

@@ -8,13 +8,15 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._csv import _check_finite_time, _read_table, write_csv
+from ._csv import EXACT, _check_finite_time, _read_table, write_csv
 
 __all__ = ["read_attitude", "write_attitude", "ATTITUDE_COLUMNS"]
 
 ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
-# Decimals per column: quaternions to 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
-ATTITUDE_DECIMALS = (9,) + (15,) * 4 + (12,) * 3
+# Decimals per column: t reads back to the log's t exactly (so that a written attitude file,
+# epoch time stamps included, can serve as a reference for the same log); quaternions to
+# 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
+ATTITUDE_DECIMALS = (EXACT,) + (15,) * 4 + (12,) * 3
 
 
 def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, extra_decimals=(), progress=None) -> None:

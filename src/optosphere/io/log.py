@@ -110,7 +110,7 @@ class Log:
         names = self.names or tuple(f"s{i + 1}" for i in range(self.n_sensors))
         cols = ["t"]
         data = [self.t[:, None]]
-        decimals = [9]
+        decimals = [EXACT]  # t reads back to the same double (epoch stamps included)
         for i, s in enumerate(names):
             cols += [f"{s}_dx", f"{s}_dy"]
             data.append(self.counts[:, i, :])
