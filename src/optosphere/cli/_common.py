@@ -101,6 +101,12 @@ def check_output(path, what: str = "--out") -> None:
         raise InputError(f"cannot write into the folder of {what}", path=parent)
 
 
+def add_time_unit(parser) -> None:
+    """``--time-unit``: the unit of the log's t column, converted to seconds on reading."""
+    parser.add_argument("--time-unit", default="s", choices=["s", "ms", "us"],
+                        help="unit of the log's t column (default s, the format's unit; ms or us are converted)")
+
+
 def load_layout(path):
     """The layout file given on the command line."""
     from ..geometry.layout import Layout

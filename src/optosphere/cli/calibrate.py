@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, check_output, load_layout, positive
+from ._common import EXIT_OK, Progress, add_time_unit, check_output, load_layout, positive
 
 
 
@@ -27,6 +27,7 @@ def add_parser(sub):
     c.add_argument("--forgetting", type=positive, default=1.0, metavar="LAMBDA",
                    help="RLS forgetting factor in (0, 1] for a drifting mount (with --reference; default 1)")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_time_unit(c)
     return c
 
 
@@ -43,7 +44,7 @@ def run(a) -> int:
     check_output(a.out)
     layout = load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
-        log = read_log(a.log, layout)
+        log = read_log(a.log, layout, time_unit=a.time_unit)
     how = "with the reference" if a.reference else "from the sensors' redundancy"
     with prog.stage(f"calibrating {len(log)} rows {how} ({a.model} model)"):
         res = calibrate_report(log, layout, a.reference, model=a.model, forgetting=a.forgetting,

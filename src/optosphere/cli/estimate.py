@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 
-from ._common import EXIT_OK, Progress, check_output, load_layout
+from ._common import EXIT_OK, Progress, add_time_unit, check_output, load_layout
 
 
 
@@ -19,6 +19,7 @@ def add_parser(sub):
     e.add_argument("--out", required=True, metavar="ATT.csv", help="attitude CSV (.gz compresses)")
     e.add_argument("--no-uncertainty", action="store_true", help="skip the 1-sigma columns (faster)")
     e.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_time_unit(e)
 
     e.add_argument("--no-monitor", action="store_true",
                    help="use every sensor with a reading (no fault detection or exclusion)")
@@ -37,7 +38,7 @@ def run(a) -> int:
     check_output(a.out)
     layout = load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
-        log = read_log(a.log, layout)
+        log = read_log(a.log, layout, time_unit=a.time_unit)
     silent = [s for s, v in zip(layout.names, log.valid.any(axis=0)) if not v]
     if silent:
         warnings.warn(f"{a.log}: sensor(s) {', '.join(silent)} gave no reading in any row; "

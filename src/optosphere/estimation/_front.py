@@ -16,7 +16,7 @@ from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c, _engine_numpy
 from .monitor import MonitorConfig, RedundancyWarning
-from .track import FLAG_ALARM, FLAG_UNRESOLVED, Track
+from .track import FLAG_AFTER_GAP, FLAG_ALARM, FLAG_UNRESOLVED, Track
 
 __all__ = ["estimate"]
 
@@ -53,7 +53,29 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     Returns
     -------
     Track
+        A jump in ``t`` beyond :data:`~optosphere.io.log.GAP_FACTOR` times the median
+        interval (rows lost) sets ``FLAG_AFTER_GAP`` from that row on, with a warning: the
+        rotation during the jump is not in the counts, and the 1-sigma does not cover it.
+        (The streaming :class:`~optosphere.Estimator` sees no times; its caller knows its
+        own sampling.)
     """
+    track = _estimate(log, layout, uncertainty=uncertainty, monitor=monitor, backend=backend)
+    gap = log.time_gaps()
+    if gap.any():
+        k = np.flatnonzero(gap)
+        dt = log.median_dt
+        warnings.warn(
+            f"{log.source + ': ' if log.source else ''}t jumps by {log.t[k[0]] - log.t[k[0] - 1]:.6g} s at row {k[0]} "
+            f"({(log.t[k[0]] - log.t[k[0] - 1]) / dt:.0f} times the {dt:.6g} s sampling interval)"
+            + (f" and {len(k) - 1} more time(s)" if len(k) > 1 else "")
+            + ": rows are missing there, the rotation in between is unknown; the rows from there on are "
+              "flagged after-gap (flags & 32) and their 1-sigma does not cover it", stacklevel=2)
+        after = np.arange(len(log)) >= k[0]
+        track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
+    return track
+
+
+def _estimate(log: Log, layout: Layout, *, uncertainty: bool, monitor, backend: str) -> Track:
     if log.n_sensors != layout.n_sensors:
         raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
     if log.names is not None and tuple(log.names) != tuple(layout.names):
@@ -76,7 +98,7 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
             f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
             "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
             "sensors were not excluded, every row uses all sensors and alarms are flagged",
-            RedundancyWarning, stacklevel=2)
+            RedundancyWarning, stacklevel=3)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RedundancyWarning)
             track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
@@ -104,6 +126,6 @@ def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, 
         _engine_c.warn_fallback()
         return _engine_numpy.run(log, layout, config, uncertainty)
     if config is None or backend == "c" or _engine_c.supports_monitor(layout, config):
-        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5)
+        return _engine_c.run(log, layout, config, uncertainty, stacklevel=6)
     # A window longer than the compiled monitor takes: the NumPy monitor, the C increments.
     return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored)

@@ -13,7 +13,19 @@ import numpy as np
 from ..errors import InputError
 from ._csv import EXACT, MAX_COUNT, _check_finite_time, _read_table, write_csv
 
-__all__ = ["Log", "read_log"]
+__all__ = ["Log", "read_log", "GAP_FACTOR", "TIME_UNITS", "MAX_PLAUSIBLE_DT_S"]
+
+#: An interval longer than this many times the log's median interval is a gap: rows were
+#: lost (or the logger stalled while the sensors' registers overflowed), so the rotation in
+#: it is not all in the next row's counts.  A late poll with the motion still accumulated
+#: in the sensor's register is indistinguishable, so the factor leaves room for jitter.
+GAP_FACTOR = 5.0
+#: Time units a log's ``t`` may be converted from on request (units per second: dividing
+#: by it rounds once, so 1234 ms reads as the double nearest 1.234 s).
+TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6}
+#: A median interval at or above this is not a displacement sensor's sampling interval in
+#: seconds (they are read at 100 Hz to 10 kHz), but ``t`` in ms or us.
+MAX_PLAUSIBLE_DT_S = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +112,20 @@ class Log:
         d = np.diff(self.t)
         return np.concatenate([d[:1], d])
 
+    @property
+    def median_dt(self) -> float:
+        """The log's sampling interval: the median of ``diff(t)``, s (NaN for one row)."""
+        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else float("nan")
+
+    def time_gaps(self, factor: float = GAP_FACTOR) -> np.ndarray:
+        """(n,) bool: the interval ending at this row is more than ``factor`` times the
+        median interval (:data:`GAP_FACTOR`): a jump in ``t``, the rotation during it is
+        not known.  Row 0 is never a gap (its interval is taken equal to the second)."""
+        gap = np.zeros(len(self.t), bool)
+        if len(self.t) > 2:
+            gap[1:] = np.diff(self.t) > factor * self.median_dt
+        return gap
+
     def slice(self, start: int | None = None, stop: int | None = None) -> "Log":
         """Rows ``start:stop`` as a new log."""
         s = slice(start, stop)
@@ -124,7 +150,7 @@ class Log:
         write_csv(path, cols, np.hstack(data), decimals)
 
 
-def read_log(path: str | os.PathLike, layout) -> Log:
+def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
     """Read a sensor log (SPEC §3) for ``layout``'s sensors.
 
     Parameters
@@ -133,6 +159,10 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     layout : Layout
         Its sensor names select the columns ``<name>_dx``, ``<name>_dy`` (and
         ``<name>_squal`` where present); the log's counts follow the layout's order.
+    time_unit : {"s", "ms", "us"}
+        Unit of the file's ``t``; the log is converted to seconds.  With ``"s"`` (the
+        format's unit) a median interval of :data:`MAX_PLAUSIBLE_DT_S` or more is refused
+        as a time in ms or us written without conversion.
 
     Returns
     -------
@@ -161,6 +191,20 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     d = table.data
     t = d[:, 0]
     _check_finite_time(path, t, table.line_of_row)
+    if time_unit not in TIME_UNITS:
+        raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+    if time_unit != "s":
+        t = t / TIME_UNITS[time_unit]
+        if len(t) > 1 and np.any(np.diff(t) <= 0):  # distinct integers of us can collide only beyond 2^53
+            raise InputError(f"t in {time_unit} does not increase strictly once converted to seconds", path=path, field="t")
+    elif len(t) > 1:
+        dt = float(np.median(np.diff(t)))
+        if dt >= MAX_PLAUSIBLE_DT_S:
+            guess = "us" if dt >= 50.0 else "ms"
+            raise InputError(
+                f"t advances by a median {dt:.6g} per row: t must be in seconds, and a sensor read every "
+                f"{dt:.6g} s is implausible; if t is in {guess}, convert it (--time-unit {guess}; "
+                f"read_log(..., time_unit={guess!r}))", path=path, row=table.line_of_row(1), field="t")
     counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
     huge = np.abs(counts) > MAX_COUNT
     if huge.any():

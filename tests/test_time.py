@@ -1,0 +1,58 @@
+"""Time stamps as loggers get them wrong: lost rows (a jump in t) and t in ms or us (issue 14 item 10)."""
+
+import numpy as np
+import pytest
+
+import optosphere as osp
+from optosphere.cli import main
+from optosphere.estimation.track import FLAG_AFTER_GAP
+from optosphere.geometry.rotation import quat_as_rotvec, quat_conjugate, quat_multiply
+
+LAYOUT = osp.Layout.octant()
+
+
+def _sim():
+    return osp.simulate(LAYOUT, duration_s=3.0, dt_s=0.002, seed=21)
+
+
+@pytest.mark.parametrize("backend", ["c", "numpy"])
+def test_lost_rows_flag_the_rest_of_the_log(backend):
+    # 101 rows deleted: 0.2 s of rotation is in no row's counts.  Before, nothing said so and
+    # the final attitude was off by many sigma; now every row from the jump on is after-gap.
+    sim = _sim()
+    keep = np.r_[0:600, 701:len(sim.t)]
+    log = osp.Log(sim.t[keep], sim.log.counts[keep], names=LAYOUT.names)
+    with pytest.warns(UserWarning, match=r"t jumps by 0\.204 s at row 600 .*after-gap"):
+        track = osp.estimate(log, LAYOUT, backend=backend)
+    after = (track.flags & FLAG_AFTER_GAP) != 0
+    np.testing.assert_array_equal(after, np.arange(len(log)) >= 600)
+    # What the flag warns of: the attitude lacks the lost rotation, far beyond its 1-sigma.
+    err = np.linalg.norm(quat_as_rotvec(quat_multiply(track.quat[-1], quat_conjugate(sim.quat[-1]))))
+    assert err > 10 * np.radians(track.sigma_deg[-1])
+    # The intact log, with a jittery clock (+-30 % of the interval), has no gap.
+    rng = np.random.default_rng(2)
+    t = sim.t + rng.uniform(-0.3, 0.3, len(sim.t)) * 0.002
+    track = osp.estimate(osp.Log(t, sim.log.counts, names=LAYOUT.names), LAYOUT, backend=backend)
+    assert not np.any(track.flags & FLAG_AFTER_GAP)
+
+
+def test_time_in_ms_is_refused_or_converted(tmp_path, capsys):
+    sim = _sim()
+    ms = osp.Log(np.round(sim.t * 1000.0), sim.log.counts, names=LAYOUT.names)
+    ms.write_csv(tmp_path / "ms.csv")
+    with pytest.raises(osp.InputError, match=r"ms.csv.*t.*median 2 per row.*in seconds.*--time-unit ms"):
+        osp.read_log(tmp_path / "ms.csv", LAYOUT)
+    log = osp.read_log(tmp_path / "ms.csv", LAYOUT, time_unit="ms")
+    np.testing.assert_allclose(log.t, sim.t, rtol=0, atol=1e-12)
+    us = osp.Log(np.round(sim.t * 1e6), sim.log.counts, names=LAYOUT.names)
+    us.write_csv(tmp_path / "us.csv")
+    with pytest.raises(osp.InputError, match=r"--time-unit us"):
+        osp.read_log(tmp_path / "us.csv", LAYOUT)
+    LAYOUT.to_toml(tmp_path / "l.toml")
+    args = ["estimate", tmp_path / "ms.csv", "--layout", tmp_path / "l.toml", "--out", tmp_path / "a.csv", "--quiet"]
+    assert main([str(a) for a in args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--time-unit ms" in err[0]
+    assert main([str(a) for a in args + ["--time-unit", "ms"]]) == 0
+    t, _ = osp.read_attitude(tmp_path / "a.csv")
+    np.testing.assert_array_equal(t, log.t)
