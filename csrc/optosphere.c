@@ -13,8 +13,8 @@
 /* The same constants as numpy.degrees / numpy.radians (x * (180/pi), x * (pi/180)). */
 #define OSP_DEG_PER_RAD (180.0 / OSP_PI)
 #define OSP_RAD_PER_DEG (OSP_PI / 180.0)
-/* Below this angle (rad) sin(a/2)/a uses its series (as rotation.quat_from_rotvec). */
-#define OSP_SMALL_ANGLE_RAD 1e-4
+/* Below this angle^2 (rad^2) the rotation vector's quaternion uses Taylor series. */
+#define OSP_SERIES_ANGLE2_RAD2 1e-2
 /* |R20| beyond this is gimbal lock (as rotation.quat_as_euler_zyx_deg). */
 #define OSP_GIMBAL_LOCK (1.0 - 1e-12)
 /* |cos psi_y| at or below this: 1-sigma of psi_z, psi_x is infinite (as rotation.euler_zyx_jacobian_inv). */
@@ -36,11 +36,20 @@ void osp_quat_multiply(const double p[4], const double q[4], double out[4])
 
 void osp_quat_from_rotvec(const double phi_rad[3], double q[4])
 {
-    const double angle = sqrt(phi_rad[0] * phi_rad[0] + phi_rad[1] * phi_rad[1] + phi_rad[2] * phi_rad[2]);
-    const double half = 0.5 * angle;
-    /* sin(a/2)/a; the division would lose digits for tiny a, where the series is exact. */
-    const double k = angle < OSP_SMALL_ANGLE_RAD ? 0.5 - angle * angle / 48.0 : sin(half) / angle;
-    q[0] = cos(half);
+    const double a2 = phi_rad[0] * phi_rad[0] + phi_rad[1] * phi_rad[1] + phi_rad[2] * phi_rad[2];
+    double c, k;
+    if (a2 < OSP_SERIES_ANGLE2_RAD2) {
+        /* h = a/2: cos h = 1 - h^2/2 + h^4/24 - h^6/720 + h^8/40320 (remainder h^10/10! <
+         * 3e-20 for a < 0.1), sin(h)/a = (1 - h^2/6 + h^4/120 - h^6/5040 + h^8/362880) / 2. */
+        const double h2 = 0.25 * a2;
+        c = 1.0 - h2 * (1.0 / 2 - h2 * (1.0 / 24 - h2 * (1.0 / 720 - h2 * (1.0 / 40320))));
+        k = 0.5 - h2 * (1.0 / 12 - h2 * (1.0 / 240 - h2 * (1.0 / 10080 - h2 * (1.0 / 725760))));
+    } else {
+        const double angle = sqrt(a2), half = 0.5 * angle;
+        c = cos(half);
+        k = sin(half) / angle;
+    }
+    q[0] = c;
     q[1] = k * phi_rad[0];
     q[2] = k * phi_rad[1];
     q[3] = k * phi_rad[2];
@@ -119,11 +128,12 @@ static int ldl3(const double a[6], double d[3], double l[3])
 static void ldl3_inverse(const double d[3], const double l[3], double inv[3][3])
 {
     const double m[3][3] = {{1.0, 0.0, 0.0}, {-l[0], 1.0, 0.0}, {l[0] * l[2] - l[1], -l[2], 1.0}};
+    const double dinv[3] = {1.0 / d[0], 1.0 / d[1], 1.0 / d[2]}; /* 3 divisions, not 18 */
     int j, k, i;
     for (j = 0; j < 3; j++) {
         for (k = j; k < 3; k++) {
             double s = 0.0;
-            for (i = 0; i < 3; i++) s += m[i][j] * m[i][k] / d[i];
+            for (i = 0; i < 3; i++) s += m[i][j] * m[i][k] * dinv[i];
             inv[j][k] = inv[k][j] = s;
         }
     }
@@ -185,6 +195,28 @@ static int normalize3(const double v[3], double out[3])
     return 1;
 }
 
+#if OSP_SP_FPU
+/* A 3 x n matrix in fixed point: per row, the shift that puts its largest entry just below
+ * 2^31 (M[k][j] ~ q[k][j] * 2^-shift[k], to 2^-32 of the row's largest entry). */
+static void to_fixed(double M[3][2 * OSP_MAX_SENSORS], int n, int32_t q[3][2 * OSP_MAX_SENSORS], int shift[3])
+{
+    int j, k, e;
+    for (k = 0; k < 3; k++) {
+        double big = 0.0, sc;
+        for (j = 0; j < n; j++)
+            if (fabs(M[k][j]) > big) big = fabs(M[k][j]);
+        if (!(big > 0.0)) big = 1.0;
+        (void)frexp(big, &e); /* big < 2^e */
+        shift[k] = 31 - e;
+        sc = ldexp(1.0, shift[k]);
+        for (j = 0; j < n; j++) {
+            const double v = floor(M[k][j] * sc + 0.5);
+            q[k][j] = v >= 2147483647.0 ? 2147483647 : (v <= -2147483647.0 ? -2147483647 : (int32_t)v);
+        }
+    }
+}
+#endif
+
 int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
 {
     double info[6] = {0, 0, 0, 0, 0, 0};
@@ -231,17 +263,81 @@ int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[])
     lay->info_max_rad2inv = sym3_max_eigenvalue(info);
     if (!(lay->info_max_rad2inv > 0.0) || !isfinite(lay->info_max_rad2inv)) return OSP_EUNOBSERVABLE;
     osp_layout_gain(lay, lay->full_mask, &lay->full);
+#if OSP_SP_FPU
+    {
+        double btw[3][2 * OSP_MAX_SENSORS];
+        for (i = 0; i < n_sensors; i++)
+            for (a = 0; a < 2; a++)
+                for (k = 0; k < 3; k++)
+                    btw[k][2 * i + a] = lay->weight_per_count2[i] * lay->reading_counts_per_rad[i][a][k];
+        to_fixed(lay->full.gain_rad_per_count, 2 * n_sensors, lay->full_gain_q, lay->full_gain_shift);
+        to_fixed(btw, 2 * n_sensors, lay->btw_q, lay->btw_shift);
+    }
+#endif
     return lay->full.solved ? OSP_OK : OSP_EUNOBSERVABLE;
 }
 
-void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
+#if OSP_SP_FPU
+/* x as a whole number of magnitude below 2^20, from its bits (no emulated double op). */
+static int whole_count(double x, int32_t *out)
+{
+    uint64_t u;
+    int e;
+    uint64_t mant;
+    memcpy(&u, &x, sizeof u);
+    if ((u << 1) == 0) {
+        *out = 0;
+        return 1;
+    }
+    e = (int)((u >> 52) & 0x7FF) - 1023;
+    if (e < 0 || e >= 20) return 0; /* fraction, too large, inf or NaN */
+    mant = (u & 0xFFFFFFFFFFFFFull) | 0x10000000000000ull;
+    if (mant & ((1ull << (52 - e)) - 1u)) return 0; /* has a fraction */
+    *out = (int32_t)(mant >> (52 - e));
+    if (u >> 63) *out = -*out;
+    return 1;
+}
+
+int osp_solve_full_fixed(const osp_layout *lay, const double counts[], double phi_rad[3])
+{
+    int32_t c[2 * OSP_MAX_SENSORS];
+    int64_t acc[3] = {0, 0, 0};
+    const int n = 2 * lay->n_sensors;
+    int j, k;
+    for (j = 0; j < n; j++)
+        if (!whole_count(counts[j], &c[j])) return 0;
+    /* |L_q| < 2^31, |c| < 2^20, at most 64 terms: |acc| < 2^57, no overflow. */
+    for (j = 0; j < n; j++)
+        for (k = 0; k < 3; k++) acc[k] += (int64_t)lay->full_gain_q[k][j] * c[j];
+    for (k = 0; k < 3; k++) phi_rad[k] = ldexp((double)acc[k], -lay->full_gain_shift[k]);
+    return 1;
+}
+
+int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, double btwc[3])
+{
+    int32_t c[2 * OSP_MAX_SENSORS];
+    int64_t acc[3] = {0, 0, 0};
+    int i, k;
+    for (i = 0; i < lay->n_sensors; i++) {
+        if (!((mask >> i) & 1u)) continue;
+        if (!whole_count(counts[2 * i], &c[2 * i]) || !whole_count(counts[2 * i + 1], &c[2 * i + 1])) return 0;
+    }
+    for (i = 0; i < lay->n_sensors; i++) {
+        if (!((mask >> i) & 1u)) continue;
+        for (k = 0; k < 3; k++)
+            acc[k] += (int64_t)lay->btw_q[k][2 * i] * c[2 * i] + (int64_t)lay->btw_q[k][2 * i + 1] * c[2 * i + 1];
+    }
+    for (k = 0; k < 3; k++) btwc[k] = ldexp((double)acc[k], -lay->btw_shift[k]);
+    return 1;
+}
+#endif
+
+int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 {
     double info[6] = {0, 0, 0, 0, 0, 0}, shifted[6], d[3], l[3], inv[3][3];
     const double scale = 1.0 / lay->info_max_rad2inv;
     int i, j, k;
     mask &= lay->full_mask;
-    memset(g, 0, sizeof *g);
-    g->mask = mask;
     for (i = 0; i < lay->n_sensors; i++)
         if ((mask >> i) & 1u)
             for (j = 0; j < 6; j++) info[j] += lay->info_rad2inv[i][j];
@@ -253,10 +349,24 @@ void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
     shifted[0] -= OSP_SINGULAR_REL;
     shifted[3] -= OSP_SINGULAR_REL;
     shifted[5] -= OSP_SINGULAR_REL;
-    if (!ldl3(shifted, d, l) || !ldl3(info, d, l)) return; /* unsolved: zero gain */
+    if (!ldl3(shifted, d, l) || !ldl3(info, d, l)) return 0; /* unsolved */
+    if (cov_rad2 == NULL) return 1;
     ldl3_inverse(d, l, inv);
     for (j = 0; j < 3; j++)
-        for (k = 0; k < 3; k++) g->cov_rad2[j][k] = inv[j][k] * scale; /* P = (B^T W B)^-1 */
+        for (k = 0; k < 3; k++) cov_rad2[j][k] = inv[j][k] * scale; /* P = (B^T W B)^-1 */
+    return 1;
+}
+
+void osp_layout_gain(const osp_layout *lay, uint32_t mask, osp_gain *g)
+{
+    int i, k;
+    mask &= lay->full_mask;
+    memset(g, 0, sizeof *g);
+    g->mask = mask;
+    if (!osp_layout_cov(lay, mask, g->cov_rad2)) {
+        memset(g->cov_rad2, 0, sizeof g->cov_rad2);
+        return; /* unsolved: zero gain */
+    }
     /* L = P B^T W (paper eq. 7), column by column; missing sensors keep zero columns. */
     for (i = 0; i < lay->n_sensors; i++) {
         int a;
@@ -290,6 +400,7 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     memset(est, 0, sizeof *est);
     est->layout = lay;
     est->with_cov = with_cov != 0;
+    est->with_euler = 1;
     est->quat[0] = 1.0;
     /* The memo never holds the full pattern (that one is precomputed): mark it empty. */
     est->last.mask = lay->full_mask;
@@ -343,43 +454,62 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
 
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
-static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int want_euler, double *quat,
-                     double *euler_deg, double *phi, double *cov, double *sigma)
+static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
+                     double *quat, double *euler_deg, double *phi, double *cov, double *sigma)
 {
     const osp_layout *lay = est->layout;
-    const osp_gain *g;
+    const double(*P)[3];
     unsigned flags = 0;
     double q[4], e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0;
+    int i, j, k, lock = 0, solved;
 
     mask &= lay->full_mask;
-    if (mask == lay->full_mask) {
-        g = &lay->full;
+    if (sol != NULL) {
+        solved = sol->solved;
+        P = sol->cov_rad2;
+        for (k = 0; k < 3; k++) phi[k] = sol->phi_rad[k];
     } else {
-        /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
-         * and kept for the next row, which usually has the same sensors missing. */
-        if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
-        g = &est->last;
-    }
-
-    if (g->solved) {
-        /* phi = L c over the sensors with a reading (paper eq. 7). */
-        phi[0] = phi[1] = phi[2] = 0.0;
-        for (i = 0; i < lay->n_sensors; i++) {
-            if (!((mask >> i) & 1u)) continue;
-            for (k = 0; k < 3; k++)
-                phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
+        const osp_gain *g;
+        if (mask == lay->full_mask) {
+            g = &lay->full;
+        } else {
+            /* Rows with missing sensors: their pattern's gain, solved on the fly (a 3x3 LDL^T)
+             * and kept for the next row, which usually has the same sensors missing. */
+            if (est->last.mask != mask) osp_layout_gain(lay, mask, &est->last);
+            g = &est->last;
+        }
+        solved = g->solved;
+        P = g->cov_rad2;
+#if OSP_SP_FPU
+        if (solved && mask == lay->full_mask && osp_solve_full_fixed(lay, c, phi)) solved = 2;
+#endif
+        if (solved == 1) {
+            /* phi = L c over the sensors with a reading (paper eq. 7). */
+            phi[0] = phi[1] = phi[2] = 0.0;
+            for (i = 0; i < lay->n_sensors; i++) {
+                if (!((mask >> i) & 1u)) continue;
+                for (k = 0; k < 3; k++)
+                    phi[k] += g->gain_rad_per_count[k][2 * i] * c[2 * i] + g->gain_rad_per_count[k][2 * i + 1] * c[2 * i + 1];
+            }
         }
     }
     /* A corrupted count (finite but absurd) must not enter the state (the test is false
      * for NaN too). */
-    if (g->solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
+    if (solved && phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2] <=
                          OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
         double dq[4], n;
         osp_quat_from_rotvec(phi, dq); /* eq. 8 */
         osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
-        n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-        for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+        n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+        if (fabs(n - 1.0) < 1e-6) {
+            /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
+             * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
+            const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
+            for (j = 0; j < 4; j++) est->quat[j] = q[j] * inv;
+        } else {
+            n = sqrt(n);
+            for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+        }
         if (est->with_cov) {
             /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n: the recursion of
              * estimate.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k) R_n^T. */
@@ -392,12 +522,12 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (j = 0; j < 3; j++)
                 for (k = j; k < 3; k++)
                     est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + g->cov_rad2[j][k];
+                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k];
         }
     } else {
         /* Too few sensors: the increment is unknown. Flag it, carry on unturned. */
         flags |= OSP_FLAG_UNSOLVED;
-        phi[0] = phi[1] = phi[2] = NAN;
+        phi[0] = phi[1] = phi[2] = OSP_NAN;
     }
     if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
@@ -443,19 +573,19 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, int wan
             for (i = 0; i < 3; i++) {
                 double v = 0.0;
                 if (i != 1 && !defined) {
-                    sigma[i] = INFINITY;
+                    sigma[i] = OSP_INF;
                     continue;
                 }
                 for (j = 0; j < 3; j++)
                     for (k = 0; k < 3; k++) v += rows[i][j] * est->cov_c_rad2[j][k] * rows[i][k];
                 /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
-                sigma[i] = isnan(v) ? INFINITY : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
+                sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
             }
         }
     }
     if (flags & OSP_FLAG_UNSOLVED) {
-        quat[0] = quat[1] = quat[2] = quat[3] = NAN;
-        euler_deg[0] = euler_deg[1] = euler_deg[2] = NAN;
+        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
     }
     return flags;
 }
@@ -470,19 +600,27 @@ static uint32_t reading_mask(const osp_layout *lay, const double counts[])
     return mask;
 }
 
-unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)
+unsigned osp_update_solved(osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                           osp_sample *out)
 {
     osp_sample scratch;
     osp_sample *o = out != NULL ? out : &scratch;
-    const int with_cov = est->with_cov;
-    o->flags = step(est, counts, mask, 1, o->quat, o->euler_deg, o->phi_rad, with_cov ? (double *)o->cov_c_rad2 : NULL,
-                    with_cov ? o->sigma_euler_deg : NULL);
+    const int with_cov = est->with_cov, euler = est->with_euler;
+    o->flags = step(est, counts, mask, sol, euler, o->quat, o->euler_deg, o->phi_rad,
+                    with_cov ? (double *)o->cov_c_rad2 : NULL, with_cov && euler ? o->sigma_euler_deg : NULL);
     if (!with_cov) {
         memset(o->cov_c_rad2, 0, sizeof o->cov_c_rad2);
         memset(o->sigma_euler_deg, 0, sizeof o->sigma_euler_deg);
     }
+    if (!euler) o->euler_deg[0] = o->euler_deg[1] = o->euler_deg[2] = OSP_NAN;
+    if (!euler && with_cov) o->sigma_euler_deg[0] = o->sigma_euler_deg[1] = o->sigma_euler_deg[2] = OSP_NAN;
     o->n_used = osp_popcount32(mask & est->layout->full_mask);
     return o->flags;
+}
+
+unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)
+{
+    return osp_update_solved(est, counts, mask, NULL, out);
 }
 
 unsigned osp_update(osp_estimator *est, const double counts[], osp_sample *out)
@@ -501,7 +639,7 @@ size_t osp_run(osp_estimator *est, size_t n, const double *counts, double *quat,
     for (r = 0; r < n; r++) {
         const double *c = counts + r * stride;
         const uint32_t mask = reading_mask(est->layout, c);
-        const unsigned f = step(est, c, mask, want_euler, quat ? quat + 4 * r : q_s, euler_deg ? euler_deg + 3 * r : e_s,
+        const unsigned f = step(est, c, mask, NULL, want_euler, quat ? quat + 4 * r : q_s, euler_deg ? euler_deg + 3 * r : e_s,
                                 phi_rad ? phi_rad + 3 * r : p_s, cov_c_rad2 ? cov_c_rad2 + 9 * r : NULL,
                                 sigma_euler_deg ? sigma_euler_deg + 3 * r : NULL);
         if (n_used) n_used[r] = osp_popcount32(mask);

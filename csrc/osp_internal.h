@@ -5,7 +5,14 @@
 #ifndef OSP_INTERNAL_H
 #define OSP_INTERNAL_H
 
+#include <math.h>
 #include <stdint.h>
+
+/* C99's INFINITY and NAN are float constants: as doubles, so that no expression mixes
+ * float into double (-Wdouble-promotion, the usual warning of Cortex-M4F firmware, where
+ * a double is emulated in software). */
+#define OSP_INF ((double)INFINITY)
+#define OSP_NAN ((double)NAN)
 
 /* Sensors in a pattern mask. */
 static inline int osp_popcount32(uint32_t m)
@@ -17,5 +24,32 @@ static inline int osp_popcount32(uint32_t m)
     }
     return n;
 }
+
+/* P = (B^T W B)^-1 of the sensors in mask (cov_rad2 may be NULL: the test only); returns
+ * whether the pattern is solved, by the same test as osp_layout_gain. */
+struct osp_layout;
+int osp_layout_cov(const struct osp_layout *lay, uint32_t mask, double cov_rad2[3][3]);
+
+/* phi = L c of the full pattern in fixed point (OSP_SP_FPU builds): returns 0, phi
+ * untouched, unless every count is a whole number of magnitude below 2^20. */
+int osp_solve_full_fixed(const struct osp_layout *lay, const double counts[], double phi_rad[3]);
+
+/* B^T W c over the sensors in mask, in fixed point (OSP_SP_FPU builds); the same
+ * conditions as osp_solve_full_fixed. */
+int osp_btwc_fixed(const struct osp_layout *lay, const double counts[], uint32_t mask, double btwc[3]);
+
+/* The increment of a row solved elsewhere (by the monitor, whose row test solves it
+ * anyway): the estimator then only chains it. cov_rad2 is the pattern's P. */
+struct osp_estimator;
+struct osp_sample;
+typedef struct osp_solution {
+    int solved;
+    double phi_rad[3];
+    const double (*cov_rad2)[3];
+} osp_solution;
+
+/* osp_update_masked with the row's increment given (sol != NULL) or solved here (NULL). */
+unsigned osp_update_solved(struct osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                           struct osp_sample *out);
 
 #endif

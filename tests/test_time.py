@@ -22,7 +22,7 @@ def test_lost_rows_flag_the_rest_of_the_log(backend):
     sim = _sim()
     keep = np.r_[0:600, 701:len(sim.t)]
     log = osp.Log(sim.t[keep], sim.log.counts[keep], names=LAYOUT.names)
-    with pytest.warns(UserWarning, match=r"t jumps by 0\.204 s at row 600 .*after-gap"):
+    with pytest.warns(UserWarning, match=r"t jumps by 0\.204 s at row 600, .*after-gap"):
         track = osp.estimate(log, LAYOUT, backend=backend)
     after = (track.flags & FLAG_AFTER_GAP) != 0
     np.testing.assert_array_equal(after, np.arange(len(log)) >= 600)
@@ -56,3 +56,20 @@ def test_time_in_ms_is_refused_or_converted(tmp_path, capsys):
     assert main([str(a) for a in args + ["--time-unit", "ms"]]) == 0
     t, _ = osp.read_attitude(tmp_path / "a.csv")
     np.testing.assert_array_equal(t, log.t)
+
+
+def test_gap_rule_is_the_same_in_pieces():
+    # The rule looks only backwards: a log given in pieces (estimate_pieces, the CLI) gets the
+    # flags of the whole log, wherever the pieces are cut.
+    from optosphere.estimation.stream import estimate_pieces
+
+    sim = _sim()
+    keep = np.r_[0:600, 701:len(sim.t)]
+    log = osp.Log(sim.t[keep], sim.log.counts[keep], names=LAYOUT.names)
+    with pytest.warns(UserWarning, match="after-gap"):
+        whole = osp.estimate(log, LAYOUT)
+    for cut in (64, 599, 600, 601):
+        tracks = []
+        with pytest.warns(UserWarning, match="after-gap"):
+            estimate_pieces(lambda: (log.slice(i, i + cut) for i in range(0, len(log), cut)), LAYOUT, tracks.extend)
+        np.testing.assert_array_equal(np.concatenate([t.flags for t in tracks]), whole.flags)

@@ -53,26 +53,32 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     Returns
     -------
     Track
-        A jump in ``t`` beyond :data:`~optosphere.io.log.GAP_FACTOR` times the median
-        interval (rows lost) sets ``FLAG_AFTER_GAP`` from that row on, with a warning: the
-        rotation during the jump is not in the counts, and the 1-sigma does not cover it.
-        (The streaming :class:`~optosphere.Estimator` sees no times; its caller knows its
-        own sampling.)
+        A jump in ``t`` (rows lost: an interval beyond
+        :data:`~optosphere.io.log.GAP_FACTOR` times the median of the intervals before it,
+        :func:`~optosphere.io.log.time_gaps`) sets ``FLAG_AFTER_GAP`` from that row on, with
+        a warning: the rotation during the jump is not in the counts, and the 1-sigma does
+        not cover it.  The rule looks only backwards, so
+        :func:`~optosphere.estimation.stream.estimate_pieces` applies it piece by piece with
+        the same result; :meth:`Estimator.update` takes no times and applies none.
     """
     track = _estimate(log, layout, uncertainty=uncertainty, monitor=monitor, backend=backend)
     gap = log.time_gaps()
     if gap.any():
         k = np.flatnonzero(gap)
-        dt = log.median_dt
-        warnings.warn(
-            f"{log.source + ': ' if log.source else ''}t jumps by {log.t[k[0]] - log.t[k[0] - 1]:.6g} s at row {k[0]} "
-            f"({(log.t[k[0]] - log.t[k[0] - 1]) / dt:.0f} times the {dt:.6g} s sampling interval)"
-            + (f" and {len(k) - 1} more time(s)" if len(k) > 1 else "")
-            + ": rows are missing there, the rotation in between is unknown; the rows from there on are "
-              "flagged after-gap (flags & 32) and their 1-sigma does not cover it", stacklevel=2)
+        warn_gaps(int(k[0]), float(log.t[k[0]] - log.t[k[0] - 1]), len(k), log.source, stacklevel=2)
         after = np.arange(len(log)) >= k[0]
         track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
     return track
+
+
+def warn_gaps(row: int, jump_s: float, count: int, source: str | None, stacklevel: int = 2) -> None:
+    """The warning of a jump in ``t`` (rows lost), first at ``row`` of ``jump_s`` seconds."""
+    warnings.warn(
+        f"{source + ': ' if source else ''}t jumps by {jump_s:.6g} s at row {row}"
+        + (f" and {count - 1} more time(s)" if count > 1 else "")
+        + ", far beyond the sampling interval: rows are missing there and the rotation in between is unknown; "
+          "the rows from there on are flagged after-gap (flags & 32) and their 1-sigma does not cover it",
+        stacklevel=stacklevel + 1)
 
 
 def _estimate(log: Log, layout: Layout, *, uncertainty: bool, monitor, backend: str) -> Track:
@@ -88,17 +94,13 @@ def _estimate(log: Log, layout: Layout, *, uncertainty: bool, monitor, backend: 
         track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
     alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
     unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
-    if exclusion and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED:
+    if mismatch(exclusion, alarmed, unresolved):
         # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
         # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
         # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
         # uncalibrated octant: 0.54 deg of error with exclusion, 0.09 deg without), so the
         # log is monitored again without exclusion: detect and flag only.
-        warnings.warn(
-            f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
-            "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
-            "sensors were not excluded, every row uses all sensors and alarms are flagged",
-            RedundancyWarning, stacklevel=3)
+        warn_mismatch(unresolved, stacklevel=4)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RedundancyWarning)
             track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
@@ -114,6 +116,21 @@ def _estimate(log: Log, layout: Layout, *, uncertainty: bool, monitor, backend: 
 #: monitored without exclusion.  Faults beyond max_excluded over half a log alarm in ~50 %.
 MISMATCH_ALARMED = 0.7
 MISMATCH_UNRESOLVED = 0.5
+
+
+def mismatch(exclusion: bool, alarmed: float, unresolved: float) -> bool:
+    """The log-level rule: a monitor that could exclude, rows alarmed and unresolved (fractions
+    of the log) this often -- the layout does not fit its sensors."""
+    return bool(exclusion) and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED
+
+
+def warn_mismatch(unresolved: float, stacklevel: int = 2) -> None:
+    """The warning of the log-level rule (``unresolved``: fraction of the rows)."""
+    warnings.warn(
+        f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
+        "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
+        "sensors were not excluded, every row uses all sensors and alarms are flagged",
+        RedundancyWarning, stacklevel=stacklevel + 1)
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,

@@ -7,19 +7,26 @@ import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 from ..errors import InputError
-from ._csv import EXACT, MAX_COUNT, _check_finite_time, _read_table, write_csv
+from ._csv import EXACT, MAX_COUNT, _check_finite_time
+from ._tables import CHUNK_ROWS, iter_table, read_table, write_table
 
-__all__ = ["Log", "read_log", "GAP_FACTOR", "TIME_UNITS", "MAX_PLAUSIBLE_DT_S"]
+__all__ = ["Log", "read_log", "iter_log", "log_columns", "time_gaps", "GAP_FACTOR", "GAP_WINDOW", "TIME_UNITS",
+           "MAX_PLAUSIBLE_DT_S"]
 
-#: An interval longer than this many times the log's median interval is a gap: rows were
-#: lost (or the logger stalled while the sensors' registers overflowed), so the rotation in
-#: it is not all in the next row's counts.  A late poll with the motion still accumulated
-#: in the sensor's register is indistinguishable, so the factor leaves room for jitter.
+#: An interval longer than this many times the median of the GAP_WINDOW intervals before it
+#: is a gap: rows were lost (or the logger stalled while the sensors' registers overflowed),
+#: so the rotation in it is not all in the next row's counts.  A late poll with the motion
+#: still accumulated in the sensor's register looks the same, so the factor leaves room for
+#: jitter.  The rule looks only backwards, so a log read in pieces, a stream and firmware
+#: can apply it row by row with the same result.
 GAP_FACTOR = 5.0
+#: Intervals before a row whose median is its reference (at least 4 are needed).
+GAP_WINDOW = 16
 #: Time units a log's ``t`` may be converted from on request (units per second: dividing
 #: by it rounds once, so 1234 ms reads as the double nearest 1.234 s).
 TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6}
@@ -118,36 +125,85 @@ class Log:
         return float(np.median(np.diff(self.t))) if len(self.t) > 1 else float("nan")
 
     def time_gaps(self, factor: float = GAP_FACTOR) -> np.ndarray:
-        """(n,) bool: the interval ending at this row is more than ``factor`` times the
-        median interval (:data:`GAP_FACTOR`): a jump in ``t``, the rotation during it is
-        not known.  Row 0 is never a gap (its interval is taken equal to the second)."""
-        gap = np.zeros(len(self.t), bool)
-        if len(self.t) > 2:
-            gap[1:] = np.diff(self.t) > factor * self.median_dt
-        return gap
+        """(n,) bool: a jump in ``t`` ends at this row (:func:`time_gaps`)."""
+        return time_gaps(self.t, factor=factor)
 
     def slice(self, start: int | None = None, stop: int | None = None) -> "Log":
         """Rows ``start:stop`` as a new log."""
         s = slice(start, stop)
         return Log(self.t[s], self.counts[s], None if self.squal is None else self.squal[s], self.names, self.source)
 
-    def write_csv(self, path: str | os.PathLike) -> None:
-        """Write the log in the format of SPEC §3 (``.gz`` compresses)."""
+    def write(self, path: str | os.PathLike) -> None:
+        """Write the log in the format of SPEC §3: CSV (``.gz`` compresses) or, for a
+        ``.parquet`` path, the same columns as Parquet (needs pyarrow)."""
+        cols, data, decimals = self.table()
+        write_table(path, cols, data, decimals)
+
+    write_csv = write  # the name the contract gives it (the suffix picks the format)
+
+    def table(self) -> tuple[list[str], np.ndarray, list[int]]:
+        """The log as a table: column names, data (n, k) and the CSV decimals of each column."""
         names = self.names or tuple(f"s{i + 1}" for i in range(self.n_sensors))
-        cols = ["t"]
-        data = [self.t[:, None]]
-        decimals = [EXACT]  # t reads back to the same double (epoch stamps included)
-        for i, s in enumerate(names):
-            cols += [f"{s}_dx", f"{s}_dy"]
-            data.append(self.counts[:, i, :])
-            integral = np.all(np.isnan(self.counts[:, i]) | (self.counts[:, i] == np.round(self.counts[:, i])))
-            decimals += [0 if integral else EXACT] * 2  # exact round trip of simulated counts
+        integral = [bool(np.all(np.isnan(self.counts[:, i]) | (self.counts[:, i] == np.round(self.counts[:, i]))))
+                    for i in range(self.n_sensors)]
+        cols, decimals = log_columns(names, self.squal is not None, integral)
+        data = [self.t[:, None], self.counts.reshape(len(self.t), -1)]
         if self.squal is not None:
-            for i, s in enumerate(names):
-                cols.append(f"{s}_squal")
-                data.append(self.squal[:, i : i + 1])
-                decimals.append(0)
-        write_csv(path, cols, np.hstack(data), decimals)
+            data.append(self.squal)
+        return cols, np.hstack(data), decimals
+
+
+def time_gaps(t: np.ndarray, before: np.ndarray | None = None, factor: float = GAP_FACTOR) -> np.ndarray:
+    """Rows at which ``t`` jumps: the interval ending there exceeds ``factor`` times the median
+    of the :data:`GAP_WINDOW` intervals before it (the rotation in the jump is unknown).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,), s, increasing
+    before : ndarray, optional
+        The times just before ``t[0]`` (the end of the previous piece of the log), so that a
+        log given in pieces gets the flags the whole log gets.
+    factor : float
+
+    Returns
+    -------
+    ndarray, shape (n,) bool
+        False where fewer than 4 earlier intervals are known (the log's first rows).
+    """
+    t = np.asarray(t, float)
+    head = np.asarray(before, float)[-(GAP_WINDOW + 1):] if before is not None else np.zeros(0)
+    tt = np.concatenate([head, t])
+    gap = np.zeros(len(t), bool)
+    d = np.diff(tt)  # d[j]: the interval ending at tt[j + 1]
+    if len(d) < 5:
+        return gap
+    # The median of the window is at least the smallest interval of all: only intervals
+    # beyond factor times that can be gaps, and only they need their window's median.
+    cand = np.flatnonzero(d > factor * d.min())
+    cand = cand[(cand + 1 >= len(head)) & (cand >= 4)]
+    if len(cand):
+        lo = np.maximum(cand - GAP_WINDOW, 0)
+        idx = lo[:, None] + np.arange(GAP_WINDOW)[None, :]
+        win = np.where(idx < cand[:, None], d[np.minimum(idx, len(d) - 1)], np.nan)
+        ref = np.nanmedian(win, axis=1)
+        hit = cand[d[cand] > factor * ref]
+        gap[hit + 1 - len(head)] = True
+    return gap
+
+
+def log_columns(names, squal: bool = False, integral=None) -> tuple[list[str], list[int]]:
+    """Columns of a log (SPEC §3) and their CSV decimals: ``t``, ``<name>_dx``, ``<name>_dy``
+    per sensor, then ``<name>_squal`` if ``squal``.  ``integral[i]``: sensor i's counts are whole
+    (0 decimals; else the exact round trip of simulated counts)."""
+    cols = ["t"]
+    decimals = [EXACT]  # t reads back to the same double (epoch stamps included)
+    for i, s in enumerate(names):
+        cols += [f"{s}_dx", f"{s}_dy"]
+        decimals += [0 if integral is None or integral[i] else EXACT] * 2
+    if squal:
+        cols += [f"{s}_squal" for s in names]
+        decimals += [0] * len(names)
+    return cols, decimals
 
 
 def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
@@ -155,7 +211,7 @@ def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
 
     Parameters
     ----------
-    path : path to ``.csv`` or ``.csv.gz``
+    path : path to ``.csv``, ``.csv.gz`` or ``.parquet`` (the same columns; needs pyarrow)
     layout : Layout
         Its sensor names select the columns ``<name>_dx``, ``<name>_dy`` (and
         ``<name>_squal`` where present); the log's counts follow the layout's order.
@@ -174,6 +230,42 @@ def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
         With the line and column at fault, for anything that is not a valid log.
     """
     path = Path(path)
+    pick, need, squal_cols = _picker(path, layout)
+    table = read_table(path, pick, need)
+    return _to_log(path, layout, table.data, table.line_of_row, squal_cols, time_unit)
+
+
+def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS, *, time_unit: str = "s") -> Iterator[Log]:
+    """Read a sensor log in pieces of at most ``chunk_rows`` rows, for logs larger than memory.
+
+    The same checks as :func:`read_log` (time strictly increasing across pieces too), with
+    the file's own line numbers in errors; the pieces together are the log ``read_log``
+    returns.  The header (or Parquet schema) is checked when this is called.
+
+    Yields
+    ------
+    Log
+        Consecutive rows of the log.
+    """
+    path = Path(path)
+    pick, need, squal_cols = _picker(path, layout)
+    _, pieces = iter_table(path, pick, need, chunk_rows)
+
+    def gen():
+        last_t = None
+        for data, line_of_row, _ in pieces:
+            log = _to_log(path, layout, data, line_of_row, squal_cols, time_unit)
+            if last_t is not None and not log.t[0] > last_t:
+                what = "repeats" if log.t[0] == last_t else "goes back"
+                raise InputError(f"t {what} ({log.t[0]:.9g} after {last_t:.9g}); time must increase strictly",
+                                 path=path, row=line_of_row(0), field="t")
+            last_t = log.t[-1]
+            yield log
+
+    return gen()
+
+
+def _picker(path: Path, layout):
     names = list(layout.names)
     need = ["t"] + [f"{s}_{a}" for s in names for a in ("dx", "dy")]
     squal_cols: list[str] = []
@@ -184,19 +276,41 @@ def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
         stray = sorted({c.rsplit("_", 1)[0] for c in head if re.fullmatch(r".+_(dx|dy)", c) and c not in known})
         if stray:
             warnings.warn(f"{path}: columns of sensor(s) {', '.join(stray)} are not in the layout and are ignored",
-                          stacklevel=3)
+                          stacklevel=4)
         return need + squal_cols
 
-    table = _read_table(path, pick, need)
-    d = table.data
+    return pick, need, squal_cols
+
+
+def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str], time_unit: str = "s") -> Log:
+    names = list(layout.names)
     t = d[:, 0]
-    _check_finite_time(path, t, table.line_of_row)
+    _check_finite_time(path, t, line_of_row)
+    t = _in_seconds(path, t, line_of_row, time_unit)
+    counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
+    huge = np.abs(counts) > MAX_COUNT
+    if huge.any():
+        k, i, a = np.argwhere(huge)[0]
+        v = counts[k, i, a]
+        what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's 32-bit register (|c| > 2^31)"
+        raise InputError(what, path=path, row=line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
+    squal = None
+    if squal_cols:
+        squal = np.full((len(d), len(names)), np.nan)
+        for j, c in enumerate(squal_cols):
+            squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
+    return Log(t, counts, squal, tuple(names), str(path))
+
+
+def _in_seconds(path: Path, t: np.ndarray, line_of_row, time_unit: str) -> np.ndarray:
+    """``t`` converted from ``time_unit`` to seconds; in seconds, an implausible interval refused."""
     if time_unit not in TIME_UNITS:
         raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
     if time_unit != "s":
         t = t / TIME_UNITS[time_unit]
         if len(t) > 1 and np.any(np.diff(t) <= 0):  # distinct integers of us can collide only beyond 2^53
-            raise InputError(f"t in {time_unit} does not increase strictly once converted to seconds", path=path, field="t")
+            raise InputError(f"t in {time_unit} does not increase strictly once converted to seconds", path=path,
+                             field="t")
     elif len(t) > 1:
         dt = float(np.median(np.diff(t)))
         if dt >= MAX_PLAUSIBLE_DT_S:
@@ -204,17 +318,5 @@ def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
             raise InputError(
                 f"t advances by a median {dt:.6g} per row: t must be in seconds, and a sensor read every "
                 f"{dt:.6g} s is implausible; if t is in {guess}, convert it (--time-unit {guess}; "
-                f"read_log(..., time_unit={guess!r}))", path=path, row=table.line_of_row(1), field="t")
-    counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
-    huge = np.abs(counts) > MAX_COUNT
-    if huge.any():
-        k, i, a = np.argwhere(huge)[0]
-        v = counts[k, i, a]
-        what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's 32-bit register (|c| > 2^31)"
-        raise InputError(what, path=path, row=table.line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
-    squal = None
-    if squal_cols:
-        squal = np.full((len(d), len(names)), np.nan)
-        for j, c in enumerate(squal_cols):
-            squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
-    return Log(t, counts, squal, tuple(names), str(path))
+                f"read_log(..., time_unit={guess!r}))", path=path, row=line_of_row(1), field="t")
+    return t
