@@ -77,7 +77,8 @@ def test_calibration_rls_equals_batch_on_a_simulated_log():
     design = osp.Layout.octant()
     truth = design.with_errors(misalignment_deg=PAPER_THETA_DEG)
     sim = osp.simulate(design, truth_layout=truth, duration_s=20.0, seed=3)
-    res = osp.calibrate_report(sim.log, design, (sim.t, sim.quat))
+    # the layout's weights as given (no noise measured, nothing left out): the plain recursion
+    res = osp.calibrate_report(sim.log, design, (sim.t, sim.quat), robust=False, estimate_noise=False)
     w = reading_weights(sim.log, design)
     A, y, w, x0, P0 = reference_regression(sim.log, design, sim.t, sim.quat, w)
     xb, Pb = batch_wls(A, y, w, x0, P0)

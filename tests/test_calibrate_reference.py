@@ -28,7 +28,10 @@ def test_paper_setup_over_seeds():
         sig.append(res.sigma_misalignment_deg)
         assert res.unobservable == [] and res.warnings == []
         assert np.all(res.settle_time_s <= 100.0)
-        assert res.layout.equals(design.with_errors(misalignment_deg=res.misalignment_deg, name=res.layout.name))
+        assert res.layout.equals(design.with_errors(misalignment_deg=res.misalignment_deg, name=res.layout.name,
+                                                    noise_mm=res.noise_mm))
+        # the noise measured from the residuals is the simulated one, to its 1 sigma
+        assert np.all(np.abs(res.noise_mm - design.noise_mm) <= z_limit(8) * res.sigma_noise_mm)
     errs, sig = np.array(errs), np.array(sig)
     assert np.all(np.abs(errs) <= z_limit(errs.size) * sig)
     # The goal is reachable at all only because the Cramér-Rao 1σ is a third of it ...
@@ -115,8 +118,11 @@ def test_surface_quality_and_missing_readings():
     counts[gone] = np.nan
     squal = np.full((n, 8), np.nan)
     squal[:, 0] = 8.0  # a quarter of the full weight
-    plain = osp.calibrate_report(osp.Log(sim.t, sim.log.counts, None, design.names), design, (sim.t, sim.quat))
-    res = osp.calibrate_report(osp.Log(sim.t, counts, squal, design.names), design, (sim.t, sim.quat))
+    # (the layout's noise as given: this is about the weighting; with the noise measured the
+    # two runs would measure slightly different noise)
+    kw = dict(estimate_noise=False)
+    plain = osp.calibrate_report(osp.Log(sim.t, sim.log.counts, None, design.names), design, (sim.t, sim.quat), **kw)
+    res = osp.calibrate_report(osp.Log(sim.t, counts, squal, design.names), design, (sim.t, sim.quat), **kw)
     # the same readings at a quarter of the weight: twice the 1σ (the prior's share is ~1e-9)
     assert res.sigma_misalignment_deg[0] == pytest.approx(2.0 * plain.sigma_misalignment_deg[0], rel=1e-6)
     # 10 % fewer readings: 1σ grows by about 1/sqrt(0.9)

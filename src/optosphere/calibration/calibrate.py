@@ -51,7 +51,9 @@ from .reference import reference_increments
 from .rls import rls_run
 from .selfcal import MODELS, PARAM_KINDS, prefix_history, self_calibrate
 from ..geometry.sensor_model import decompose_installation, full_regressor, installation_matrix, paper_regressor
+from .mounting import detect_mounting_errors
 from .weights import SQUAL_FULL, SQUAL_MIN, reading_weights
+from ..estimation.noise_fit import leverages, noise_from_residuals, robust_outliers
 
 __all__ = ["calibrate", "calibrate_report", "CalibrationResult", "CalibrationHistory", "settle_time",
            "reference_regression", "MODELS"]
@@ -129,6 +131,16 @@ class CalibrationResult:
     identified : (N,) bool
         The sensor's parameters are determined by the log (every 1σ within ``max_sigma``);
         the others were kept at the layout's values.
+    noise_mm, sigma_noise_mm : (N,) mm, or None
+        Each sensor's noise measured from the residuals of the final fit, and its 1-sigma
+        (:mod:`optosphere.estimation.noise_fit`); the calibrated layout carries them
+        (``noise_mm``, ``noise_mm_sigma``) where the log determines them.
+    left_out : (n, N) bool, or None
+        Readings the robust fit left out: the fault test on the calibration's own
+        residuals (a sensor reporting zeros, a glitch in the reference), and with a
+        reference the rows after a jump in ``t``.
+    left_out_notes : list of str
+        What was left out, per sensor and for whole rows, with rows and times.
     """
 
     layout: Layout
@@ -157,6 +169,10 @@ class CalibrationResult:
     forgetting: float = 1.0
     phi: np.ndarray | None = None
     identified: np.ndarray | None = None
+    noise_mm: np.ndarray | None = None
+    sigma_noise_mm: np.ndarray | None = None
+    left_out: np.ndarray | None = None
+    left_out_notes: list = field(default_factory=list)
 
     def table(self) -> str:
         """Plain-text table of the identified parameters with their 1-sigma."""
@@ -314,9 +330,14 @@ def reference_regression(log: Log, layout: Layout, t_ref, q_ref, w, *, model: st
     return A, y, w, x0, P0
 
 
-def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg):
+def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg, resid_w=None):
     t_ref, q_ref, src = ref
-    A, y, w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, w, model=model, source=src)
+    if resid_w is None:
+        A, y, w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, w, model=model, source=src)
+    else:  # residuals also of the readings the fit leaves out (to re-admit them)
+        A, y, resid_w, x0, P0 = reference_regression(log, layout, t_ref, q_ref, np.maximum(resid_w, w), model=model,
+                                                     source=src)
+        w = np.where(resid_w > 0, w, 0.0)
     N = layout.n_sensors
     p = x0.shape[1]
     stride = max(1, -(-len(log) // MAX_HISTORY))
@@ -359,8 +380,9 @@ def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg):
     # Residuals with the final estimate: a check of the noise model (not with forgetting,
     # where the final estimate is meant to describe only the latest data).
     valid = (w > 0)
-    pred = np.einsum("niap,ip->nia", np.where(valid[:, :, None, None], A, 0.0), x)
-    r = np.where(valid[:, :, None], y - pred, 0.0)
+    seen = valid if resid_w is None else valid | (resid_w > 0)
+    pred = np.einsum("niap,ip->nia", np.where(seen[:, :, None, None], A, 0.0), x)
+    r = np.where(seen[:, :, None], np.where(seen[:, :, None], y, 0.0) - pred, 0.0)
     chi2 = float(np.einsum("ni,nia,nia->", w, r, r))
     dof = 2 * int(valid.sum()) - N * p if forgetting == 1.0 else 0
     q = cov_p.shape[1]
@@ -374,7 +396,221 @@ def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg):
     settle = settle_time(t_hist, np.degrees(h_th), np.degrees(th), band, t_start)
     history = CalibrationHistory(t_hist, hist.index, np.degrees(h_th), np.degrees(h_s), h_scale, h_sscale)
     return dict(theta=th, sigma_theta=s_th, scale=scale, sigma_scale=s_scale, cov=cov_full, history=history,
-                settle=settle, band=band, chi2_dof=chi2 / dof if dof > 0 else float("nan"), **out)
+                settle=settle, band=band, chi2_dof=chi2 / dof if dof > 0 else float("nan"), residual=r, params=p,
+                **out)
+
+
+def _self_residuals(y, w_all, layout, theta, scale, phi, w_fit):
+    """Residuals of every reading with data, and the leverages of the fitted ones (self-calibration)."""
+    B = installation_matrix(theta, scale) @ layout.sensitivity_mm()
+    ok = np.isfinite(phi[:, 0])
+    pred = np.einsum("iak,nk->nia", B, np.where(ok[:, None], phi, 0.0))
+    seen = (w_all > 0) & ok[:, None]
+    r = np.where(seen[:, :, None], np.where(seen[:, :, None], y, 0.0) - pred, 0.0)
+    h = leverages(B, np.where(ok[:, None], w_fit, 0.0))
+    return r, np.where(seen, w_all, 0.0), h
+
+
+def _fit(log, layout, ref, model, forgetting, w_fit, w_all, settle_band_deg, max_iter, max_sigma):
+    """One weighted fit; returns the fit's dict and the residuals of every reading with data
+    (r (n, N, 2) mm, the weights they are judged with, the leverages or None)."""
+    if ref is not None:
+        r = _with_reference(log, layout, ref, model, forgetting, w_fit, settle_band_deg, resid_w=w_all)
+        seen = np.any(r["residual"] != 0.0, axis=2) & (w_all > 0)
+        return r, r["residual"], np.where(seen, w_all, 0.0), None
+    y = log.counts / layout.counts_per_mm[None, :, None]
+    sc = self_calibrate(y, w_fit, layout.sensitivity_mm(), np.radians(layout.misalignment_deg), layout.scale,
+                        model=model, max_iter=max_iter, max_sigma=max_sigma, names=layout.names)
+    res, wj, h = _self_residuals(y, w_all, layout, sc.theta_rad, sc.scale, sc.phi, w_fit)
+    return sc, res, wj, h
+
+
+#: Tail probability of the calibration's fault test on its own residuals, per reading and
+#: per row (chi-square): healthy data lose this fraction, ~1e-4, to it.
+P_FAULT = 1e-4
+
+
+def _monitor_excluded(log, layout) -> np.ndarray:
+    """(n, N) bool: readings the fault monitor excludes with ``layout`` (estimation's monitor)."""
+    import warnings as _w
+
+    from ..estimation import estimate
+
+    with _w.catch_warnings():
+        _w.simplefilter("ignore")
+        track = estimate(log, layout, uncertainty=False, monitor=True)
+    if track.excluded is None:
+        return np.zeros(log.valid.shape, bool)
+    bits = np.asarray(track.excluded, np.int64)
+    return ((bits[:, None] >> np.arange(layout.n_sensors)[None, :]) & 1).astype(bool) & log.valid
+
+
+#: Fraction of the readings whose verdict may still change when the robust fit stops.
+SETTLE_READINGS = 5e-3
+#: Largest fraction of a sensor's readings (or of the rows) the residual test may leave out
+#: as outliers; beyond it the model does not fit (see :func:`_robust`).
+MAX_OUTLIER_FRACTION = 0.05
+
+
+def _robust(log, layout, ref, model, forgetting, w0, settle_band_deg, max_iter, max_sigma, estimate_noise,
+            rounds: int = 4, misfit: list | None = None):
+    """Readings to leave out and each sensor's noise, by refitting until they settle.
+
+    Each round runs the fault monitor (:func:`optosphere.estimate`'s, with its window test
+    for small persistent faults such as a sensor reporting zeros while the shell turns
+    slowly) with the layout as calibrated so far and the noise measured so far, leaves out
+    what it excludes, and adds the monitor's test on the calibration's own residuals: a
+    reading beyond the chi-square(2) quantile ``1 - P_FAULT`` of its sensor's robust
+    (median) scale, and with a reference a row whose readings together fail chi-square(2k)
+    (the reference jumped: every sensor disagrees with it a little).  Then it refits.  Every
+    reading is tested again in each round, so one left out by a poor first fit comes back.
+
+    Returns ``(w_fit, noise_mm, left (n, N) bool, row_out (n,) bool, fit)``: the weights
+    and the noise they assume, what was left out, and the fit with exactly those weights (or
+    None if the rounds ran out before it settled).
+    """
+    from scipy.stats import chi2 as chi2_dist
+
+    misfit = [] if misfit is None else misfit
+    n, N = w0.shape
+    noise = layout.noise_mm.copy()
+    left = np.zeros((n, N), bool)
+    row_out = np.zeros(n, bool)
+    gaps = log.time_gaps() if ref is not None else np.zeros(n, bool)
+    current = None  # no fit yet: the first round fits everything the weights admit
+    for _ in range(rounds):
+        mon = _monitor_excluded(log, current.with_errors(noise_mm=noise)) if current is not None else np.zeros_like(left)
+        w_scaled = w0 * (layout.noise_mm / noise)[None, :] ** 2
+        w_fit = np.where(left | mon | row_out[:, None] | gaps[:, None], 0.0, w_scaled)
+        fit, r, wj, h = _fit(log, layout, ref, model, forgetting, w_fit, w_scaled, settle_band_deg, max_iter, max_sigma)
+        chi2 = wj * np.einsum("nia,nia->ni", r, r)
+        use = wj > 0
+        ne = noise_from_residuals(r, np.where(w_fit > 0, wj, 0.0), noise, h, p=P_FAULT)
+        # With forgetting the final estimate describes only the latest data: the residuals of
+        # older rows are no test of them (the monitor and the gaps still count).
+        new_left = (robust_outliers(chi2, use & ~mon, P_FAULT) if forgetting == 1.0 else np.zeros_like(mon)) | mon
+        new_rows = gaps.copy()
+        if ref is not None and forgetting == 1.0:
+            ratio2 = np.where(np.isfinite(ne.ratio), ne.ratio, 1.0) ** 2
+            z = np.where(use & ~new_left, chi2 / ratio2[None, :], 0.0)
+            k = (use & ~new_left).sum(axis=1)
+            lim = np.where(k > 0, chi2_dist.isf(P_FAULT, np.maximum(2 * k, 1)), np.inf)
+            new_rows |= z.sum(axis=1) > lim
+        # Outliers are rare by definition.  When the test fails in many rows the residuals
+        # are not noise with a few faults but a model that does not fit the whole log (a
+        # mount that drifts during it, scale errors the model ignores): leaving those rows
+        # out would only hide it, so nothing is left out for the residual test.
+        res_left = new_left & ~mon
+        frac = max(float(np.max(res_left.sum(axis=0) / np.maximum(use.sum(axis=0), 1))),
+                   float(np.mean(new_rows & ~gaps)))
+        if frac > MAX_OUTLIER_FRACTION:
+            # Then the monitor's exclusions cannot be trusted either (its window test fails
+            # on the same misfit): nothing is left out but the rows after jumps in t.
+            misfit.append(frac)
+            left, row_out = np.zeros_like(left), gaps.copy()
+            noise = np.where(np.isfinite(ne.noise_mm), ne.noise_mm, noise) if estimate_noise else noise
+            break
+        new_noise = np.where(np.isfinite(ne.noise_mm), ne.noise_mm, noise) if estimate_noise else noise
+        if isinstance(fit, dict):
+            # The misalignment model's gain is the sensor's scale as the data show it: the
+            # monitor must judge the readings with it, or it excludes the sensor whose scale
+            # error the calibration is to report.
+            theta, scale = fit["theta"], fit["scale"] * fit.get("gain", np.ones(N))[:, None]
+        else:
+            theta, scale = fit.theta_rad, fit.scale
+        ok = np.isfinite(theta) & np.all(np.isfinite(scale) & (scale > 0.1) & (scale < 10.0), axis=1)
+        current = layout.with_errors(misalignment_deg=np.where(ok, np.degrees(theta), layout.misalignment_deg),
+                                     scale=np.where(ok[:, None], scale, layout.scale))
+        # Settled when another fit would change nothing that matters: at most a few readings
+        # (a false alarm's hold-off) and the noise by under 1 %.  The fit of this round, with
+        # its weights, is then the result, and what it left out is what is reported.
+        changed = int(np.count_nonzero(new_left != left)) + N * int(np.count_nonzero(new_rows != row_out))
+        settled = changed <= SETTLE_READINGS * left.size and np.allclose(new_noise, noise, rtol=0.01, atol=0)
+        if settled:
+            # This round's fit used these very weights: it is the result (no refit).
+            return w_fit, noise, *_split_rows(ref, w0, left, row_out), fit
+        left, row_out, noise = new_left, new_rows, new_noise
+    w_scaled = w0 * (layout.noise_mm / noise)[None, :] ** 2
+    w_fit = np.where(left | row_out[:, None], 0.0, w_scaled)
+    return w_fit, noise, *_split_rows(ref, w0, left, row_out), None
+
+
+def _split_rows(ref, w0, left, row_out):
+    """Readings left out per sensor, and whole rows (with a reference: every reading of the
+    row out means the reference is at fault there, not the sensors)."""
+    row_out = row_out.copy()
+    if ref is not None:
+        has = w0 > 0
+        row_out |= has.any(axis=1) & (left | ~has).all(axis=1)
+    return left & ~row_out[:, None], row_out
+
+
+def _runs(rows: np.ndarray, limit: int = 3) -> tuple[str, int]:
+    """``"rows 1500-1749, 2001"`` for sorted row indices (first ``limit`` runs), and the run count."""
+    if len(rows) == 0:
+        return "", 0
+    breaks = np.flatnonzero(np.diff(rows) > 1)
+    starts = np.r_[rows[0], rows[breaks + 1]]
+    ends = np.r_[rows[breaks], rows[-1]]
+    parts = [f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts[:limit], ends[:limit])]
+    more = f" and {len(starts) - limit} more stretch(es)" if len(starts) > limit else ""
+    return ", ".join(parts) + more, len(starts)
+
+
+def _left_out_notes(log, names, left, row_out, gaps, ref=False) -> list[str]:
+    notes = []
+    t = log.t
+    for i, s in enumerate(names):
+        rows = np.flatnonzero(left[:, i])
+        if len(rows):
+            text, _ = _runs(rows)
+            notes.append(f"sensor {s}: {len(rows)} reading(s) left out as faulty (rows {text}; t = {t[rows[0]]:.6g}"
+                         f" .. {t[rows[-1]]:.6g} s): the fault monitor or the test of the fit's residuals found them "
+                         "inconsistent with the other sensors" + (" and the reference" if ref else ""))
+    g = np.flatnonzero(gaps)
+    if len(g):
+        notes.append(f"{len(g)} row(s) after a jump in t left out (rows {_runs(g)[0]}): the sensors missed part of "
+                     "the rotation the reference shows there")
+    rows = np.flatnonzero(row_out & ~gaps)
+    if len(rows):
+        notes.append(f"{len(rows)} row(s) left out where every sensor disagrees with the reference (rows "
+                     f"{_runs(rows)[0]}): the reference attitude jumps there (a glitch of the reference)")
+    return notes
+
+
+def _ideal_from_reference(log, layout, ref) -> np.ndarray:
+    """Ideal readings (n, N, 2) mm from the reference's increments (0 where unknown)."""
+    t_ref, q_ref, src = ref
+    phi, ok = reference_increments(log, t_ref, q_ref, source=src)
+    return np.einsum("iak,nk->nia", layout.sensitivity_mm(), np.where(ok[:, None], phi, 0.0))
+
+
+#: Spread of a sensor's motion (smaller over larger eigenvalue of the scatter of its ideal
+#: readings) below which it moved along one line only.
+ONE_LINE = 1e-3
+
+
+def _excitation_reasons(log, layout, m: np.ndarray, w: np.ndarray) -> list[str]:
+    """Why each sensor's parameters may be undetermined, from the motion under it.
+
+    ``m`` (n, N, 2): ideal readings, mm; ``w`` (n, N): weights.  The scatter ``sum w m m^T``
+    is the information of the sensor's 2x2 reading matrix per row of it: small in every
+    direction = its surface hardly moved; small in one = it moved along one line only, so
+    its turn and its two scales cannot be told apart (only their effect along that line).
+    """
+    out = []
+    for i in range(layout.n_sensors):
+        S = np.einsum("n,na,nb->ab", w[:, i], m[:, i], m[:, i])
+        ev = np.linalg.eigvalsh(S)
+        travel_mm = float(np.sum(np.linalg.norm(m[:, i], axis=1)[w[:, i] > 0]))
+        if ev[-1] < 1e4:  # less than ~1e-2 relative precision of anything: hardly any motion
+            out.append(f"its surface hardly moved ({travel_mm:.3g} mm of travel in the log)")
+        elif ev[0] < ONE_LINE * ev[-1]:
+            out.append("its surface moved along one line only (the shell turned about one axis): the log shows its "
+                       "reading along that line, not its turn and both scales; turn the shell about other axes too")
+        else:
+            out.append("the motion does not excite it enough; turn the shell about several axes, faster or longer")
+    return out
 
 
 def _self_history(y, w, layout, model, max_sigma, points, final, log) -> CalibrationHistory:
@@ -393,7 +629,8 @@ def _self_history(y, w, layout, model, max_sigma, points, final, log) -> Calibra
 def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "misalignment",
                      forgetting: float = 1.0, squal_full: float = SQUAL_FULL, squal_min: float = SQUAL_MIN,
                      max_sigma: float = 0.01, settle_band_deg: float | None = None,
-                     max_iter: int = 25, self_history: int = 0) -> CalibrationResult:
+                     max_iter: int = 25, self_history: int = 0, robust: bool = True,
+                     estimate_noise: bool = True, check_mounting: bool = True) -> CalibrationResult:
     """Identify the sensors' installation errors; everything that was found.
 
     Parameters
@@ -426,10 +663,28 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         with those rows, :func:`~optosphere.calibration.selfcal.prefix_history`; about one more
         iteration's cost), hence a history over time and settling times like the
         recursive method's.  0 (the default) records the Gauss-Newton iterations only.
+    robust : bool
+        Leave out faulty readings (the monitor's chi-square test on the calibration's own
+        residuals: a sensor reporting zeros, a glitch of the reference) and, with a
+        reference, the rows after a jump in ``t``; refit until that settles.  The result's
+        ``left_out`` and ``left_out_notes`` say what was left out.
+    estimate_noise : bool
+        Measure each sensor's noise from the residuals, weight the fit with it, and write
+        it (with its 1-sigma) into the calibrated layout.
+    check_mounting : bool
+        First look for gross mounting mistakes (swapped or sign-flipped axes, 90/180 deg
+        turns, mirrored sensors, a wrong counts_per_mm;
+        :func:`~optosphere.calibration.mounting.detect_mounting_errors`) and refuse with
+        what to change in the layout: the fine calibration cannot represent them.
 
     Returns
     -------
     CalibrationResult
+
+    Raises
+    ------
+    InputError
+        A gross mounting mistake (``check_mounting``), or input that does not fit.
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
@@ -439,20 +694,55 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         raise ValueError("the forgetting factor applies to the recursive method with a reference")
     w = reading_weights(log, layout, squal_full=squal_full, squal_min=squal_min)
     N = layout.n_sensors
-    warnings: list[str] = []
+    if check_mounting:
+        mistakes = detect_mounting_errors(log, layout, ref, w)
+        if mistakes:
+            raise InputError("gross mounting mistake(s) found from the data, before any fine calibration: "
+                             + "; ".join(m.message for m in mistakes) + "; correct the layout (or the wiring) and "
+                             "calibrate again", path=layout.source)
+    left = np.zeros(w.shape, bool)
+    row_out = np.zeros(len(log), bool)
+    noise = layout.noise_mm
+    w_data = w
+    if robust or estimate_noise:
+        misfit: list = []
+        w, noise, left, row_out, done = _robust(log, layout, ref, model, forgetting, w, settle_band_deg, max_iter,
+                                                max_sigma, estimate_noise and forgetting == 1.0,
+                                                rounds=4 if robust else 1, misfit=misfit)
+        if misfit and robust:
+            left_misfit = (f"the residuals fail the fault test in {100 * misfit[0]:.0f} % of the rows: not a few "
+                           "faults but a model that does not fit the whole log (a mount drifting during it: "
+                           "--forgetting; scale errors: --model full); nothing was left out for it")
+        else:
+            left_misfit = None
+        if not robust:
+            w = w_data * (layout.noise_mm / noise)[None, :] ** 2
+            left[:] = False
+            row_out[:] = False
+            done = None
+    else:
+        done = None
+        left_misfit = None
+    gaps = log.time_gaps() if ref is not None and robust else np.zeros(len(log), bool)
+    left_notes = _left_out_notes(log, layout.names, left, row_out, gaps, ref is not None)
+    warnings: list[str] = [left_misfit] if left_misfit else []
     unobservable: list[str] = []
     extra = {}
     if ref is not None:
-        r = _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg)
+        r = done if done is not None else _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg)
+        if done is not None:  # its residuals cover the readings left out too: judge the fitted ones
+            r = dict(r, residual=np.where((w > 0)[:, :, None], r["residual"], 0.0))
+        ne = noise_from_residuals(r["residual"], w, noise, None, params_per_sensor=r["params"], p=None)
         th, s_th, scale, s_scale = r["theta"], r["sigma_theta"], r["scale"], r["sigma_scale"]
-        # Parameters the log cannot tell (a sensor whose surface hardly moved): keep the layout's.
+        # Parameters the log cannot tell: keep the layout's, and say why (the excitation).
+        why = _excitation_reasons(log, layout, _ideal_from_reference(log, layout, ref), w)
         bad_t = ~(s_th <= max_sigma)
         bad_k = ~(s_scale <= max_sigma) if model == "full" else np.zeros((N, 2), bool)
         for i in np.flatnonzero(bad_t | bad_k.any(axis=1)):
             unobservable.append(
                 f"sensor {layout.names[i]}: the log does not determine its "
                 f"{'misalignment' if bad_t[i] else 'scale'} (1σ = {np.degrees(s_th[i]):.3g} deg, "
-                f"scale 1σ = {s_scale[i].max():.3g}); its surface hardly moved: kept the layout's values")
+                f"scale 1σ = {s_scale[i].max():.3g}): {why[i]}; kept the layout's values")
         th = np.where(bad_t, np.radians(layout.misalignment_deg), th)
         scale = np.where(bad_k, layout.scale, scale)
         history, settle, band, chi2 = r["history"], r["settle"], r["band"], r["chi2_dof"]
@@ -474,20 +764,31 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         method, iterations, converged, phi = "reference", 0, True, None
     else:
         y = log.counts / layout.counts_per_mm[None, :, None]
-        sc = self_calibrate(y, w, layout.sensitivity_mm(), np.radians(layout.misalignment_deg), layout.scale,
-                            model=model, max_iter=max_iter, max_sigma=max_sigma, names=layout.names)
+        sc = done if done is not None else self_calibrate(
+            y, w, layout.sensitivity_mm(), np.radians(layout.misalignment_deg), layout.scale, model=model,
+            max_iter=max_iter, max_sigma=max_sigma, names=layout.names)
         q = len(PARAM_KINDS[model])
         s = np.sqrt(np.clip(np.diag(sc.cov), 0.0, None)).reshape(N, q)
         th, s_th = sc.theta_rad, s[:, 0]
         scale = sc.scale
         s_scale = s[:, 1:3] if q == 3 else np.zeros((N, 2))
         cov, chi2, phi = sc.cov, sc.chi2_dof, sc.phi
+        res, wj, h = _self_residuals(y, w, layout, sc.theta_rad, sc.scale, sc.phi, w)
+        ne = noise_from_residuals(res, wj, noise, h, params_per_sensor=q, p=None)
         unobservable = list(sc.unobservable)
-        for i in np.flatnonzero((s > max_sigma).any(axis=1)):
+        weak = (s > max_sigma).any(axis=1)
+        if weak.any():
+            ok = np.isfinite(sc.phi[:, 0])
+            m = np.einsum("iak,nk->nia", layout.sensitivity_mm(), np.where(ok[:, None], sc.phi, 0.0))
+            why = _excitation_reasons(log, layout, m, np.where(ok[:, None], w, 0.0))
+        for i in np.flatnonzero(weak):
             what = ", ".join(f"{k} (1σ {np.degrees(v):.3g} deg)" if k == "theta" else f"{k} (1σ {v:.3g})"
                              for k, v in zip(PARAM_KINDS[model], s[i]) if v > max_sigma)
-            unobservable.append(f"sensor {layout.names[i]}: {what} not determined by this log and layout: "
-                                "kept near the layout's value")
+            # The gauge holds only the undetermined *combinations* at the layout's values; the
+            # values written are the data's along the rest, so say that, not "kept".
+            unobservable.append(f"sensor {layout.names[i]}: {what} only weakly determined: {why[i]}; written as "
+                                f"estimated (theta {np.degrees(th[i]):.3g} deg, layout {layout.misalignment_deg[i]:.3g})"
+                                " with that 1σ, the undetermined combinations held at the layout's values")
         iterations, converged = sc.iterations, sc.converged
         if not converged:
             warnings.append(f"Gauss-Newton did not converge in {max_iter} iterations; the result is the last iterate")
@@ -501,21 +802,34 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
             history = CalibrationHistory(None, it, np.degrees(sc.history_theta_rad), None,
                                          sc.history_scale if q == 3 else None, None)
         method = "self"
-    if np.isfinite(chi2) and not 0.67 < chi2 < 1.5:
-        hint = " or scale errors the misalignment model ignores (try the full model)" if model == "misalignment" else ""
+    hint = " or scale errors the misalignment model ignores (try the full model)" if model == "misalignment" else ""
+    noise_out = sigma_noise = None
+    if estimate_noise and forgetting == 1.0:  # with forgetting the final fit describes only the latest data
+        known = np.isfinite(ne.noise_mm)
+        noise_out = np.where(known, ne.noise_mm, layout.noise_mm)
+        sigma_noise = np.where(known, ne.sigma_mm, np.nan)
+        ratio = noise_out / layout.noise_mm
+        for i in np.flatnonzero(known & ((ratio > 1.2) | (ratio < 1 / 1.2))):
+            why = " (a wrong noise_mm" + (hint + ")" if ratio[i] > 1 else ")")
+            warnings.append(f"sensor {layout.names[i]}: its noise is {ratio[i]:.3g} times the layout's noise_mm "
+                            f"({noise_out[i]:.3g} ± {sigma_noise[i]:.2g} mm measured, {layout.noise_mm[i]:.3g} in the "
+                            f"layout){why}; the calibrated layout carries the measured noise_mm")
+    elif np.isfinite(chi2) and not 0.67 < chi2 < 1.5:
         warnings.append(f"the residuals are {np.sqrt(chi2):.3g} times what noise_mm predicts: a wrong noise_mm in the "
                         f"layout{hint}; the 1σ values assume the noise and sensor models are right")
     names = layout.names
     kinds = ("theta",) if model == "misalignment" else ("theta", "kx", "ky")
     cal = layout.with_errors(misalignment_deg=np.degrees(th), scale=scale,
-                             name=(layout.name + "-calibrated") if layout.name else "calibrated")
+                             name=(layout.name + "-calibrated") if layout.name else "calibrated",
+                             noise_mm=noise_out, noise_mm_sigma=sigma_noise)
     return CalibrationResult(
         layout=cal, design=layout, model=model, method=method, names=names,
         misalignment_deg=np.degrees(th), sigma_misalignment_deg=np.degrees(s_th), scale=np.array(scale),
         sigma_scale=np.array(s_scale), cov=cov, param_names=[f"{s}.{k}" for s in names for k in kinds],
         history=history, settle_time_s=settle, settle_band_deg=band, unobservable=unobservable,
         warnings=warnings, iterations=iterations, converged=converged, chi2_dof=chi2, forgetting=forgetting,
-        phi=phi, identified=_identified(s_th, s_scale, model, max_sigma), **extra,
+        phi=phi, identified=_identified(s_th, s_scale, model, max_sigma), noise_mm=noise_out,
+        sigma_noise_mm=sigma_noise, left_out=left | row_out[:, None], left_out_notes=left_notes, **extra,
     )
 
 

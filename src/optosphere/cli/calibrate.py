@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError
 from ._common import EXIT_OK, Progress, add_time_unit, check_output, load_layout, positive
 
@@ -69,6 +71,11 @@ def run(a) -> int:
                     title=f"Misalignment of sensor {s} ({how}, {a.model} model)")
                 save_png(fig, out / f"fig6-{s}.png")
     prog.say(res.table())
+    for msg in res.left_out_notes:
+        prog.say(f"left out: {msg}")
+    if res.noise_mm is not None:
+        prog.say("noise measured from the residuals (written as noise_mm, noise_mm_sigma): " + ", ".join(
+            f"{n} {v:.4g} ± {e:.2g} mm" for n, v, e in zip(res.names, res.noise_mm, res.sigma_noise_mm) if np.isfinite(e)))
     for msg in res.unobservable:
         prog.say(f"not identifiable: {msg}")
     for msg in res.warnings:

@@ -28,6 +28,9 @@ def add_parser(sub):
                         "for logs of any length; the result does not depend on it)")
     add_time_unit(e)
 
+    e.add_argument("--noise-from-data", action="store_true",
+                   help="measure each sensor's noise from the log's residuals and use it instead of the "
+                        "layout's noise_mm (weights, monitor thresholds, 1-sigma)")
     e.add_argument("--no-monitor", action="store_true",
                    help="use every sensor with a reading (no fault detection or exclusion)")
     e.add_argument("--min-squal", type=float, default=None, metavar="Q",
@@ -45,6 +48,9 @@ def run(a) -> int:
     prog = Progress(a.quiet)
     check_output(a.out)
     layout = load_layout(a.layout)
+    if a.noise_from_data:  # measured on the first piece (up to --chunk-rows rows)
+        first = next(iter(iter_log(a.log, layout, chunk_rows=a.chunk_rows, time_unit=a.time_unit)))
+        layout = _noise_from_data(first, layout, prog)
     # The log is read, estimated and written in pieces (bounded memory for logs of any
     # length), with the estimator's state carried from piece to piece: the result is that of
     # one estimate() of the whole log.
@@ -88,6 +94,23 @@ def run(a) -> int:
     msg += _monitor_summary(summary, layout)
     prog.say(msg)
     return EXIT_OK
+
+
+def _noise_from_data(log, layout, prog):
+    """The layout with the noise measured from the log (where the log determines it)."""
+    from ..estimation.noise_fit import measure_noise
+
+    with prog.stage("measuring the sensors' noise from the residuals"):
+        est = measure_noise(log, layout)
+    known = np.isfinite(est.noise_mm)
+    for i, s in enumerate(layout.names):
+        if known[i]:
+            prog.say(f"  {s}: noise {est.noise_mm[i]:.4g} ± {est.sigma_mm[i]:.2g} mm "
+                     f"({est.ratio[i]:.3g} times the layout's {layout.noise_mm[i]:.4g} mm)")
+        else:
+            prog.say(f"  {s}: too few redundant readings to measure its noise; kept the layout's")
+    return layout.with_errors(noise_mm=np.where(known, est.noise_mm, layout.noise_mm),
+                              noise_mm_sigma=np.where(known, est.sigma_mm, np.nan))
 
 
 def _monitor_from_args(a):

@@ -9,10 +9,11 @@ NumPy reference engine; both return the same :class:`Track`.
 from ._engine_c import Estimator
 from ._front import estimate
 from .monitor import MonitorConfig, RedundancyWarning
+from .noise_fit import NoiseEstimate, measure_noise
 from .solver import IncrementSolver, attitude_covariance, euler_sigma_deg
 from .track import (FLAG_AFTER_GAP, FLAG_ALARM, FLAG_SLOW, FLAG_UNMONITORED, FLAG_UNRESOLVED, FLAG_UNSOLVED,
                     Track)
 
 __all__ = ["estimate", "Estimator", "Track", "IncrementSolver", "MonitorConfig", "RedundancyWarning",
            "attitude_covariance", "euler_sigma_deg", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED",
-           "FLAG_UNMONITORED", "FLAG_SLOW", "FLAG_AFTER_GAP"]
+           "FLAG_UNMONITORED", "FLAG_SLOW", "FLAG_AFTER_GAP", "measure_noise", "NoiseEstimate"]

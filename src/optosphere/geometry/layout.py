@@ -12,6 +12,7 @@ import math
 import os
 import re
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -99,7 +100,12 @@ class Layout:
         ``(kx_i, ky_i)``, per-axis scale factors of the reading.
     name : str, optional
     radius_mm : float, optional
-        Informational.
+        The shell's radius, mm.  Informational, but it must agree with the positions
+        (their distances from the centre) within 2 %: a mismatch is a typing error in one
+        of them.
+    noise_mm_sigma : array_like, shape (N,), optional
+        1-sigma of ``noise_mm`` where it was measured from data (``calibrate``); NaN or
+        None where it was given by hand.
 
     Notes
     -----
@@ -119,6 +125,7 @@ class Layout:
     name: str | None = None
     radius_mm: float | None = None
     source: str | None = field(default=None, repr=False)
+    noise_mm_sigma: np.ndarray | None = None
 
     def __init__(
         self,
@@ -133,6 +140,7 @@ class Layout:
         name: str | None = None,
         radius_mm: float | None = None,
         source: str | None = None,
+        noise_mm_sigma=None,
     ):
         path = source
         names = tuple(str(s) for s in names)
@@ -173,6 +181,16 @@ class Layout:
         noise = arr(1.0 / (cpm * math.sqrt(12.0)) if noise_mm is None else noise_mm, (n,), "noise_mm")
         mis = arr(0.0 if misalignment_deg is None else misalignment_deg, (n,), "misalignment_deg")
         sc = arr(1.0 if scale is None else scale, (n, 2), "scale")
+        noise_sigma = None
+        if noise_mm_sigma is not None:
+            ns = np.array(np.broadcast_to(np.asarray(
+                [np.nan if v is None else v for v in np.broadcast_to(np.asarray(noise_mm_sigma, dtype=object), (n,))],
+                dtype=float), (n,)))
+            if np.any(ns < 0):
+                raise InputError(f"sensor {names[int(np.argmax(ns < 0))]}: noise_mm_sigma must not be negative",
+                                 path=path, field="noise_mm_sigma")
+            ns.setflags(write=False)
+            noise_sigma = None if np.all(np.isnan(ns)) else ns
 
         for i, s in enumerate(names):
             if np.linalg.norm(r[i]) == 0.0:
@@ -220,6 +238,8 @@ class Layout:
         set_(self, "name", name)
         set_(self, "radius_mm", None if radius_mm is None else float(radius_mm))
         set_(self, "source", source)
+        set_(self, "noise_mm_sigma", noise_sigma)
+        _check_geometry(names, r, xu, yu, radius_mm, path)
         self._check_observable()
 
     # ------------------------------------------------------------------ construction
@@ -256,8 +276,11 @@ class Layout:
         r = OCTANT_SIGNS * (radius_mm / math.sqrt(3.0))
         return cls.from_positions(r, cpi=cpi, noise_mm=noise_mm, name=f"octant-{radius_mm:g}mm", radius_mm=radius_mm)
 
-    def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None) -> "Layout":
-        """A copy with installation errors (and/or noise) replaced; ``None`` keeps them."""
+    def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None,
+                    noise_mm_sigma=None) -> "Layout":
+        """A copy with installation errors (and/or noise) replaced; ``None`` keeps them.
+
+        A new ``noise_mm`` drops the old ``noise_mm_sigma`` unless one is given with it."""
         return Layout(
             self.names, self.position_mm, self.x_axis, self.y_axis, self.counts_per_mm,
             noise_mm=self.noise_mm if noise_mm is None else noise_mm,
@@ -265,6 +288,8 @@ class Layout:
             scale=self.scale if scale is None else scale,
             name=self.name if name is None else name,
             radius_mm=self.radius_mm,
+            noise_mm_sigma=noise_mm_sigma if noise_mm_sigma is not None else (
+                self.noise_mm_sigma if noise_mm is None else None),
         )
 
     def subset(self, names: Sequence[str]) -> "Layout":
@@ -274,6 +299,7 @@ class Layout:
             [self.names[i] for i in idx], self.position_mm[idx], self.x_axis[idx], self.y_axis[idx],
             self.counts_per_mm[idx], self.noise_mm[idx], self.misalignment_deg[idx], self.scale[idx],
             name=self.name, radius_mm=self.radius_mm,
+            noise_mm_sigma=None if self.noise_mm_sigma is None else self.noise_mm_sigma[idx],
         )
 
     # ------------------------------------------------------------------ model
@@ -377,7 +403,7 @@ class Layout:
         if not isinstance(sensors, list) or not sensors:
             raise InputError("no [[sensor]] tables", path=source, field="sensor")
         required = ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm")
-        optional = {"noise_mm", "misalignment_deg", "scale"}
+        optional = {"noise_mm", "noise_mm_sigma", "misalignment_deg", "scale"}
         cols: dict[str, list] = {k: [] for k in (*required, *optional)}
         for j, s in enumerate(sensors, start=1):
             label = f"sensor[{j}]" + (f" ({s.get('name')})" if isinstance(s, dict) and "name" in s else "")
@@ -415,11 +441,15 @@ class Layout:
             raise InputError("radius_mm must be a number", path=source, field="radius_mm")
         cpm = cols["counts_per_mm"]
         noise = [1.0 / (c * math.sqrt(12.0)) if v is None else v for v, c in zip(cols["noise_mm"], cpm)]
-        return cls(
+        layout = cls(
             cols["name"], cols["position_mm"], cols["x_axis"], cols["y_axis"], cpm,
             noise_mm=noise, misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
             name=doc.get("name"), radius_mm=radius, source=source,
+            noise_mm_sigma=None if all(v is None for v in cols["noise_mm_sigma"]) else cols["noise_mm_sigma"],
         )
+        _check_geometry(layout.names, layout.position_mm, layout.x_axis, layout.y_axis, layout.radius_mm, source,
+                        warn=True)
+        return layout
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
         """The layout as TOML (SPEC §3); written atomically to ``path`` if given."""
@@ -444,6 +474,10 @@ class Layout:
                 f"y_axis = {vec(self.y_axis[i])}",
                 f"counts_per_mm = {num(self.counts_per_mm[i])}",
                 f"noise_mm = {num(self.noise_mm[i])}",
+            ]
+            if self.noise_mm_sigma is not None and np.isfinite(self.noise_mm_sigma[i]):
+                lines.append(f"noise_mm_sigma = {num(self.noise_mm_sigma[i])}")
+            lines += [
                 f"misalignment_deg = {num(self.misalignment_deg[i])}",
                 f"scale = {vec(self.scale[i])}",
             ]
@@ -467,6 +501,68 @@ class Layout:
             (self.misalignment_deg, other.misalignment_deg), (self.scale, other.scale),
         ]
         return all(np.allclose(a, b, rtol=0, atol=atol) for a, b in pairs)
+
+
+#: Largest angle of a measuring axis out of the sensor's tangent plane: beyond it the file
+#: is wrong (an optical sensor measures the surface's motion across its view, and the
+#: surface moves in the tangent plane; an axis along the radius reads nothing).
+MAX_AXIS_TILT_DEG = 45.0
+#: Tilt of a measuring axis beyond which a warning asks whether it is meant.
+WARN_AXIS_TILT_DEG = 10.0
+#: Relative disagreement of radius_mm with the sensors' distances from the centre refused.
+RADIUS_TOL = 0.02
+
+
+def _check_geometry(names, r, x, y, radius_mm, path, warn: bool = False) -> None:
+    """Mounting mistakes a layout file can show by itself (issue 14 item 9).
+
+    Errors (the file is wrong): a measuring axis within 45° of the radius; ``radius_mm``
+    more than 2 % from a sensor's distance.  Warnings: an axis tilted beyond 10° out of the
+    tangent plane; a sensor whose ``z = x × y`` points away from the centre while the
+    others' point at it (or all of them do: sensors inside the shell?), i.e. a mirrored
+    sensor: its readings would be mirrored (SPEC §2: ``z = -r/|r|``, towards the centre).
+    Warnings only with ``warn`` (a layout read from a file, not every internal copy).
+    """
+    u = r / np.linalg.norm(r, axis=1, keepdims=True)
+    for v, what in ((x, "x_axis"), (y, "y_axis")):
+        tilt = np.degrees(np.arcsin(np.clip(np.abs(np.einsum("ij,ij->i", v, u)), 0.0, 1.0)))
+        for i in np.flatnonzero(tilt > MAX_AXIS_TILT_DEG):
+            raise InputError(
+                f"sensor {names[i]}: {what} {_fmt_vec(v[i])} is {90 - tilt[i]:.1f} deg from the radius "
+                f"{_fmt_vec(u[i])} (its optical axis): a sensor measures the surface's motion across its view, "
+                f"so {what} must lie in the plane tangent to the shell at position_mm", path=path, field=what)
+    if radius_mm is not None:
+        d = np.linalg.norm(r, axis=1)
+        off = np.abs(d - float(radius_mm)) / float(radius_mm) if radius_mm > 0 else np.full(len(d), np.inf)
+        for i in np.flatnonzero(off > RADIUS_TOL):
+            raise InputError(
+                f"radius_mm = {float(radius_mm):g} but sensor {names[i]} is {d[i]:.6g} mm from the centre "
+                f"(position_mm {_fmt_vec(r[i])}); position_mm is what the estimate uses: correct the one "
+                "that is wrong", path=path, field="radius_mm")
+    if not warn:
+        return
+    for v, what in ((x, "x_axis"), (y, "y_axis")):
+        tilt = np.degrees(np.arcsin(np.clip(np.abs(np.einsum("ij,ij->i", v, u)), 0.0, 1.0)))
+        for i in np.flatnonzero(tilt > WARN_AXIS_TILT_DEG):
+            warnings.warn(f"{path + ': ' if path else ''}sensor {names[i]}: {what} is tilted {tilt[i]:.1f} deg out of "
+                          "the plane tangent to the shell; it reads the motion times cos(tilt) -- is that meant?",
+                          stacklevel=4)
+    outward = np.einsum("ij,ij->i", np.cross(x, y), u) > 0
+    if outward.any():
+        where = f"{path + ': ' if path else ''}"
+        if outward.all() and len(names) > 1:
+            warnings.warn(f"{where}every sensor's z = x_axis × y_axis points away from the centre; SPEC's sensors "
+                          "look at the centre (z = -position/|position|). For sensors inside the shell looking "
+                          "out this is right; otherwise every reading is mirrored: swap x_axis and y_axis",
+                          stacklevel=4)
+        else:
+            for i in np.flatnonzero(outward):
+                warnings.warn(f"{where}sensor {names[i]}: z = x_axis × y_axis points away from the centre while "
+                              "the other sensors' point at it: its readings are those of a mirrored sensor (dx "
+                              "and dy swapped, or one sign flipped); right if its wiring does that, otherwise swap "
+                              "its x_axis and y_axis", stacklevel=4)
+def _fmt_vec(v) -> str:
+    return "[" + ", ".join(f"{e:.4g}" for e in v) + "]"
 
 
 def _toml_str(s: str) -> str:
