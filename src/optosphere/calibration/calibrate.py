@@ -732,7 +732,8 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         r = done if done is not None else _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg)
         if done is not None:  # its residuals cover the readings left out too: judge the fitted ones
             r = dict(r, residual=np.where((w > 0)[:, :, None], r["residual"], 0.0))
-        ne = noise_from_residuals(r["residual"], w, noise, None, params_per_sensor=r["params"], p=None)
+        if estimate_noise:
+            ne = noise_from_residuals(r["residual"], w, noise, None, params_per_sensor=r["params"], p=None)
         th, s_th, scale, s_scale = r["theta"], r["sigma_theta"], r["scale"], r["sigma_scale"]
         # Parameters the log cannot tell: keep the layout's, and say why (the excitation).
         why = _excitation_reasons(log, layout, _ideal_from_reference(log, layout, ref), w)
@@ -773,8 +774,9 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         scale = sc.scale
         s_scale = s[:, 1:3] if q == 3 else np.zeros((N, 2))
         cov, chi2, phi = sc.cov, sc.chi2_dof, sc.phi
-        res, wj, h = _self_residuals(y, w, layout, sc.theta_rad, sc.scale, sc.phi, w)
-        ne = noise_from_residuals(res, wj, noise, h, params_per_sensor=q, p=None)
+        if estimate_noise:
+            res, wj, h = _self_residuals(y, w, layout, sc.theta_rad, sc.scale, sc.phi, w)
+            ne = noise_from_residuals(res, wj, noise, h, params_per_sensor=q, p=None)
         unobservable = list(sc.unobservable)
         weak = (s > max_sigma).any(axis=1)
         if weak.any():
