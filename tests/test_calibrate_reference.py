@@ -29,7 +29,8 @@ def test_paper_setup_over_seeds():
         assert res.unobservable == [] and res.warnings == []
         assert np.all(res.settle_time_s <= 100.0)
         assert res.layout.equals(design.with_errors(misalignment_deg=res.misalignment_deg, name=res.layout.name,
-                                                    noise_mm=res.noise_mm))
+                                                    noise_mm=res.layout.noise_mm,
+                                                    calibration_cov=res.layout.calibration_cov))
         # the noise measured from the residuals is the simulated one, to its 1 sigma
         assert np.all(np.abs(res.noise_mm - design.noise_mm) <= z_limit(8) * res.sigma_noise_mm)
     errs, sig = np.array(errs), np.array(sig)

@@ -86,7 +86,7 @@ def test_noise_measured_from_the_data_goes_into_the_layout(tmp_path):
     assert cal.noise_mm_sigma is not None
     assert np.all(np.abs(cal.noise_mm - true_noise) < 4 * cal.noise_mm_sigma), (cal.noise_mm, cal.noise_mm_sigma)
     assert np.all(cal.noise_mm_sigma < 0.02 * true_noise)
-    assert any("times the layout's noise_mm" in w for w in res.warnings)
+    assert any("reading noise is" in w and "carries the measured noise_mm" in w for w in res.warnings)
     cal.to_toml(tmp_path / "cal.toml")
     back = osp.Layout.from_toml(tmp_path / "cal.toml")
     np.testing.assert_array_equal(back.noise_mm_sigma, cal.noise_mm_sigma)

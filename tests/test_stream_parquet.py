@@ -70,9 +70,10 @@ def test_estimate_in_pieces_is_estimate_at_once(faulty, piece):
     assert summary.excluded_any == int(np.bitwise_or.reduce(whole.excluded))
 
 
-def test_log_level_rule_runs_a_second_pass():
-    # A layout that does not fit its sensors: estimate() monitors again without exclusion,
-    # which only the last row can tell; in pieces, the second pass's rows replace the first's.
+def test_a_layout_that_does_not_fit_needs_one_pass_only():
+    # A layout that does not fit its sensors: the monitor suspends exclusion row by row
+    # (MonitorConfig.mismatch_rows), from the rows before, so pieces give the rows of one
+    # estimate() call in a single pass (there used to be a log-level rule and a second pass).
     design = osp.Layout.octant()
     truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
     sim = osp.simulate(design, truth_layout=truth, noise=False, duration_s=10.0, seed=2)
@@ -82,8 +83,9 @@ def test_log_level_rule_runs_a_second_pass():
     with pytest.warns(osp.estimation.RedundancyWarning, match="calibration does not fit"):
         summary = estimate_pieces(lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64)),
                                   design, lambda ts: passes.append(list(ts)))
-    assert summary.relaxed and len(passes) == 2
-    assert_same(whole, concat(passes[1]))
+    assert not summary.relaxed and len(passes) == 1
+    assert_same(whole, concat(passes[0]))
+    assert whole.excluded.any() and not whole.excluded[-100:].any()  # suspended
 
 
 def test_unmonitored_and_without_uncertainty_in_pieces(faulty):
@@ -141,7 +143,7 @@ def test_parquet_log_round_trip(tmp_path, faulty):
 
     table = pq.read_table(tmp_path / "log.parquet")
     assert table.column_names[:3] == ["t", "s1_dx", "s1_dy"]  # the CSV log's columns
-    assert str(table.schema.field("s5_dx").type) == "int64" and table.column("s5_dx").null_count > 0
+    assert str(table.schema.field("s5_dx").type) == "int32" and table.column("s5_dx").null_count > 0
     pieces = list(iter_log(tmp_path / "log.parquet", faulty.layout, chunk_rows=100))
     np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), log.counts)
 
@@ -183,3 +185,22 @@ def test_without_pyarrow_parquet_is_a_user_error(tmp_path, monkeypatch, faulty):
         faulty.log.write(tmp_path / "log.parquet")
     assert not (tmp_path / "log.parquet").exists()
     faulty.log.slice(0, 10).write(tmp_path / "log.csv")  # the CSV path needs no pyarrow
+
+
+def test_simulate_calibrate_estimate_with_parquet_files(tmp_path):
+    # Every command where a CSV goes, a .parquet goes: the same run through CSV and through
+    # Parquet files gives the same calibration and attitude (to the CSV's 15 decimals).
+    need_pyarrow()
+    atts = {}
+    for fmt in ("csv", "parquet"):
+        d = tmp_path / fmt
+        assert main(["simulate", "--out", str(d), "--duration", "20", "--quiet", "--misalignment-deg",
+                     "2,-1,1,0,0,1,-2,1"] + (["--parquet"] if fmt == "parquet" else [])) == 0
+        assert main(["calibrate", str(d / f"log.{fmt}"), "--layout", str(d / "layout.toml"), "--reference",
+                     str(d / f"truth.{fmt}"), "--out", str(d / "cal.toml")]) == 0
+        assert main(["estimate", str(d / f"log.{fmt}"), "--layout", str(d / "cal.toml"), "--out",
+                     str(d / f"att.{fmt}"), "--quiet"]) == 0
+        atts[fmt] = osp.io.read_attitude(d / f"att.{fmt}")
+    assert (tmp_path / "parquet" / "log.parquet").exists() and not (tmp_path / "parquet" / "log.csv").exists()
+    np.testing.assert_allclose(atts["parquet"][0], atts["csv"][0], rtol=0, atol=1e-9)  # t: 9 decimals in CSV
+    np.testing.assert_allclose(atts["parquet"][1], atts["csv"][1], rtol=0, atol=1e-9)

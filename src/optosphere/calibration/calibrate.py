@@ -48,12 +48,12 @@ from ..io._csv import EXACT, write_csv
 from ..io.attitude import read_attitude
 from ..io.log import Log
 from .reference import reference_increments
-from .rls import rls_run
+from .rls import forgetting_covariance, rls_run
 from .selfcal import MODELS, PARAM_KINDS, prefix_history, self_calibrate
 from ..geometry.sensor_model import decompose_installation, full_regressor, installation_matrix, paper_regressor
 from .mounting import detect_mounting_errors
 from .weights import SQUAL_FULL, SQUAL_MIN, reading_weights
-from ..estimation.noise_fit import leverages, noise_from_residuals, robust_outliers
+from ..estimation.noise_fit import leverages, noise_from_residuals, robust_outliers, white_noise
 
 __all__ = ["calibrate", "calibrate_report", "CalibrationResult", "CalibrationHistory", "settle_time",
            "reference_regression", "MODELS"]
@@ -345,6 +345,11 @@ def _with_reference(log, layout, ref, model, forgetting, w, settle_band_deg, res
 
     out = {}
     hx, hP = hist.x, hist.P
+    if forgetting < 1.0:
+        # With forgetting P is the inverse of the discounted information, not the estimate's
+        # covariance (that is the sandwich P D P, up to 1 + lambda smaller in variance): the
+        # 1-sigma and the settling bands use the covariance.
+        P, hP = forgetting_covariance(A, w, P, forgetting, hist.index, hP)
     if model == "misalignment":
         def theta_sigma(xs, Ps):
             a, b = xs[..., 0], xs[..., 1]
@@ -473,14 +478,15 @@ def _robust(log, layout, ref, model, forgetting, w0, settle_band_deg, max_iter, 
 
     misfit = [] if misfit is None else misfit
     n, N = w0.shape
-    noise = layout.noise_mm.copy()
+    noise = layout.reading_sigma_mm.copy()  # the whole reading noise (white and rounding)
     left = np.zeros((n, N), bool)
     row_out = np.zeros(n, bool)
     gaps = log.time_gaps() if ref is not None else np.zeros(n, bool)
     current = None  # no fit yet: the first round fits everything the weights admit
     for _ in range(rounds):
-        mon = _monitor_excluded(log, current.with_errors(noise_mm=noise)) if current is not None else np.zeros_like(left)
-        w_scaled = w0 * (layout.noise_mm / noise)[None, :] ** 2
+        mon = (_monitor_excluded(log, current.with_errors(noise_mm=white_noise(layout, noise, noise)[0]))
+               if current is not None else np.zeros_like(left))
+        w_scaled = w0 * (layout.reading_sigma_mm / noise)[None, :] ** 2
         w_fit = np.where(left | mon | row_out[:, None] | gaps[:, None], 0.0, w_scaled)
         fit, r, wj, h = _fit(log, layout, ref, model, forgetting, w_fit, w_scaled, settle_band_deg, max_iter, max_sigma)
         chi2 = wj * np.einsum("nia,nia->ni", r, r)
@@ -530,7 +536,7 @@ def _robust(log, layout, ref, model, forgetting, w0, settle_band_deg, max_iter, 
             # This round's fit used these very weights: it is the result (no refit).
             return w_fit, noise, *_split_rows(ref, w0, left, row_out), fit
         left, row_out, noise = new_left, new_rows, new_noise
-    w_scaled = w0 * (layout.noise_mm / noise)[None, :] ** 2
+    w_scaled = w0 * (layout.reading_sigma_mm / noise)[None, :] ** 2
     w_fit = np.where(left | row_out[:, None], 0.0, w_scaled)
     return w_fit, noise, *_split_rows(ref, w0, left, row_out), None
 
@@ -702,7 +708,7 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
                              "calibrate again", path=layout.source)
     left = np.zeros(w.shape, bool)
     row_out = np.zeros(len(log), bool)
-    noise = layout.noise_mm
+    noise = layout.reading_sigma_mm
     w_data = w
     if robust or estimate_noise:
         misfit: list = []
@@ -716,7 +722,7 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         else:
             left_misfit = None
         if not robust:
-            w = w_data * (layout.noise_mm / noise)[None, :] ** 2
+            w = w_data * (layout.reading_sigma_mm / noise)[None, :] ** 2
             left[:] = False
             row_out[:] = False
             done = None
@@ -808,14 +814,16 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     noise_out = sigma_noise = None
     if estimate_noise and forgetting == 1.0:  # with forgetting the final fit describes only the latest data
         known = np.isfinite(ne.noise_mm)
-        noise_out = np.where(known, ne.noise_mm, layout.noise_mm)
-        sigma_noise = np.where(known, ne.sigma_mm, np.nan)
-        ratio = noise_out / layout.noise_mm
+        reading = np.where(known, ne.noise_mm, layout.reading_sigma_mm)
+        ratio = reading / layout.reading_sigma_mm
+        # The layout's noise_mm is the white part; its rounding part stays as the layout has it.
+        noise_out, sigma_noise = white_noise(layout, np.where(known, ne.noise_mm, np.nan), ne.sigma_mm)
         for i in np.flatnonzero(known & ((ratio > 1.2) | (ratio < 1 / 1.2))):
             why = " (a wrong noise_mm" + (hint + ")" if ratio[i] > 1 else ")")
-            warnings.append(f"sensor {layout.names[i]}: its noise is {ratio[i]:.3g} times the layout's noise_mm "
-                            f"({noise_out[i]:.3g} ± {sigma_noise[i]:.2g} mm measured, {layout.noise_mm[i]:.3g} in the "
-                            f"layout){why}; the calibrated layout carries the measured noise_mm")
+            warnings.append(f"sensor {layout.names[i]}: its reading noise is {ratio[i]:.3g} times the layout's "
+                            f"({reading[i]:.3g} ± {ne.sigma_mm[i]:.2g} mm measured, {layout.reading_sigma_mm[i]:.3g} from "
+                            f"the layout's noise_mm){why}; the calibrated layout carries the measured noise_mm "
+                            f"({noise_out[i]:.3g} mm white)")
     elif np.isfinite(chi2) and not 0.67 < chi2 < 1.5:
         warnings.append(f"the residuals are {np.sqrt(chi2):.3g} times what noise_mm predicts: a wrong noise_mm in the "
                         f"layout{hint}; the 1σ values assume the noise and sensor models are right")
@@ -823,7 +831,9 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     kinds = ("theta",) if model == "misalignment" else ("theta", "kx", "ky")
     cal = layout.with_errors(misalignment_deg=np.degrees(th), scale=scale,
                              name=(layout.name + "-calibrated") if layout.name else "calibrated",
-                             noise_mm=noise_out, noise_mm_sigma=sigma_noise)
+                             noise_mm=noise_out, noise_mm_sigma=sigma_noise,
+                             calibration_cov=_per_sensor_cov(cov, N, len(kinds), np.degrees(s_th), s_scale, max_sigma,
+                                                             layout.calibration_cov))
     return CalibrationResult(
         layout=cal, design=layout, model=model, method=method, names=names,
         misalignment_deg=np.degrees(th), sigma_misalignment_deg=np.degrees(s_th), scale=np.array(scale),
@@ -833,6 +843,27 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
         phi=phi, identified=_identified(s_th, s_scale, model, max_sigma), noise_mm=noise_out,
         sigma_noise_mm=sigma_noise, left_out=left | row_out[:, None], left_out_notes=left_notes, **extra,
     )
+
+
+def _per_sensor_cov(cov: np.ndarray, N: int, q: int, sigma_theta_deg, sigma_scale, max_sigma: float,
+                    before: np.ndarray | None) -> np.ndarray:
+    """The calibrated layout's ``calibration_cov`` (N, 3, 3) of ``(misalignment_deg, kx, ky)``
+    from the calibration's covariance ``cov`` (N q, N q) of ``(theta rad[, kx, ky])`` per
+    sensor: its diagonal blocks (Cramér-Rao bound).  A parameter the log did not determine
+    keeps the layout's value and the layout's covariance of it (0 if it had none); with the
+    misalignment model the scale is the layout's, and so is its covariance."""
+    out = np.zeros((N, 3, 3)) if before is None else np.array(before, float)
+    to_deg = np.array([np.degrees(1.0), 1.0, 1.0])[:q]
+    for i in range(N):
+        b = cov[i * q:(i + 1) * q, i * q:(i + 1) * q] * np.outer(to_deg, to_deg)
+        keep = np.r_[sigma_theta_deg[i] <= np.degrees(max_sigma), (np.asarray(sigma_scale[i]) <= max_sigma)][:q]
+        idx = np.flatnonzero(keep)
+        # The identified parameters' block replaces the layout's (and their correlation with
+        # the rest, which calibration did not estimate, is dropped).
+        out[i, idx, :] = 0.0
+        out[i, :, idx] = 0.0
+        out[i][np.ix_(idx, idx)] = b[np.ix_(idx, idx)]
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
 def _identified(sigma_theta_rad, sigma_scale, model: str, max_sigma: float) -> np.ndarray:

@@ -161,7 +161,7 @@ def detect_mounting_errors(log: Log, layout: Layout, reference=None, w: np.ndarr
     N = layout.n_sensors
     y = log.counts / layout.counts_per_mm[None, :, None]
     if w is None:
-        w = np.where(log.valid, 1.0 / layout.noise_mm[None, :] ** 2, 0.0)
+        w = np.where(log.valid, 1.0 / layout.reading_sigma_mm[None, :] ** 2, 0.0)
     found: dict[int, tuple[int, float]] = {}
     skip: set[int] = set()
     for _ in range(2):  # once more without the sensors found wrong, which spoil the others' check

@@ -34,8 +34,9 @@ def add_parser(sub):
     e.add_argument("--threads", type=count, default=None, metavar="T",
                    help="threads of the C core (default: all cores; 1: the single-thread path)")
     e.add_argument("--chunk-rows", type=count, default=CHUNK_ROWS, metavar="R",
-                   help=f"rows read, estimated and written at a time (default {CHUNK_ROWS}: bounded memory "
-                        "for logs of any length; the result does not depend on it)")
+                   help=f"rows read, estimated and written at a time (default {CHUNK_ROWS}): memory stays bounded "
+                        "for logs of any length; any multiple of 8192 gives the result of the whole log at once, "
+                        "bit for bit")
     add_time_unit(e)
     e.add_argument("--noise-from-data", action="store_true",
                    help="measure each sensor's noise from the log's residuals (its first --chunk-rows rows) and "
@@ -245,11 +246,13 @@ def _noise_from_data(log, layout, prog):
     for i, s in enumerate(layout.names):
         if known[i]:
             prog.say(f"  {s}: noise {est.noise_mm[i]:.4g} ± {est.sigma_mm[i]:.2g} mm "
-                     f"({est.ratio[i]:.3g} times the layout's {layout.noise_mm[i]:.4g} mm)")
+                     f"({est.ratio[i]:.3g} times the layout's {layout.reading_sigma_mm[i]:.4g} mm)")
         else:
             prog.say(f"  {s}: too few redundant readings to measure its noise; kept the layout's")
-    return layout.with_errors(noise_mm=np.where(known, est.noise_mm, layout.noise_mm),
-                              noise_mm_sigma=np.where(known, est.sigma_mm, np.nan))
+    from ..estimation.noise_fit import white_noise
+
+    white, sigma = white_noise(layout, est.noise_mm, est.sigma_mm)
+    return layout.with_errors(noise_mm=white, noise_mm_sigma=sigma)
 
 
 def _csv_cell(s: str) -> str:

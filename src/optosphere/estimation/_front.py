@@ -15,8 +15,8 @@ import numpy as np
 from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c, _engine_numpy
-from .monitor import MonitorConfig, RedundancyWarning
-from .track import FLAG_AFTER_GAP, FLAG_ALARM, FLAG_UNRESOLVED, Track
+from .monitor import MonitorConfig
+from .track import FLAG_AFTER_GAP, Track
 
 __all__ = ["estimate"]
 
@@ -24,7 +24,7 @@ BACKENDS = ("auto", "c", "numpy")
 
 
 def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
-             monitor: bool | MonitorConfig = True, backend: str = "auto") -> Track:
+             monitor: bool | MonitorConfig = True, backend: str = "auto", threads: int | None = None) -> Track:
     """Attitude of the shell for every row of ``log``.
 
     Parameters
@@ -49,6 +49,12 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         sensors; the NumPy monitor if the window is longer than the C core's
         ``MONITOR_MAX_WINDOW``), else NumPy.  Both make the same monitor decisions and
         agree to 1e-12 in attitude.
+    threads : int or None
+        Cores the C engine uses (None, the default: all this process may run on).  1 is the
+        firmware library's sequential loop; with more, blocks of rows run in parallel and the
+        attitude chain is a blocked product: the same increments, monitor decisions and flags,
+        the attitude within 1e-12 of the sequential loop's (rounding), and the same bits for
+        any number of threads > 1 and from run to run.  The NumPy engine ignores it.
 
     Returns
     -------
@@ -61,7 +67,18 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         :func:`~optosphere.estimation.stream.estimate_pieces` applies it piece by piece with
         the same result; :meth:`Estimator.update` takes no times and applies none.
     """
-    track = _estimate(log, layout, uncertainty=uncertainty, monitor=monitor, backend=backend)
+    if log.n_sensors != layout.n_sensors:
+        raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
+    if log.names is not None and tuple(log.names) != tuple(layout.names):
+        raise ValueError("log and layout name the sensors differently; read the log with this layout")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
+    config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
+    threads = _engine_c.resolve_threads(threads)
+    # One rule for batch and streaming: the monitor itself suspends exclusion where it does not
+    # resolve the failures (MonitorConfig.mismatch_rows), row by row, as the Estimator and the
+    # firmware do; there is no whole-log rule here.
+    track, _ = _estimate_monitored(log, layout, config, uncertainty, backend, threads)
     gap = log.time_gaps()
     if gap.any():
         k = np.flatnonzero(gap)
@@ -81,60 +98,8 @@ def warn_gaps(row: int, jump_s: float, count: int, source: str | None, stackleve
         stacklevel=stacklevel + 1)
 
 
-def _estimate(log: Log, layout: Layout, *, uncertainty: bool, monitor, backend: str) -> Track:
-    if log.n_sensors != layout.n_sensors:
-        raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
-    if log.names is not None and tuple(log.names) != tuple(layout.names):
-        raise ValueError("log and layout name the sensors differently; read the log with this layout")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be 'auto', 'c' or 'numpy', got {backend!r}")
-    config = None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
-    with warnings.catch_warnings(record=True) as held:
-        warnings.simplefilter("always")
-        track, exclusion = _estimate_monitored(log, layout, config, uncertainty, backend)
-    alarmed = 0.0 if config is None else float(np.mean((track.flags & FLAG_ALARM) != 0))
-    unresolved = 0.0 if config is None else float(np.mean((track.flags & FLAG_UNRESOLVED) != 0))
-    if mismatch(exclusion, alarmed, unresolved):
-        # The test fails nearly everywhere and mostly stays failed after exclusion: the whole
-        # layout does not fit the sensors (noise_mm or calibration), and no exclusion can be
-        # trusted.  Excluding healthy sensors would only break the layout's symmetry (an
-        # uncalibrated octant: 0.54 deg of error with exclusion, 0.09 deg without), so the
-        # log is monitored again without exclusion: detect and flag only.
-        warn_mismatch(unresolved, stacklevel=4)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RedundancyWarning)
-            track, _ = _estimate_monitored(log, layout, replace(config, max_excluded=0), uncertainty, backend)
-        return track
-    for w in held:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return track
-
-
-#: A log whose rows alarm at least this often, and at least MISMATCH_UNRESOLVED of them stay
-#: inconsistent after exclusion, is taken to have a layout that does not fit its sensors
-#: (measured: uncalibrated octants alarm in 79-100 % of rows, 54-97 % unresolved), and is
-#: monitored without exclusion.  Faults beyond max_excluded over half a log alarm in ~50 %.
-MISMATCH_ALARMED = 0.7
-MISMATCH_UNRESOLVED = 0.5
-
-
-def mismatch(exclusion: bool, alarmed: float, unresolved: float) -> bool:
-    """The log-level rule: a monitor that could exclude, rows alarmed and unresolved (fractions
-    of the log) this often -- the layout does not fit its sensors."""
-    return bool(exclusion) and alarmed >= MISMATCH_ALARMED and unresolved >= MISMATCH_UNRESOLVED
-
-
-def warn_mismatch(unresolved: float, stacklevel: int = 2) -> None:
-    """The warning of the log-level rule (``unresolved``: fraction of the rows)."""
-    warnings.warn(
-        f"the residual test failed in {100 * unresolved:.0f} % of the rows even after excluding sensors: "
-        "the layout's noise_mm or calibration does not fit the sensors (calibrate first); "
-        "sensors were not excluded, every row uses all sensors and alarms are flagged",
-        RedundancyWarning, stacklevel=stacklevel + 1)
-
-
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,
-                        backend: str) -> tuple[Track, bool]:
+                        backend: str, threads: int = 1) -> tuple[Track, bool]:
     """One pass of :func:`estimate` on the engine ``backend`` selects; also returns whether
     the monitor could exclude."""
     if backend == "numpy":
@@ -143,6 +108,6 @@ def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, 
         _engine_c.warn_fallback()
         return _engine_numpy.run(log, layout, config, uncertainty)
     if config is None or backend == "c" or _engine_c.supports_monitor(layout, config):
-        return _engine_c.run(log, layout, config, uncertainty, stacklevel=6)
+        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5, threads=threads)
     # A window longer than the compiled monitor takes: the NumPy monitor, the C increments.
     return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["NoiseEstimate", "leverages", "measure_noise", "noise_from_residuals", "robust_outliers", "MEDIAN_CHI2_2",
+__all__ = ["white_noise", "NoiseEstimate", "leverages", "measure_noise", "noise_from_residuals", "robust_outliers", "MEDIAN_CHI2_2",
            "P_OUTLIER"]
 
 #: Median of a chi-square variable with 2 degrees of freedom, ``2 ln 2``.
@@ -173,12 +173,14 @@ def measure_noise(log, layout, *, p: float = P_OUTLIER, passes: int = 2) -> Nois
     Returns
     -------
     NoiseEstimate
+        Of the whole reading noise (white and, for whole-count sensors, rounding: the
+        layout's ``reading_sigma_mm``); :func:`white_noise` gives the layout's ``noise_mm``.
     """
     from .solver import IncrementSolver
 
     y = log.counts / layout.counts_per_mm[None, :, None]
     B = layout.reading_matrix_mm()
-    w_all = np.where(log.valid, 1.0 / layout.noise_mm[None, :] ** 2, 0.0)
+    w_all = np.where(log.valid, 1.0 / layout.reading_sigma_mm[None, :] ** 2, 0.0)
     out = np.zeros(w_all.shape, bool)
     solver = IncrementSolver(layout)
     for k in range(passes):
@@ -193,5 +195,22 @@ def measure_noise(log, layout, *, p: float = P_OUTLIER, passes: int = 2) -> Nois
         if k + 1 < passes:
             chi2 = np.where(use, w_all * np.einsum("nia,nia->ni", r, r), 0.0)
             out = robust_outliers(chi2, use, p)
-    est = noise_from_residuals(r, w, layout.noise_mm, h, p=None)
+    est = noise_from_residuals(r, w, layout.reading_sigma_mm, h, p=None)
     return NoiseEstimate(est.noise_mm, est.sigma_mm, est.ratio, est.dof, out)
+
+
+def white_noise(layout, reading_mm: np.ndarray, sigma_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The layout's ``noise_mm`` (white part) from a measured whole reading noise and its 1-sigma.
+
+    The layout's rounding part (``reading_sigma_mm^2 - noise_mm^2``, whole-count sensors)
+    is taken as known; what the readings show beyond it is white.  Where the measurement
+    is NaN the layout's values are kept (sigma NaN).
+    """
+    q2 = np.maximum(layout.reading_sigma_mm**2 - layout.noise_mm**2, 0.0)
+    known = np.isfinite(reading_mm)
+    white2 = np.where(known, np.maximum(np.nan_to_num(reading_mm) ** 2 - q2, 0.0), layout.noise_mm**2)
+    white = np.sqrt(white2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sig = np.where(known & (white > 0), np.nan_to_num(reading_mm) * np.nan_to_num(sigma_mm) / np.where(white > 0, white, 1.0),
+                       np.nan)
+    return white, sig
