@@ -175,22 +175,26 @@ def test_layout_geometry_mistakes(tmp_path, capsys):
         y_bad = y.copy()
         y_bad[1] = np.cross(x_bad[1], x[1])
         osp.Layout(good.names, r, x_bad, y_bad, good.counts_per_mm)
-    with pytest.raises(osp.InputError, match=r"radius_mm = 100 but sensor s1 is 50 mm"):
-        osp.Layout(good.names, r, x, y, good.counts_per_mm, radius_mm=100.0)
+    (tmp_path / "r.toml").write_text(good.to_toml().replace("radius_mm = 50.0", "radius_mm = 100.0"))
+    with pytest.warns(UserWarning, match=r"radius_mm = 100 but sensor s1"):
+        osp.Layout.from_toml(tmp_path / "r.toml")
     y_m = y.copy()
     y_m[4] = -y[4]  # z = x × y now points outward: a mirrored sensor (a warning: wiring may do that)
     osp.Layout(good.names, r, x, y_m, good.counts_per_mm).to_toml(tmp_path / "m.toml")
     with pytest.warns(UserWarning, match=r"m.toml: sensor s5: z = x_axis × y_axis points away .* mirrored"):
         osp.Layout.from_toml(tmp_path / "m.toml")
     # On the command line: exit 2, one line naming the file and the field.
-    text = good.to_toml().replace("radius_mm = 50.0", "radius_mm = 5.0")
+    radial = [repr(float(v)) for v in (r[0] / np.linalg.norm(r[0]))]
+    text = good.to_toml().replace(f"x_axis = [{', '.join(repr(float(v)) for v in x[0])}]",
+                                  f"x_axis = [{', '.join(radial)}]", 1)
+    assert text != good.to_toml()
     (tmp_path / "l.toml").write_text(text)
     sim = osp.simulate(good, duration_s=1.0, seed=1)
     sim.log.write_csv(tmp_path / "log.csv")
     status = main(["estimate", str(tmp_path / "log.csv"), "--layout", str(tmp_path / "l.toml"),
                    "--out", str(tmp_path / "a.csv"), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert status == 2 and len(err) == 1 and "l.toml" in err[0] and "radius_mm" in err[0]
+    assert status == 2 and len(err) == 1 and "l.toml" in err[0] and "x_axis" in err[0]
 
 
 def test_poor_excitation_is_explained_honestly():

@@ -1,4 +1,4 @@
-"""The one exception type for bad input (SPEC §4: exit status 2, one line, no traceback)."""
+"""The one exception type for bad input (docs/conventions.md §4: exit status 2, one line, no traceback)."""
 
 from __future__ import annotations
 
@@ -27,6 +27,8 @@ class InputError(ValueError):
 
     def __init__(self, message: str, *, path=None, row: int | None = None, field: str | None = None):
         self.path = os.fspath(path) if path is not None else None
+        if self.path == "-":
+            self.path = "standard input"
         self.row = row
         self.field = field
         self.reason = message

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress, check_output
+from ._common import EXIT_OK, Progress, add_verbosity, check_output
 
 #: Columns whose values are whole numbers in the formats (counts, surface quality, flags,
 #: sensor masks): stored as integers in Parquet when they are whole.
@@ -22,9 +22,9 @@ def add_parser(sub):
                                    ".csv.gz or .parquet (Parquet needs pyarrow: pip install \"optosphere[parquet]\"). "
                                    "Columns and values are kept exactly (an empty CSV cell is a Parquet null); "
                                    "the file is converted in pieces, so it may be larger than memory.")
-    c.add_argument("input", metavar="IN")
-    c.add_argument("output", metavar="OUT")
-    c.add_argument("--quiet", action="store_true", help="no progress messages")
+    c.add_argument("input", metavar="IN", help="the table to read: .csv, .csv.gz or .parquet")
+    c.add_argument("output", metavar="OUT", help="the table to write: .csv, .csv.gz or .parquet (never IN)")
+    add_verbosity(c)
     return c
 
 
@@ -33,9 +33,9 @@ def run(a) -> int:
     from ..io._csv import EXACT
     from ..io._tables import iter_table, table_writer
 
-    prog = Progress(a.quiet)
+    prog = Progress.from_args(a)
     src, dst = Path(a.input), Path(a.output)
-    check_output(dst, "OUT")
+    check_output(dst, "OUT", inputs=(src,))
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
         raise InputError("OUT is the same file as IN; give another name (IN is never overwritten)", path=dst)
     if not parquet.is_parquet(src) and not parquet.is_parquet(dst):

@@ -68,7 +68,11 @@ class Estimator(_Base):
         Integrity monitoring in the C core (``csrc/osp_monitor.h``, the same decisions as
         :mod:`optosphere.estimation.monitor`): every sample is tested, faulty sensors are excluded
         before the increment is solved and re-admitted later.  False (default): off;
-        True: the default :class:`~optosphere.MonitorConfig`.  Warns (or raises, with
+        True: the default :class:`~optosphere.MonitorConfig`.  The default differs from
+        :func:`optosphere.estimate` (on) on purpose: ``Estimator`` is the face of the C
+        library's per-sample call, where firmware opts into the monitor (``osp_update`` vs.
+        ``osp_update_monitored``, its own state and thresholds); ``estimate`` is the
+        user-level call, where monitoring is on (docs/conventions.md §5).  Warns (or raises, with
         ``strict``) when the layout has too little redundancy to isolate faults.
     threads : int or None
         Cores :meth:`batch` uses (None: all this process may run on; 1, the default: the
@@ -76,7 +80,7 @@ class Estimator(_Base):
 
     Notes
     -----
-    The estimator starts at the identity attitude (SPEC §1: S coincides with C before
+    The estimator starts at the identity attitude (docs/conventions.md §1: S coincides with C before
     the first sample).  ``update(counts_row)`` takes one (N, 2) row of counts (NaN = no
     reading) and returns the attitude quaternion ``(w, x, y, z)`` as a tuple; the other
     results of that sample are the properties ``euler_deg``, ``phi_c``, ``flags``,
