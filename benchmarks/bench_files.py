@@ -102,8 +102,9 @@ def main() -> None:
         stages.append(("write CSV", time.perf_counter() - t))
         if have_pq:
             t = time.perf_counter()
-            osp.read_log(d / "log.parquet", layout)
+            log_pq = osp.read_log(d / "log.parquet", layout)  # exact t (the CSV's has 9 decimals)
             stages.append(("read Parquet", time.perf_counter() - t))
+            track = osp.estimate(log_pq, layout)
             t = time.perf_counter()
             track.write(d / "attitude-whole.parquet")
             stages.append(("write Parquet", time.perf_counter() - t))
