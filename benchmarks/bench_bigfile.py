@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -54,14 +55,25 @@ def write_log(path: Path, layout: osp.Layout, rows: int, rate_hz: float, piece: 
 
 
 def run_estimate(log: Path, layout: Path, out: Path, extra: list[str]) -> tuple[float, float]:
-    """Time and peak RSS (MB) of ``optosphere estimate`` in a child process."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    """Time and peak RSS (MB) of ``optosphere estimate`` in a child process.
+
+    The peak is GNU time's (``/usr/bin/time -f %M``) where it exists: the rusage of a child
+    counts the pages it shared with this process between fork and exec, which would add
+    this process's own size."""
+    cmd = [sys.executable, "-m", "optosphere.cli", "estimate", str(log), "--layout", str(layout), "--out", str(out),
+           "--quiet"] + extra
+    gnu_time = shutil.which("time") or ("/usr/bin/time" if os.path.exists("/usr/bin/time") else None)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "optosphere.cli", "estimate", str(log), "--layout", str(layout), "--out",
-                    str(out), "--quiet"] + extra, check=True)
+    if gnu_time:
+        rep = out.with_name(out.name + ".rss")
+        subprocess.run([gnu_time, "-f", "%M", "-o", str(rep)] + cmd, check=True)
+        dt = time.perf_counter() - t0
+        peak_kb = float(rep.read_text().split()[-1])
+        rep.unlink()
+        return dt, peak_kb / 1024
+    subprocess.run(cmd, check=True)
     dt = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # KB, the largest child so far
-    return dt, max(peak, before) / 1024
+    return dt, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
 
 
 def main() -> None:
