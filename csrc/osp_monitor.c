@@ -145,6 +145,7 @@ int osp_monitor_config_init(osp_monitor_config *cfg, double p_false_alarm, doubl
     cfg->max_excluded = 2;
     cfg->window = OSP_MONITOR_MAX_WINDOW < 50 ? OSP_MONITOR_MAX_WINDOW : 50;
     cfg->min_squal = -OSP_INF;
+    cfg->mismatch_rows = 50;
     return OSP_OK;
 }
 
@@ -182,13 +183,27 @@ static void pinv2(double a, double b, double c, double out[3])
     }
 }
 
-static void pattern_setup(const osp_monitor *mon, uint32_t mask, osp_monitor_pattern *pat)
+static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_monitor_pattern *pat)
 {
+    const osp_layout *lay = mon->layout;
     memset(pat, 0, sizeof *pat);
     pat->mask = mask;
+    pat->win = win;
     pat->dof = 2 * osp_popcount32(mask) - 3;
-    /* P only; each C_j^-1 when a t_j is first needed (pattern_cinv). */
-    pat->solved = osp_layout_cov(mon->layout, mask, pat->cov_rad2);
+    /* P only; each C_j^-1 when a t_j is first needed (pattern_cinv). Observability is the
+     * geometry's: decided with the row's weights, also for window sums. */
+    pat->solved = osp_layout_cov(lay, mask, pat->cov_rad2);
+    if (pat->solved && win) {
+        /* P of the window sums: (sum_i w_win_i B_i^T B_i)^-1 over the used sensors. */
+        double info[6] = {0, 0, 0, 0, 0, 0};
+        int j, k;
+        for (j = 0; j < lay->n_sensors; j++) {
+            const double r = mon->var_count2[j] / mon->var_win_count2[j]; /* w_win / w */
+            if (!((mask >> j) & 1u)) continue;
+            for (k = 0; k < 6; k++) info[k] += r * lay->info_rad2inv[j][k];
+        }
+        pat->solved = osp_internal_sym3_inverse(info, lay->info_max_rad2inv, pat->cov_rad2);
+    }
     if (pat->solved) {
         int j, k;
         double worst = 0.0;
@@ -216,7 +231,8 @@ static const osp_mreal *pattern_cinv(const osp_monitor *mon, osp_monitor_pattern
     if (!(pat->cinv_done & bit)) {
         const double(*B)[3] = mon->layout->reading_counts_per_rad[j];
         const double(*P)[3] = (const double(*)[3])pat->cov_rad2;
-        const double sign = (pat->mask & bit) ? -1.0 : 1.0, var = mon->var_count2[j];
+        const double sign = (pat->mask & bit) ? -1.0 : 1.0;
+        const double var = pat->win ? mon->var_win_count2[j] : mon->var_count2[j];
         double BP[2][3], S[2][2], ci[3];
         int a, b, k;
         for (a = 0; a < 2; a++)
@@ -258,22 +274,24 @@ static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pa
     return pat->isolable;
 }
 
-/* The pattern of `mask`, from the cache (least recently used slot replaced). */
-static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask)
+/* The pattern of `mask` (win: of window sums), from the cache (least recently used slot
+ * replaced). */
+static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
 {
     osp_monitor_pattern *slot = &mon->cache[0];
     int i;
-    if (mask == mon->layout->full_mask) return &mon->full;
+    win = win && mon->win_differs;
+    if (mask == mon->layout->full_mask) return win ? &mon->full_win : &mon->full;
     mon->clock++;
     for (i = 0; i < OSP_MONITOR_CACHE; i++) {
         osp_monitor_pattern *p = &mon->cache[i];
-        if (p->stamp != 0 && p->mask == mask) {
+        if (p->stamp != 0 && p->mask == mask && p->win == win) {
             p->stamp = mon->clock;
             return p;
         }
         if (p->stamp < slot->stamp) slot = p;
     }
-    pattern_setup(mon, mask, slot);
+    pattern_setup(mon, mask, win, slot);
     slot->stamp = mon->clock;
     return slot;
 }
@@ -309,7 +327,8 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double sc
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
-    osp_monitor_pattern *p = get_pattern(mon, mask);
+    osp_monitor_pattern *p = get_pattern(mon, mask, !row);
+    const osp_mreal *wm = p->win ? mon->weight_win_m : mon->weight_m;
     osp_mreal x2 = 0;
     int j, k;
 #if OSP_SP_FPU
@@ -358,7 +377,7 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double sc
         for (j = 0; j < N; j++) {
             if (!((mask >> j) & 1u)) continue;
             for (k = 0; k < 3; k++)
-                btwc[k] += mon->weight_m[j] * (mon->reading_m[j][0][k] * res->c[2 * j] + mon->reading_m[j][1][k] * res->c[2 * j + 1]);
+                btwc[k] += wm[j] * (mon->reading_m[j][0][k] * res->c[2 * j] + mon->reading_m[j][1][k] * res->c[2 * j + 1]);
         }
         for (k = 0; k < 3; k++) res->phi_m[k] = p->cov_m[k][0] * btwc[0] + p->cov_m[k][1] * btwc[1] + p->cov_m[k][2] * btwc[2];
         for (k = 0; k < 3; k++) res->phi[k] = (double)res->phi_m[k];
@@ -366,7 +385,7 @@ static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double sc
     for (j = 0; j < N; j++) {
         if (!((mask >> j) & 1u)) continue;
         residual(mon, res, j);
-        x2 += mon->weight_m[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
+        x2 += wm[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
     }
     res->x2 = (double)x2 * scale;
 }
@@ -405,7 +424,7 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     int i, j, d, N;
     if (mon == NULL || lay == NULL || cfg == NULL) return OSP_EINVAL;
     if (cfg->hold_off < 0 || cfg->readmit_after < 0 || cfg->max_excluded < 0 || cfg->window < 0 ||
-        cfg->window > OSP_MONITOR_MAX_WINDOW)
+        cfg->window > OSP_MONITOR_MAX_WINDOW || cfg->mismatch_rows < 0)
         return OSP_EINVAL;
     N = lay->n_sensors;
     for (d = 1; d <= 2 * N - 3; d++)
@@ -419,6 +438,15 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
         int a, k;
         mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
         mon->weight_m[i] = (osp_mreal)lay->weight_per_count2[i];
+        /* Window sums / sqrt(W): white noise keeps its variance, the rounding errors
+         * telescope to the two at the window's ends (monitor.py, "Window noise"). */
+        if (cfg->window > 0 && lay->round_var_count2[i] > 0.0) {
+            mon->var_win_count2[i] = lay->white_var_count2[i] + 2.0 * lay->round_var_count2[i] / cfg->window;
+            mon->win_differs = 1;
+        } else {
+            mon->var_win_count2[i] = mon->var_count2[i];
+        }
+        mon->weight_win_m[i] = (osp_mreal)(1.0 / mon->var_win_count2[i]);
         for (a = 0; a < 2; a++)
             for (k = 0; k < 3; k++) mon->reading_m[i][a][k] = (osp_mreal)lay->reading_counts_per_rad[i][a][k];
     }
@@ -440,7 +468,8 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
     mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
-    pattern_setup(mon, lay->full_mask, &mon->full);
+    pattern_setup(mon, lay->full_mask, 0, &mon->full);
+    if (mon->win_differs) pattern_setup(mon, lay->full_mask, 1, &mon->full_win);
     for (j = 0; j < N; j++) (void)pattern_cinv(mon, &mon->full, j); /* the fault-onset row's */
     osp_monitor_reset(mon);
     return OSP_OK;
@@ -450,6 +479,8 @@ void osp_monitor_reset(osp_monitor *mon)
 {
     int i;
     mon->excluded = 0;
+    mon->score = 0;
+    mon->suspended = 0;
     mon->n_rows = 0;
     mon->ring_pos = 0;
     for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = mon->run_len[i] = 0;
@@ -470,7 +501,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
     test_result r, rw;
-    int j, have_w;
+    int j, have_w, tested;
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
     for (j = 0; j < N; j++) {
@@ -498,7 +529,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     }
     mon->n_rows++;
 
-    if (!mon->exclusion) {
+    if (!mon->exclusion || mon->suspended) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
         run_test(mon, c, key_valid, 1.0, 1, &r);
@@ -508,7 +539,17 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             run_test(mon, cw, key_win, inv_w, 0, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
-        if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | (fail_row ? OSP_FLAG_UNRESOLVED : OSP_FLAG_SLOW);
+        /* Nothing can be excluded: every failure stays unresolved (the window's too). */
+        if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | OSP_FLAG_UNRESOLVED | (fail_row ? 0u : OSP_FLAG_SLOW);
+        if (mon->suspended && r.solved && r.dof >= 1) {
+            /* Monitor._step_suspended: the score falls with every passing row. */
+            if (fail_row || fail_win) {
+                if (mon->score < cfg->mismatch_rows) mon->score++;
+            } else if (--mon->score <= 0) {
+                mon->score = 0;
+                mon->suspended = 0;
+            }
+        }
         dec->used = key_valid;
         dec->excluded = 0;
         dec->chi2 = r.x2;
@@ -523,6 +564,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     run_test(mon, c, key, 1.0, 1, &r);
     have_w = key_win != 0;
     if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
+    tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
     } else if (r.dof < 1) {
@@ -533,7 +575,6 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             const int fail_win = have_w && rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
             test_result *src = fail_row ? &r : &rw;
             uint32_t iso, key2;
-            unsigned stuck_here;
             double best = -OSP_INF;
             int jbest = -1;
             test_result r2;
@@ -547,15 +588,16 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
                     best = src->t[j];
                     jbest = j;
                 }
-            stuck_here = fail_row ? OSP_FLAG_UNRESOLVED : 0u;
+            /* A test (row or window) that still fails after the allowed exclusions leaves
+             * the row unresolved. */
             if (jbest < 0 || !isfinite(best) || osp_popcount32(mon->excluded) >= cfg->max_excluded) {
-                flags |= stuck_here;
+                flags |= OSP_FLAG_UNRESOLVED;
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
             run_test(mon, c, key2, 1.0, 1, &r2);
             if (!r2.solved || r2.dof < 1) {
-                flags |= stuck_here;
+                flags |= OSP_FLAG_UNRESOLVED;
                 break;
             }
             mon->excluded |= (uint32_t)1 << jbest;
@@ -582,12 +624,25 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
                 mon->good[j] = 0;
                 continue;
             }
-            /* With the window test on, only a row with the window's verdict counts. */
-            ok = tj <= cfg->consistent_threshold_2dof && (W > 0 ? twj <= cfg->consistent_threshold_2dof : 1);
+            /* The window's verdict counts where the sensor has one (NaN: no full window,
+             * e.g. after a dropout); the row's always does. */
+            ok = tj <= cfg->consistent_threshold_2dof && !(twj > cfg->consistent_threshold_2dof);
             mon->good[j] = ok ? mon->good[j] + 1 : 0;
         }
         if (mon->hold[j] > 0) mon->hold[j]--;
         if (mon->hold[j] == 0 && mon->good[j] >= cfg->readmit_after) mon->excluded &= ~bit;
+    }
+    if (tested) {
+        /* Suspension score (Monitor.step): exclusion that does not resolve is suspended. */
+        if (flags & OSP_FLAG_UNRESOLVED)
+            mon->score++;
+        else if (mon->score > 0)
+            mon->score--;
+        if (cfg->mismatch_rows > 0 && mon->score >= cfg->mismatch_rows) {
+            mon->suspended = 1;
+            mon->excluded = 0;
+            for (j = 0; j < N; j++) mon->hold[j] = mon->good[j] = 0;
+        }
     }
     dec->used = key;
     dec->excluded = row_excluded;

@@ -70,9 +70,10 @@ def test_estimate_in_pieces_is_estimate_at_once(faulty, piece):
     assert summary.excluded_any == int(np.bitwise_or.reduce(whole.excluded))
 
 
-def test_log_level_rule_runs_a_second_pass():
-    # A layout that does not fit its sensors: estimate() monitors again without exclusion,
-    # which only the last row can tell; in pieces, the second pass's rows replace the first's.
+def test_a_layout_that_does_not_fit_needs_one_pass_only():
+    # A layout that does not fit its sensors: the monitor suspends exclusion row by row
+    # (MonitorConfig.mismatch_rows), from the rows before, so pieces give the rows of one
+    # estimate() call in a single pass (there used to be a log-level rule and a second pass).
     design = osp.Layout.octant()
     truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
     sim = osp.simulate(design, truth_layout=truth, noise=False, duration_s=10.0, seed=2)
@@ -82,8 +83,9 @@ def test_log_level_rule_runs_a_second_pass():
     with pytest.warns(osp.estimation.RedundancyWarning, match="calibration does not fit"):
         summary = estimate_pieces(lambda: (sim.log.slice(i, i + 64) for i in range(0, len(sim.log), 64)),
                                   design, lambda ts: passes.append(list(ts)))
-    assert summary.relaxed and len(passes) == 2
-    assert_same(whole, concat(passes[1]))
+    assert not summary.relaxed and len(passes) == 1
+    assert_same(whole, concat(passes[0]))
+    assert whole.excluded.any() and not whole.excluded[-100:].any()  # suspended
 
 
 def test_unmonitored_and_without_uncertainty_in_pieces(faulty):
