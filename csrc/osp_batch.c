@@ -44,15 +44,17 @@ void osp_block_prime(osp_monitor *mon, size_t n_before, const double *counts, co
     int i;
     osp_monitor_reset(mon);
     for (r = 0; r < n_before; r++) osp_monitor_step(mon, counts + r * stride, squal ? squal + r * N : NULL, &d);
-    /* The speculation: nothing excluded. hold and good only matter for excluded sensors
-     * (an exclusion sets both), so clearing them is the clean state. */
+    /* The speculation: nothing excluded, no suspension score. hold and good only matter for
+     * excluded sensors (an exclusion sets both), so clearing them is the clean state. */
     mon->excluded = 0;
+    mon->score = 0;
+    mon->suspended = 0;
     for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = 0;
 }
 
 int osp_block_clean(const osp_monitor *mon)
 {
-    return mon->excluded == 0;
+    return mon->excluded == 0 && mon->score == 0 && !mon->suspended;
 }
 
 /* q_r = L_r (x) q0, renormalised (the chain's product, SPEC §1's order). */

@@ -10,8 +10,8 @@
  *     decisions and the block's own attitude chain and covariance, started from the identity
  *     (the chain is a product, q_r = L_r (x) q_start with L_r the block's own product).
  *     A block other than the first starts its monitor from osp_block_prime() (the window of
- *     the rows before it, nothing excluded): a speculation, right whenever the monitor has
- *     nothing excluded at the end of the block before, which the caller checks in order
+ *     the rows before it, nothing excluded, no suspension): a speculation, right whenever
+ *     the monitor is in that state at the end of the block before, which the caller checks in order
  *     (osp_block_clean()) and otherwise runs the block again from the true monitor.
  *  2. osp_block_carry(), in order: the state at each block's start from the block before
  *     (q_start' = L_end (x) q_start, P_start' = R(L_end) P_start R(L_end)^T + S_end).
@@ -54,13 +54,14 @@ size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const dou
  * A monitor for a block that starts after the rows `counts` (n_before rows, normally the
  * cfg.window rows just before the block): reset, those rows fed through it, then
  * everything it excluded forgotten. Its window is then what the monitor run over the whole
- * log has at the block's start (exactly, for whole-number counts); its exclusions are
- * the speculation "nothing excluded".
+ * log has at the block's start (exactly, for whole-number counts); its exclusions and
+ * suspension score are the speculation "nothing excluded, score 0".
  */
 void osp_block_prime(osp_monitor *mon, size_t n_before, const double *counts, const double *squal);
 
-/** 1 if the monitor has nothing excluded: a block starting from this state gives what the
- *  speculative start of osp_block_prime() gave. */
+/** 1 if the monitor has nothing excluded, a zero suspension score and no suspension: a
+ *  block starting from this state gives what the speculative start of osp_block_prime()
+ *  gave (the monitor's other state is its window, which the priming reproduces). */
 int osp_block_clean(const osp_monitor *mon);
 
 /**

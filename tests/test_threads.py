@@ -111,3 +111,18 @@ def test_threads_option():
     for bad in (0, 65, 1.5, True):
         with pytest.raises(ValueError):
             Estimator(layout, threads=bad)
+
+
+def test_threads_with_the_monitor_suspended(small_blocks):
+    # A layout that does not fit its sensors: the monitor's suspension score and state cross
+    # block boundaries (the speculation "score 0, not suspended" fails there and the block
+    # runs again in order); decisions stay those of the sequential loop.
+    design = osp.Layout.octant()
+    truth = design.with_errors(misalignment_deg=np.linspace(3.1, 3.8, 8))
+    sim = osp.simulate(design, truth_layout=truth, noise=False, duration_s=20.0, seed=2)
+    seq = Estimator(design, monitor=True, threads=1).batch(sim.log.counts)
+    par = Estimator(design, monitor=True, threads=2).batch(sim.log.counts)
+    assert (seq.flags & osp.estimation.FLAG_UNRESOLVED).mean() > 0.3
+    for f in EXACT_FIELDS:
+        np.testing.assert_array_equal(getattr(par, f), getattr(seq, f), err_msg=f)
+    np.testing.assert_allclose(par.quat, seq.quat, rtol=0, atol=1e-12)
