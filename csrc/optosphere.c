@@ -596,7 +596,7 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
 {
     double e[3] = {0.0, 0.0, 0.0};
     int i, j, k, lock = 0;
-    /* Output: w >= 0 (SPEC §1). */
+    /* Output: w >= 0 (docs/conventions.md §1). */
     for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
     if (want_euler || sigma != NULL) {
         lock = euler_zyx_rad(quat, e);
@@ -692,7 +692,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                          OSP_MAX_INCREMENT_RAD * OSP_MAX_INCREMENT_RAD) {
         double dq[4], n;
         osp_quat_from_rotvec(phi, dq); /* eq. 8 */
-        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), SPEC §1 */
+        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
         n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
         if (fabs(n - 1.0) < 1e-6) {
             /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from ..errors import InputError
-from ._common import EXIT_OK, load_layout, positive
+from ._common import EXIT_OK, add_out, add_verbosity, load_layout, positive
 
 
 def add_parser(sub):
@@ -21,15 +21,15 @@ def add_parser(sub):
                     "gaps.csv and summary.json. Files are flushed every 50 ms and synced every second. Reconnects "
                     "when the device disappears. Ctrl-C ends it.")
     r.add_argument("source", metavar="SOURCE", help="serial port or pyserial URL")
-    r.add_argument("--layout", required=True, metavar="L.toml")
-    r.add_argument("--out", required=True, metavar="DIR", help="a new (or empty) folder")
+    r.add_argument("--layout", required=True, metavar="L.toml", help="the instrument (docs/conventions.md §3.1)")
+    add_out(r, "DIR", "a new (or empty) folder")
     r.add_argument("--duration", type=positive, default=None, metavar="S", help="stop after S seconds")
     r.add_argument("--idle-exit", type=positive, default=None, metavar="S",
                    help="stop when nothing arrived for S seconds (default: keep waiting and reconnecting)")
     r.add_argument("--header-timeout", type=positive, default=5.0, metavar="S",
                    help="how long to wait for the device's first header (default 5)")
     r.add_argument("--no-monitor", action="store_true", help="live attitude without the fault monitor")
-    r.add_argument("--quiet", action="store_true", help="no status line")
+    add_verbosity(r)
     return r
 
 

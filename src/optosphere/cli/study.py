@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
-from ._common import EXIT_OK, Progress
+from ._common import EXIT_OK, Progress, add_out, add_verbosity, check_outputs_in
 
 
 def add_parser(sub):
@@ -17,28 +17,27 @@ def add_parser(sub):
                     "statistic: error median/95 %/max over time, 1-sigma beside the prediction, random walk, "
                     "calibration and fault-monitor figures), DIR/error-growth.png and DIR/tradeoff.png. Finished "
                     "chunks are kept in DIR/chunks: run again to resume. Example: examples/studies/.")
-    s.add_argument("study", metavar="STUDY.toml")
-    s.add_argument("--out", required=True, metavar="DIR", help="output folder (created; resumed if it holds chunks)")
+    s.add_argument("study", metavar="STUDY.toml", help="the study: design points (grid or list), seeds, times")
+    add_out(s, "DIR", "output folder (created; resumed if it holds chunks)")
     s.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
                    help="run on this Dask cluster (default: a local cluster of processes, one per core)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes of the local cluster (default: the cores); 0 runs in this process without Dask")
     s.add_argument("--no-figures", action="store_true", help="write the table only")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_verbosity(s)
     return s
 
 
 def run(a) -> int:
     from ..reports.study import load_study, run_study
 
-    prog = Progress(a.quiet)
+    prog = Progress.from_args(a, stdout_taken=False)
     if a.workers is not None and a.workers < 0:
         raise InputError(f"--workers must be >= 0, got {a.workers}")
     if a.scheduler and a.workers is not None:
         raise InputError("give --scheduler or --workers, not both")
     out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        raise InputError("--out must be a folder; this is a file", path=out)
+    check_outputs_in(out, [("results.csv", "csv")], inputs=(a.study,), force=a.force)
     st = load_study(a.study)
     res = run_study(st, out, scheduler=a.scheduler, workers=a.workers, quiet=a.quiet, figures=not a.no_figures)
     rate = res.rows / res.seconds if res.seconds > 0 else float("nan")

@@ -4,8 +4,8 @@ The criterion is A-optimal: the trace of the increment covariance ``Q = F^-1``,
 ``F = sum_i w_i H_i^T H_i`` (paper eq. 5-7), which sets the attitude random walk
 (``tr P_k = k tr Q`` whatever the motion, :mod:`optosphere.estimation.predict`).  For a sensor
 looking at the centre ``H_i^T H_i = R^2 I - r_i r_i^T``: its turn about its own optical axis
-changes nothing, so the design chooses positions (unit vectors ``u_i``) and keeps the SPEC's
-default axes, turned by ``roll_deg`` if the mount wants another one.  With equal sensors
+changes nothing, so the design chooses positions (unit vectors ``u_i``) and keeps the standard
+axes (docs/conventions.md §2), turned by ``roll_deg`` if the mount wants another one.  With equal sensors
 ``F = w R^2 (N I - sum u_i u_i^T)`` and ``tr F^-1`` is least when ``sum u_i u_i^T = N/3 I``
 (the octant is one such set; any set symmetric enough is as good).
 
@@ -239,7 +239,7 @@ def design_layout(n_sensors: int, radius_mm: float, *, cpi: float = 10000.0, noi
         but do not move the optimum.
     constraints : DesignConstraints, optional
     roll_deg : float
-        Turn of every sensor about its optical axis from the SPEC's default axes (no effect on
+        Turn of every sensor about its optical axis from the standard axes of docs/conventions.md §2 (no effect on
         the information: ``H^T H = R^2 I - r r^T``).
     starts : int
         Random feasible starts of the optimiser (seeded by ``seed``: the same call gives the

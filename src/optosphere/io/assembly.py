@@ -1,7 +1,7 @@
 """Decoded link frames -> log rows: sequence numbers, wrapping totals and time, reconnects, resets.
 
 The :class:`Assembler` turns the rows of :class:`~optosphere.io.link.Decoder` into the rows of a
-sensor log (SPEC §3): ``t`` from the sensor-side timestamp (unwrapped modulo 2^32 us), counts as
+sensor log (docs/conventions.md §3): ``t`` from the sensor-side timestamp (unwrapped modulo 2^32 us), counts as
 the difference of consecutive running totals modulo 2^32 (a lost frame's counts are in the next
 frame's difference: time resolution is lost, rotation is not), NaN where a sensor reported no
 valid reading.  It counts what the link lost (by sequence number) and records every gap.

@@ -4,7 +4,7 @@ A recording folder holds (docs/link.md, "Recording folder"):
 
 ``raw.bin``          the bytes exactly as received (for replay and for debugging a decoder)
 ``raw-events.csv``   where in ``raw.bin`` the link came up, went down, or bytes were dropped
-``log.csv``          the sensor log (SPEC §3): ``t``, ``<s>_dx``, ``<s>_dy``, ``<s>_squal``
+``log.csv``          the sensor log (docs/conventions.md §3): ``t``, ``<s>_dx``, ``<s>_dy``, ``<s>_squal``
 ``attitude.csv``     the live attitude (when an attitude sink is given)
 ``gaps.csv``         every gap: frames lost by sequence number, reconnects, resets
 ``summary.json``     frames, lost, CRC failures, resyncs, reconnects, times
