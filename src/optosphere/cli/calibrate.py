@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError
 from ._common import (EXIT_OK, Progress, add_out, add_verbosity, check_output, check_outputs_in, check_stdin,
                       load_layout, positive)
+from ._common import add_time_unit
 
 
 
@@ -31,6 +34,7 @@ def add_parser(sub):
                    help="with --reference: how the reference's rotations relate to the sensors' integrated rates "
                         "(continuous: coning removed; default: the log's own, else continuous; docs/motion.md)")
     add_verbosity(c)
+    add_time_unit(c)
     return c
 
 
@@ -52,7 +56,7 @@ def run(a) -> int:
                          inputs=inputs, force=a.force)
     layout = load_layout(a.layout)
     with prog.stage(f"reading {a.log}"):
-        log = read_log(a.log, layout)
+        log = read_log(a.log, layout, time_unit=a.time_unit)
     how = "with the reference" if a.reference else "from the sensors' redundancy"
     with prog.stage(f"calibrating {len(log)} rows {how} ({a.model} model)"):
         res = calibrate_report(log, layout, a.reference, model=a.model, forgetting=a.forgetting,
@@ -78,6 +82,11 @@ def run(a) -> int:
                     title=f"Misalignment of sensor {s} ({how}, {a.model} model)")
                 save_png(fig, out / f"fig6-{s}.png")
     prog.result(res.table())
+    for msg in res.left_out_notes:  # what the fit did not use (a few are the test's false alarms)
+        prog.say(f"left out: {msg}")
+    if res.noise_mm is not None:
+        prog.say("noise measured from the residuals (written as noise_mm, noise_mm_sigma): " + ", ".join(
+            f"{n} {v:.4g} ± {e:.2g} mm" for n, v, e in zip(res.names, res.noise_mm, res.sigma_noise_mm) if np.isfinite(e)))
     for msg in res.unobservable:  # changes what the table means: printed even with --quiet
         prog.warn(f"not identifiable: {msg}")
     for msg in res.warnings:

@@ -10,6 +10,7 @@ from ..errors import InputError
 from ..io._tables import CHUNK_ROWS
 from ._common import (STDIO, EXIT_OK, Progress, add_out, add_verbosity, check_output, check_stdin, count,
                       load_layout)
+from ._common import add_time_unit
 
 
 def add_parser(sub):
@@ -50,6 +51,11 @@ def add_parser(sub):
     e.add_argument("--decimate", type=count, default=1, metavar="K",
                    help="fold K log rows into one output row (read fast, output slower), with the coning terms; "
                         "the last rows that do not fill K are not output")
+    add_time_unit(e)
+    e.add_argument("--noise-from-data", action="store_true",
+                   help="measure each sensor's noise from the log's residuals (its first --chunk-rows rows) and "
+                        "use it instead of the layout's noise_mm (weights, monitor thresholds, 1-sigma)")
+
     e.add_argument("--no-monitor", action="store_true",
                    help="use every sensor with a reading (no fault detection or exclusion)")
     e.add_argument("--min-squal", type=float, default=None, metavar="Q",
@@ -92,6 +98,11 @@ def _run_one(a, log_path, out_path) -> int:
     check_output(a.plot, "--plot", inputs=inputs, kind="png", force=a.force)
     layout = load_layout(a.layout)
     prog.detail(f"layout {a.layout}: {layout.n_sensors} sensors ({', '.join(layout.names)})")
+    if getattr(a, "noise_from_data", False):
+        from ..io.log import iter_log
+
+        first = next(iter(iter_log(log_path, layout, chunk_rows=a.chunk_rows, time_unit=a.time_unit)))
+        layout = _noise_from_data(first, layout, prog)
     with prog.stage(f"estimating {log_path} -> {out_path}"):
         res = estimate_file(log_path, layout, out_path, _options(a), keep_all=bool(a.plot))
     for w in res["warnings"]:
@@ -112,7 +123,8 @@ def _run_one(a, log_path, out_path) -> int:
 
 def _options(a) -> dict:
     return {"uncertainty": not a.no_uncertainty, "monitor": _monitor_from_args(a), "threads": a.threads,
-            "chunk_rows": a.chunk_rows, "motion_model": a.motion_model, "decimate": a.decimate}
+            "chunk_rows": a.chunk_rows, "time_unit": getattr(a, "time_unit", "s"), "motion_model": a.motion_model,
+            "decimate": a.decimate}
 
 
 def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool = False) -> dict:
@@ -140,10 +152,11 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
     # one estimate() of the whole log.  Standard input cannot be read twice (the log-level
     # rule may need a second pass), so it is held in memory.
     if str(log_path) == STDIO:
-        whole = read_log(STDIO, layout)
+        whole = read_log(STDIO, layout, time_unit=options.get("time_unit", "s"))
         open_log = lambda: iter([whole])  # noqa: E731
     else:
-        open_log = lambda: iter_log(log_path, layout, chunk_rows=options["chunk_rows"])  # noqa: E731
+        open_log = lambda: iter_log(log_path, layout, chunk_rows=options["chunk_rows"],  # noqa: E731
+                                    time_unit=options.get("time_unit", "s"))
 
     def pieces():
         seen[:] = False
@@ -295,6 +308,25 @@ def _run_many(a, logs) -> int:
     prog.result(text.rstrip("\n"))  # the table of results: stdout
     prog.say(f"{len(logs)} logs, {sum(r['rows'] for r in results)} rows -> {out}/ (summary.csv)")
     return EXIT_OK
+
+
+def _noise_from_data(log, layout, prog):
+    """The layout with the noise measured from the log (where the log determines it)."""
+    from ..estimation.noise_fit import measure_noise
+
+    with prog.stage("measuring the sensors' noise from the residuals"):
+        est = measure_noise(log, layout)
+    known = np.isfinite(est.noise_mm)
+    for i, s in enumerate(layout.names):
+        if known[i]:
+            prog.say(f"  {s}: noise {est.noise_mm[i]:.4g} ± {est.sigma_mm[i]:.2g} mm "
+                     f"({est.ratio[i]:.3g} times the layout's {layout.reading_sigma_mm[i]:.4g} mm)")
+        else:
+            prog.say(f"  {s}: too few redundant readings to measure its noise; kept the layout's")
+    from ..estimation.noise_fit import white_noise
+
+    white, sigma = white_noise(layout, est.noise_mm, est.sigma_mm)
+    return layout.with_errors(noise_mm=white, noise_mm_sigma=sigma)
 
 
 def _csv_cell(s: str) -> str:

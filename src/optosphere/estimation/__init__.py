@@ -9,6 +9,7 @@ NumPy reference engine; both return the same :class:`Track`.
 from ._engine_c import Estimator
 from ._front import estimate
 from .monitor import MonitorConfig, RedundancyWarning
+from .noise_fit import NoiseEstimate, measure_noise
 from .predict import Prediction, predict
 from .solver import IncrementSolver, attitude_covariance, euler_sigma_deg
 from .track import (FLAG_AFTER_GAP, FLAG_ALARM, FLAG_SLOW, FLAG_UNMONITORED, FLAG_UNRESOLVED, FLAG_UNSOLVED,
@@ -16,4 +17,4 @@ from .track import (FLAG_AFTER_GAP, FLAG_ALARM, FLAG_SLOW, FLAG_UNMONITORED, FLA
 
 __all__ = ["estimate", "predict", "Prediction", "Estimator", "Track", "IncrementSolver", "MonitorConfig", "RedundancyWarning",
            "attitude_covariance", "euler_sigma_deg", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED",
-           "FLAG_UNMONITORED", "FLAG_SLOW", "FLAG_AFTER_GAP"]
+           "FLAG_UNMONITORED", "FLAG_SLOW", "FLAG_AFTER_GAP", "measure_noise", "NoiseEstimate"]

@@ -7,14 +7,17 @@ Engines (same interface: ``run(log, layout, config, uncertainty) -> (Track, excl
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
+
+import numpy as np
 
 from ..geometry.layout import Layout
 from ..io.log import Log
 from . import _engine_c, _engine_numpy
 from .coning import MOTION_MODELS
 from .monitor import MonitorConfig
-from .track import Track
+from .track import FLAG_AFTER_GAP, Track
 
 __all__ = ["estimate"]
 
@@ -74,6 +77,13 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     Returns
     -------
     Track
+        A jump in ``t`` (rows lost: an interval beyond
+        :data:`~optosphere.io.log.GAP_FACTOR` times the median of the intervals before it,
+        :func:`~optosphere.io.log.time_gaps`) sets ``FLAG_AFTER_GAP`` from that row on, with
+        a warning: the rotation during the jump is not in the counts, and the 1-sigma does
+        not cover it.  The rule looks only backwards, so
+        :func:`~optosphere.estimation.stream.estimate_pieces` applies it piece by piece with
+        the same result; :meth:`Estimator.update` takes no times and applies none.
     """
     if log.n_sensors != layout.n_sensors:
         raise ValueError(f"log has {log.n_sensors} sensors, layout {layout.n_sensors}")
@@ -96,7 +106,25 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     # resolve the failures (MonitorConfig.mismatch_rows), row by row, as the Estimator and the
     # firmware do; there is no whole-log rule here.
     track, _ = _estimate_monitored(log, layout, config, uncertainty, backend, motion, threads)
+    gap = log.time_gaps()
+    if gap.any():
+        k = np.flatnonzero(gap)
+        warn_gaps(int(k[0]), float(log.t[k[0]] - log.t[k[0] - 1]), len(k), log.source, stacklevel=2)
+        # An output row is after the gap when its last log row is (decimate log rows per output row).
+        K = motion["decimate"]
+        after = np.arange(len(track.t)) * K + (K - 1) >= k[0]
+        track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
     return replace(track, **motion)
+
+
+def warn_gaps(row: int, jump_s: float, count: int, source: str | None, stacklevel: int = 2) -> None:
+    """The warning of a jump in ``t`` (rows lost), first at ``row`` of ``jump_s`` seconds."""
+    warnings.warn(
+        f"{source + ': ' if source else ''}t jumps by {jump_s:.6g} s at row {row}"
+        + (f" and {count - 1} more time(s)" if count > 1 else "")
+        + ", far beyond the sampling interval: rows are missing there and the rotation in between is unknown; "
+          "the rows from there on are flagged after-gap (flags & 32) and their 1-sigma does not cover it",
+        stacklevel=stacklevel + 1)
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,

@@ -29,11 +29,11 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..geometry.layout import Layout
-from ..io.log import Log
+from ..io.log import GAP_WINDOW, Log, time_gaps
 from . import _engine_c, coning
-from ._front import estimate
+from ._front import estimate, warn_gaps
 from .monitor import MonitorConfig, warn_unresolved_count
-from .track import FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
+from .track import FLAG_AFTER_GAP, FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
 
 __all__ = ["estimate_pieces", "StreamSummary"]
 
@@ -56,6 +56,12 @@ class StreamSummary:
         1-sigma of the total attitude error at the last row, deg (None without uncertainty).
     relaxed : bool
         Always False: there is no log-level rule any more (kept for callers that read it).
+    gaps : int
+        Jumps in ``t`` (:func:`~optosphere.io.log.time_gaps`); from ``first_gap_row`` on
+        every row is flagged ``FLAG_AFTER_GAP``.
+    first_gap_row : int or None
+    first_gap_s : float or None
+        Length of the first jump, s.
     """
 
     rows: int = 0
@@ -68,6 +74,9 @@ class StreamSummary:
     relaxed: bool = False
     exclusion: bool = False
     passes: int = field(default=0, repr=False)
+    gaps: int = 0
+    first_gap_row: int | None = None
+    first_gap_s: float | None = None
 
     def add(self, track: Track) -> None:
         self.rows += len(track)
@@ -89,6 +98,8 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
     est = None
     summary.monitored = config is not None
     t_before = np.zeros(0)  # the last two times of the pieces before: intervals across a boundary
+    tail = None
+    log_rows = 0  # log rows before this piece (summary.rows counts output rows, fewer when decimating)
     for log in _join_short(pieces, SHORT_ROWS):
         if log.names is not None and tuple(log.names) != tuple(layout.names):
             raise ValueError("log and layout name the sensors differently; read the log with this layout")
@@ -101,6 +112,20 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
         t_before = np.concatenate([t_before, log.t])[-2:]
         track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart), motion_model=est.motion_model,
                         decimate=decimate)
+        # Jumps in t (rows lost): the rule of estimate(), which looks only backwards.
+        gap = time_gaps(log.t, before=tail)
+        if summary.first_gap_row is None and gap.any():
+            k = int(np.argmax(gap))
+            summary.first_gap_row = log_rows + k
+            summary.first_gap_s = float(log.t[k] - (log.t[k - 1] if k > 0 else tail[-1]))
+        if summary.first_gap_row is not None:
+            # An output row is after the gap when its last log row is.
+            out = np.arange(summary.rows, summary.rows + len(track.t))
+            after = (out + 1) * decimate - 1 >= summary.first_gap_row
+            track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
+        summary.gaps += int(gap.sum())
+        tail = log.t[-(GAP_WINDOW + 1):]
+        log_rows += len(log)
         summary.add(track)
         yield track
 
@@ -181,6 +206,8 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate))
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if summary.gaps:
+        warn_gaps(summary.first_gap_row, summary.first_gap_s, summary.gaps, None, stacklevel=2)
     if config is not None:
         warn_unresolved_count(summary.unresolved, summary.rows, config, summary.exclusion, stacklevel=2)
     return summary

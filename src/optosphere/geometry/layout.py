@@ -91,6 +91,7 @@ def spin_axes(x_axis: np.ndarray, y_axis: np.ndarray, spin_deg) -> tuple[np.ndar
 #: Keys of a layout file (docs/conventions.md §3.1): the top level, and each [[sensor]] table.
 TOP_KEYS = {"name", "radius_mm", "sensor"}
 SENSOR_KEYS = {"name", "position_mm", "x_axis", "y_axis", "spin_deg", "counts_per_mm", "cpi", "noise_mm",
+               "noise_mm_sigma",
                "rounding", "misalignment_deg", "scale", "calibration_cov"}
 
 
@@ -144,7 +145,12 @@ class Layout:
         ``(kx_i, ky_i)``, per-axis scale factors of the reading.
     name : str, optional
     radius_mm : float, optional
-        Informational.
+        The shell's radius, mm.  Informational, but it must agree with the positions
+        (their distances from the centre) within 2 %: a mismatch is a typing error in one
+        of them.
+    noise_mm_sigma : array_like, shape (N,), optional
+        1-sigma of ``noise_mm`` where it was measured from data (``calibrate``); NaN or
+        None where it was given by hand.
     calibration_cov : array_like, shape (N, 3, 3), optional
         Covariance of each sensor's calibrated ``(misalignment_deg, kx, ky)`` (deg^2, deg,
         1), as ``calibrate`` identified them (its Cramér-Rao bound); the attitude's 1-sigma
@@ -188,6 +194,7 @@ class Layout:
     radius_mm: float | None = None
     source: str | None = field(default=None, repr=False)
     calibration_cov: np.ndarray | None = None
+    noise_mm_sigma: np.ndarray | None = None
 
     def __init__(
         self,
@@ -204,6 +211,7 @@ class Layout:
         source: str | None = None,
         rounding=None,
         calibration_cov=None,
+        noise_mm_sigma=None,
     ):
         path = source
         names = tuple(str(s) for s in names)
@@ -253,6 +261,16 @@ class Layout:
         noise = arr(0.0 if noise_mm is None else noise_mm, (n,), "noise_mm")
         mis = arr(0.0 if misalignment_deg is None else misalignment_deg, (n,), "misalignment_deg")
         sc = arr(1.0 if scale is None else scale, (n, 2), "scale")
+        noise_sigma = None
+        if noise_mm_sigma is not None:
+            ns = np.array(np.broadcast_to(np.asarray(
+                [np.nan if v is None else v for v in np.broadcast_to(np.asarray(noise_mm_sigma, dtype=object), (n,))],
+                dtype=float), (n,)))
+            if np.any(ns < 0):
+                raise InputError(f"sensor {names[int(np.argmax(ns < 0))]}: noise_mm_sigma must not be negative",
+                                 path=path, field="noise_mm_sigma")
+            ns.setflags(write=False)
+            noise_sigma = None if np.all(np.isnan(ns)) else ns
         ccov = None
         if calibration_cov is not None:
             ccov = arr(calibration_cov, (n, 3, 3), "calibration_cov")
@@ -312,6 +330,8 @@ class Layout:
         set_(self, "name", name)
         set_(self, "radius_mm", None if radius_mm is None else float(radius_mm))
         set_(self, "source", source)
+        set_(self, "noise_mm_sigma", noise_sigma)
+        _check_geometry(names, r, xu, yu, radius_mm, path)
         self._check_observable()
 
     # ------------------------------------------------------------------ construction
@@ -374,10 +394,11 @@ class Layout:
                                   rounding=rounding)
 
     def with_errors(self, *, misalignment_deg=None, scale=None, noise_mm=None, name: str | None = None,
-                    rounding=None, calibration_cov=None) -> "Layout":
+                    rounding=None, calibration_cov=None, noise_mm_sigma=None) -> "Layout":
         """A copy with installation errors (and/or noise model) replaced; ``None`` keeps the
         noise model; the calibration's covariance is kept only if neither misalignment nor
-        scale change (or is given)."""
+        scale change (or is given); a new ``noise_mm`` drops the old ``noise_mm_sigma`` unless one is
+        given with it."""
         if calibration_cov is None and misalignment_deg is None and scale is None:
             calibration_cov = self.calibration_cov
         return Layout(
@@ -389,6 +410,8 @@ class Layout:
             radius_mm=self.radius_mm,
             rounding=self.rounding if rounding is None else rounding,
             calibration_cov=calibration_cov,
+            noise_mm_sigma=noise_mm_sigma if noise_mm_sigma is not None else (
+                self.noise_mm_sigma if noise_mm is None else None),
         )
 
     def subset(self, names: Sequence[str]) -> "Layout":
@@ -399,6 +422,7 @@ class Layout:
             self.counts_per_mm[idx], self.noise_mm[idx], self.misalignment_deg[idx], self.scale[idx],
             name=self.name, radius_mm=self.radius_mm, rounding=self.rounding[idx],
             calibration_cov=None if self.calibration_cov is None else self.calibration_cov[idx],
+            noise_mm_sigma=None if self.noise_mm_sigma is None else self.noise_mm_sigma[idx],
         )
 
     # ------------------------------------------------------------------ model
@@ -568,8 +592,8 @@ class Layout:
             raise InputError("no [[sensor]] tables", path=source, field="sensor")
         shapes = {"position_mm": 3, "x_axis": 3, "y_axis": 3, "scale": 2}
         cols: dict[str, list] = {k: [] for k in ("name", "position_mm", "x_axis", "y_axis", "counts_per_mm",
-                                                 "noise_mm", "rounding", "misalignment_deg", "scale",
-                                                 "calibration_cov")}
+                                                 "noise_mm", "noise_mm_sigma", "rounding", "misalignment_deg",
+                                                 "scale", "calibration_cov")}
         for j, s in enumerate(sensors, start=1):
             label = f"sensor[{j}]" + (f" ({s.get('name')})" if isinstance(s, dict) and "name" in s else "")
             if not isinstance(s, dict):
@@ -631,7 +655,7 @@ class Layout:
             cols["x_axis"].append(x)
             cols["y_axis"].append(y)
             cols["counts_per_mm"].append(s["counts_per_mm"] if "counts_per_mm" in s else s["cpi"] / 25.4)
-            for k in ("noise_mm", "rounding", "misalignment_deg", "scale", "calibration_cov"):
+            for k in ("noise_mm", "noise_mm_sigma", "rounding", "misalignment_deg", "scale", "calibration_cov"):
                 cols[k].append(s.get(k))
 
         def opt(k, default):
@@ -651,7 +675,10 @@ class Layout:
             noise_mm=opt("noise_mm", 0.0), misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
             name=doc.get("name"), radius_mm=radius, source=source, rounding=np.array(rounding, bool),
             calibration_cov=_calibration_cov(cols["calibration_cov"], source),
+            noise_mm_sigma=None if all(v is None for v in cols["noise_mm_sigma"]) else cols["noise_mm_sigma"],
         )
+        _check_geometry(layout.names, layout.position_mm, layout.x_axis, layout.y_axis, layout.radius_mm, source,
+                        warn=True)
         layout._check_radius()
         return layout
 
@@ -693,6 +720,10 @@ class Layout:
                 f"y_axis = {vec(self.y_axis[i])}",
                 f"counts_per_mm = {num(self.counts_per_mm[i])}",
                 f"noise_mm = {num(self.noise_mm[i])}",
+            ]
+            if self.noise_mm_sigma is not None and np.isfinite(self.noise_mm_sigma[i]):
+                lines.append(f"noise_mm_sigma = {num(self.noise_mm_sigma[i])}")
+            lines += [
                 f"rounding = {'true' if self.rounding[i] else 'false'}",
                 f"misalignment_deg = {num(self.misalignment_deg[i])}",
                 f"scale = {vec(self.scale[i])}",
@@ -734,6 +765,60 @@ def _calibration_cov(values: list, source) -> np.ndarray | None:
         raise InputError("calibration_cov is given for some sensors only; give it for all or none",
                          path=source, field="calibration_cov")
     return np.array(values, float)
+
+
+#: Largest angle of a measuring axis out of the sensor's tangent plane: beyond it the file
+#: is wrong (an optical sensor measures the surface's motion across its view, and the
+#: surface moves in the tangent plane; an axis along the radius reads nothing).
+MAX_AXIS_TILT_DEG = 45.0
+#: Tilt of a measuring axis beyond which a warning asks whether it is meant.
+WARN_AXIS_TILT_DEG = 10.0
+#: Relative disagreement of radius_mm with the sensors' distances from the centre refused.
+RADIUS_TOL = 0.02
+
+
+def _check_geometry(names, r, x, y, radius_mm, path, warn: bool = False) -> None:
+    """Mounting mistakes a layout file can show by itself (issue 14 item 9).
+
+    Errors (the file is wrong): a measuring axis within 45° of the radius; ``radius_mm``
+    more than 2 % from a sensor's distance.  Warnings: an axis tilted beyond 10° out of the
+    tangent plane; a sensor whose ``z = x × y`` points away from the centre while the
+    others' point at it (or all of them do: sensors inside the shell?), i.e. a mirrored
+    sensor: its readings would be mirrored (docs/conventions.md §2: ``z = -r/|r|``, towards the centre).
+    Warnings only with ``warn`` (a layout read from a file, not every internal copy).
+    """
+    u = r / np.linalg.norm(r, axis=1, keepdims=True)
+    for v, what in ((x, "x_axis"), (y, "y_axis")):
+        tilt = np.degrees(np.arcsin(np.clip(np.abs(np.einsum("ij,ij->i", v, u)), 0.0, 1.0)))
+        for i in np.flatnonzero(tilt > MAX_AXIS_TILT_DEG):
+            raise InputError(
+                f"sensor {names[i]}: {what} {_fmt_vec(v[i])} is {90 - tilt[i]:.1f} deg from the radius "
+                f"{_fmt_vec(u[i])} (its optical axis): a sensor measures the surface's motion across its view, "
+                f"so {what} must lie in the plane tangent to the shell at position_mm", path=path, field=what)
+    if not warn:
+        return
+    for v, what in ((x, "x_axis"), (y, "y_axis")):
+        tilt = np.degrees(np.arcsin(np.clip(np.abs(np.einsum("ij,ij->i", v, u)), 0.0, 1.0)))
+        for i in np.flatnonzero(tilt > WARN_AXIS_TILT_DEG):
+            warnings.warn(f"{path + ': ' if path else ''}sensor {names[i]}: {what} is tilted {tilt[i]:.1f} deg out of "
+                          "the plane tangent to the shell; it reads the motion times cos(tilt) -- is that meant?",
+                          stacklevel=4)
+    outward = np.einsum("ij,ij->i", np.cross(x, y), u) > 0
+    if outward.any():
+        where = f"{path + ': ' if path else ''}"
+        if outward.all() and len(names) > 1:
+            warnings.warn(f"{where}every sensor's z = x_axis × y_axis points away from the centre; the conventions' sensors "
+                          "look at the centre (z = -position/|position|). For sensors inside the shell looking "
+                          "out this is right; otherwise every reading is mirrored: swap x_axis and y_axis",
+                          stacklevel=4)
+        else:
+            for i in np.flatnonzero(outward):
+                warnings.warn(f"{where}sensor {names[i]}: z = x_axis × y_axis points away from the centre while "
+                              "the other sensors' point at it: its readings are those of a mirrored sensor (dx "
+                              "and dy swapped, or one sign flipped); right if its wiring does that, otherwise swap "
+                              "its x_axis and y_axis", stacklevel=4)
+def _fmt_vec(v) -> str:
+    return "[" + ", ".join(f"{e:.4g}" for e in v) + "]"
 
 
 def _toml_str(s: str) -> str:

@@ -16,7 +16,24 @@ from ..errors import InputError
 from ._csv import EXACT, MAX_COUNT, _check_finite_time
 from ._tables import CHUNK_ROWS, file_comments, iter_table, read_table, write_table
 
-__all__ = ["Log", "read_log", "iter_log", "log_columns"]
+__all__ = ["Log", "read_log", "iter_log", "log_columns", "time_gaps", "GAP_FACTOR", "GAP_WINDOW", "TIME_UNITS",
+           "MAX_PLAUSIBLE_DT_S"]
+
+#: An interval longer than this many times the median of the GAP_WINDOW intervals before it
+#: is a gap: rows were lost (or the logger stalled while the sensors' registers overflowed),
+#: so the rotation in it is not all in the next row's counts.  A late poll with the motion
+#: still accumulated in the sensor's register looks the same, so the factor leaves room for
+#: jitter.  The rule looks only backwards, so a log read in pieces, a stream and firmware
+#: can apply it row by row with the same result.
+GAP_FACTOR = 5.0
+#: Intervals before a row whose median is its reference (at least 4 are needed).
+GAP_WINDOW = 16
+#: Time units a log's ``t`` may be converted from on request (units per second: dividing
+#: by it rounds once, so 1234 ms reads as the double nearest 1.234 s).
+TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6}
+#: A median interval at or above this is not a displacement sensor's sampling interval in
+#: seconds (they are read at 100 Hz to 10 kHz), but ``t`` in ms or us.
+MAX_PLAUSIBLE_DT_S = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,6 +126,15 @@ class Log:
         d = np.diff(self.t)
         return np.concatenate([d[:1], d])
 
+    @property
+    def median_dt(self) -> float:
+        """The log's sampling interval: the median of ``diff(t)``, s (NaN for one row)."""
+        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else float("nan")
+
+    def time_gaps(self, factor: float = GAP_FACTOR) -> np.ndarray:
+        """(n,) bool: a jump in ``t`` ends at this row (:func:`time_gaps`)."""
+        return time_gaps(self.t, factor=factor)
+
     def slice(self, start: int | None = None, stop: int | None = None) -> "Log":
         """Rows ``start:stop`` as a new log."""
         s = slice(start, stop)
@@ -135,12 +161,50 @@ class Log:
         return cols, np.hstack(data), decimals
 
 
+def time_gaps(t: np.ndarray, before: np.ndarray | None = None, factor: float = GAP_FACTOR) -> np.ndarray:
+    """Rows at which ``t`` jumps: the interval ending there exceeds ``factor`` times the median
+    of the :data:`GAP_WINDOW` intervals before it (the rotation in the jump is unknown).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,), s, increasing
+    before : ndarray, optional
+        The times just before ``t[0]`` (the end of the previous piece of the log), so that a
+        log given in pieces gets the flags the whole log gets.
+    factor : float
+
+    Returns
+    -------
+    ndarray, shape (n,) bool
+        False where fewer than 4 earlier intervals are known (the log's first rows).
+    """
+    t = np.asarray(t, float)
+    head = np.asarray(before, float)[-(GAP_WINDOW + 1):] if before is not None else np.zeros(0)
+    tt = np.concatenate([head, t])
+    gap = np.zeros(len(t), bool)
+    d = np.diff(tt)  # d[j]: the interval ending at tt[j + 1]
+    if len(d) < 5:
+        return gap
+    # The median of the window is at least the smallest interval of all: only intervals
+    # beyond factor times that can be gaps, and only they need their window's median.
+    cand = np.flatnonzero(d > factor * d.min())
+    cand = cand[(cand + 1 >= len(head)) & (cand >= 4)]
+    if len(cand):
+        lo = np.maximum(cand - GAP_WINDOW, 0)
+        idx = lo[:, None] + np.arange(GAP_WINDOW)[None, :]
+        win = np.where(idx < cand[:, None], d[np.minimum(idx, len(d) - 1)], np.nan)
+        ref = np.nanmedian(win, axis=1)
+        hit = cand[d[cand] > factor * ref]
+        gap[hit + 1 - len(head)] = True
+    return gap
+
+
 def log_columns(names, squal: bool = False, integral=None) -> tuple[list[str], list[int]]:
     """Columns of a log (docs/conventions.md §3) and their CSV decimals: ``t``, ``<name>_dx``, ``<name>_dy``
     per sensor, then ``<name>_squal`` if ``squal``.  ``integral[i]``: sensor i's counts are whole
     (0 decimals; else the exact round trip of simulated counts)."""
     cols = ["t"]
-    decimals = [9]
+    decimals = [EXACT]  # t reads back to the same double (epoch stamps included)
     for i, s in enumerate(names):
         cols += [f"{s}_dx", f"{s}_dy"]
         decimals += [0 if integral is None or integral[i] else EXACT] * 2
@@ -150,7 +214,7 @@ def log_columns(names, squal: bool = False, integral=None) -> tuple[list[str], l
     return cols, decimals
 
 
-def read_log(path: str | os.PathLike, layout) -> Log:
+def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
     """Read a sensor log (docs/conventions.md §3) for ``layout``'s sensors.
 
     Parameters
@@ -159,6 +223,10 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     layout : Layout
         Its sensor names select the columns ``<name>_dx``, ``<name>_dy`` (and
         ``<name>_squal`` where present); the log's counts follow the layout's order.
+    time_unit : {"s", "ms", "us"}
+        Unit of the file's ``t``; the log is converted to seconds.  With ``"s"`` (the
+        format's unit) a median interval of :data:`MAX_PLAUSIBLE_DT_S` or more is refused
+        as a time in ms or us written without conversion.
 
     Returns
     -------
@@ -173,10 +241,10 @@ def read_log(path: str | os.PathLike, layout) -> Log:
     pick, need, squal_cols = _picker(path, layout)
     with _explained(path, layout):
         table = read_table(path, pick, need)
-    return _to_log(path, layout, table.data, table.line_of_row, squal_cols, _motion_model(path))
+    return _to_log(path, layout, table.data, table.line_of_row, squal_cols, time_unit, _motion_model(path))
 
 
-def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS) -> Iterator[Log]:
+def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS, *, time_unit: str = "s") -> Iterator[Log]:
     """Read a sensor log in pieces of at most ``chunk_rows`` rows, for logs larger than memory.
 
     The same checks as :func:`read_log` (time strictly increasing across pieces too), with
@@ -197,7 +265,7 @@ def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS) -> I
         last_t = None
         model = _motion_model(path)
         for data, line_of_row, _ in pieces:
-            log = _to_log(path, layout, data, line_of_row, squal_cols, model)
+            log = _to_log(path, layout, data, line_of_row, squal_cols, time_unit, model)
             if last_t is not None and not log.t[0] > last_t:
                 what = "repeats" if log.t[0] == last_t else "goes back"
                 raise InputError(f"t {what} ({log.t[0]:.9g} after {last_t:.9g}); time must increase strictly",
@@ -256,10 +324,12 @@ def _motion_model(path: Path) -> str | None:
     return None
 
 
-def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str], motion_model=None) -> Log:
+def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str], time_unit: str = "s",
+            motion_model=None) -> Log:
     names = list(layout.names)
     t = d[:, 0]
     _check_finite_time(path, t, line_of_row)
+    t = _in_seconds(path, t, line_of_row, time_unit)
     counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
     huge = np.abs(counts) > MAX_COUNT
     if huge.any():
@@ -273,3 +343,23 @@ def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str
         for j, c in enumerate(squal_cols):
             squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
     return Log(t, counts, squal, tuple(names), str(path), motion_model)
+
+
+def _in_seconds(path: Path, t: np.ndarray, line_of_row, time_unit: str) -> np.ndarray:
+    """``t`` converted from ``time_unit`` to seconds; in seconds, an implausible interval refused."""
+    if time_unit not in TIME_UNITS:
+        raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+    if time_unit != "s":
+        t = t / TIME_UNITS[time_unit]
+        if len(t) > 1 and np.any(np.diff(t) <= 0):  # distinct integers of us can collide only beyond 2^53
+            raise InputError(f"t in {time_unit} does not increase strictly once converted to seconds", path=path,
+                             field="t")
+    elif len(t) > 1:
+        dt = float(np.median(np.diff(t)))
+        if dt >= MAX_PLAUSIBLE_DT_S:
+            guess = "us" if dt >= 50.0 else "ms"
+            raise InputError(
+                f"t advances by a median {dt:.6g} per row: t must be in seconds, and a sensor read every "
+                f"{dt:.6g} s is implausible; if t is in {guess}, convert it (--time-unit {guess}; "
+                f"read_log(..., time_unit={guess!r}))", path=path, row=line_of_row(1), field="t")
+    return t
