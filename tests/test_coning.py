@@ -221,11 +221,14 @@ def test_calibration_with_a_reference_is_not_biased_by_coning():
     # cone (on slow turns that excite every axis) the paper's model biases the misalignments;
     # the continuous model identifies them as well as under the paper's steps (errors in units
     # of their own 1-sigma).  Measured RMS z over 3 seeds x 8 sensors: paper steps 0.83,
-    # cone 1.31, cone with the fixed-axis model 3.9.
+    # cone 1.28.  With the fixed-axis model the noise measured from the residuals takes up the
+    # coning term (its 1-sigma comes out 3.7x wider, z ~1), so the bias shows in degrees:
+    # RMS error 6.3e-4 deg continuous, 2.1e-3 deg fixed-axis.
     design = osp.Layout.octant()
     mis = np.linspace(3.1, 3.8, 8)
     built = design.with_errors(misalignment_deg=mis)
     z = {"paper": [], "continuous": [], "fixed-axis": []}
+    err = {"paper": [], "continuous": [], "fixed-axis": []}
     for seed in range(3):
         rng = np.random.default_rng(seed)
         cone = Compose(*[Turn(rng.standard_normal(3), 20, 3 * k, 3.0) for k in range(10)],
@@ -234,10 +237,12 @@ def test_calibration_with_a_reference_is_not_biased_by_coning():
             sim = osp.simulate(design, truth_layout=built, duration_s=30.0, seed=seed, motion_kind=kind)
             res = osp.calibrate(sim.log, design, reference=(sim.t, sim.quat), full_output=True,
                                 motion_model=None if name == "paper" else name)
-            z[name].append((res.layout.misalignment_deg - mis) / res.sigma_misalignment_deg)
+            err[name].append(res.layout.misalignment_deg - mis)
+            z[name].append(err[name][-1] / res.sigma_misalignment_deg)
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in z.items()}
+    rms_deg = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
     assert rms["paper"] < 1.6 and rms["continuous"] < 1.6, rms  # 24 values of a unit normal
-    assert rms["fixed-axis"] > 2 * rms["continuous"], rms
+    assert rms_deg["fixed-axis"] > 2 * rms_deg["continuous"], rms_deg
 
 
 def test_command_line_motion_model_and_decimation(tmp_path, capsys):

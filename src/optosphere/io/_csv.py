@@ -15,7 +15,7 @@ import re
 import sys
 import tempfile
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -159,6 +159,11 @@ def leading_comments(path) -> list[str]:
         return []
     with f:
         head = f.read(65536)
+    return _comment_lines(head)
+
+
+def _comment_lines(head: bytes) -> list[str]:
+    """The ``#`` lines before the first data row of the start ``head`` of a CSV file."""
     out, seen_header = [], False
     for line in head.replace(b"\r", b"\n").split(b"\n")[:-1]:
         s = line.strip()
@@ -279,6 +284,7 @@ class _Table:
     columns: list[str]
     data: np.ndarray  # (n, len(usecols)) float
     line_of_row: callable  # data row index -> 1-based line number in the file
+    comments: list = field(default_factory=list)  # the # lines before the first data row (without #)
 
 
 def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
@@ -302,7 +308,7 @@ def _read_table(path: Path, wanted, required: Sequence[str]) -> _Table:
     data = _parse_body(path, body, header_line, columns, usecols)
     if data.shape[0] == 0:
         raise InputError("has a header but no data rows", path=path)
-    return _Table(names, data, line_of_row)
+    return _Table(names, data, line_of_row, _comment_lines(raw[:65536]))
 
 
 def _line_of_row(body: bytes, header_line: int, k: int) -> int:

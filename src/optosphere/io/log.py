@@ -241,7 +241,8 @@ def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
     pick, need, squal_cols = _picker(path, layout)
     with _explained(path, layout):
         table = read_table(path, pick, need)
-    return _to_log(path, layout, table.data, table.line_of_row, squal_cols, time_unit, _motion_model(path))
+    return _to_log(path, layout, table.data, table.line_of_row, squal_cols, time_unit,
+                   _motion_model(path, table.comments))
 
 
 def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS, *, time_unit: str = "s") -> Iterator[Log]:
@@ -312,9 +313,10 @@ def _picker(path: Path, layout):
     return pick, need, squal_cols
 
 
-def _motion_model(path: Path) -> str | None:
-    """The ``# motion_model: ...`` comment of a log file, if it has one."""
-    for c in file_comments(path):
+def _motion_model(path: Path, comments=None) -> str | None:
+    """The ``# motion_model: ...`` comment of a log file, if it has one (``comments``: the
+    file's comment lines as its reader saw them, e.g. of standard input, read once)."""
+    for c in (file_comments(path) if comments is None else comments):
         m = re.fullmatch(r"motion_model\s*[:=]\s*(\S+).*", c)
         if m:
             if m.group(1) not in ("continuous", "fixed-axis"):
