@@ -35,7 +35,7 @@ def read_table(path, wanted, required: Sequence[str]) -> _Table:
             from ..errors import InputError
 
             raise InputError("has columns but no data rows", path=path)
-        return _Table(names, data, _parquet_line)
+        return _Table(names, data, _parquet_line, parquet.comments(path))
     return _read_table(Path(path), wanted, required)
 
 
@@ -74,15 +74,15 @@ def iter_table(path, wanted, required: Sequence[str], chunk_rows: int = CHUNK_RO
 def table_writer(path, columns: Sequence[str], decimals: Sequence[int], comments: Sequence[str] = ()):
     """A writer with ``write(data)`` and context-manager commit, CSV or Parquet by suffix.
     ``decimals`` as :func:`write_csv`; in Parquet, columns of 0 decimals are integers.
-    ``comments``: ``#`` lines after a CSV header (not kept in Parquet)."""
+    ``comments``: ``#`` lines after a CSV header (schema metadata in Parquet)."""
     if is_parquet(path):
-        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals])
+        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals], comments)
     return CsvTableWriter(path, columns, decimals, comments)
 
 
 def file_comments(path) -> list[str]:
-    """The ``#`` comment lines at the top of a CSV table (none for Parquet)."""
-    return [] if is_parquet(path) else leading_comments(path)
+    """The ``#`` comment lines at the top of a CSV table (a Parquet table's: its metadata)."""
+    return parquet.comments(path) if is_parquet(path) else leading_comments(path)
 
 
 def write_table(path, columns: Sequence[str], data: np.ndarray, decimals: Sequence[int] | int = EXACT,
@@ -91,7 +91,7 @@ def write_table(path, columns: Sequence[str], data: np.ndarray, decimals: Sequen
     if isinstance(decimals, int):
         decimals = [decimals] * len(columns)
     if is_parquet(path):
-        parquet.write_table(path, columns, data, [d == 0 for d in decimals])
+        parquet.write_table(path, columns, data, [d == 0 for d in decimals], comments)
         if progress is not None:
             progress(len(data), len(data))
         return

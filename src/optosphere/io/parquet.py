@@ -35,6 +35,10 @@ COMPRESSION = "lz4"
 ROW_GROUP_ROWS = 262_144
 
 
+#: Schema metadata key of the comment lines (how the file was made).
+COMMENTS_KEY = b"optosphere.comments"
+
+
 def is_parquet(path) -> bool:
     """True if ``path`` names a Parquet file (by its suffix, ``.parquet`` or ``.pq``)."""
     return str(path).lower().endswith(SUFFIXES)
@@ -99,8 +103,10 @@ class ParquetTableWriter:
     Use as a context manager: on an exception nothing is left behind.
     """
 
-    def __init__(self, path, columns: Sequence[str], integer: Sequence[bool]):
+    def __init__(self, path, columns: Sequence[str], integer: Sequence[bool], comments: Sequence[str] = ()):
         self.pa, self.pq = require(path)
+        # How the file was made (a CSV's "#" lines, e.g. the motion model): schema metadata.
+        self.meta = {COMMENTS_KEY: "\n".join(comments).encode("utf-8")} if comments else None
         self.path = Path(path)
         if self.path.is_dir():
             raise IsADirectoryError(21, "is a folder, not a file", str(self.path))
@@ -116,6 +122,8 @@ class ParquetTableWriter:
     def write(self, data: np.ndarray) -> None:
         """Append rows ``data`` (n, k) float (NaN: null)."""
         batch = _batch(self.pa, self.columns, data, self.integer)
+        if self.meta is not None:
+            batch = batch.replace_schema_metadata(self.meta)
         if self.writer is None:
             self.schema = batch.schema
             # Floats do not compress by dictionary; LZ4 reads fastest (see the module docstring).
@@ -143,7 +151,7 @@ class ParquetTableWriter:
     def close(self) -> None:
         """Finish the file and move it into place."""
         if self.writer is None:  # no rows: still a valid file with the columns
-            self.schema = self.pa.schema([(c, self.pa.float64()) for c in self.columns])
+            self.schema = self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta)
             self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression=COMPRESSION)
         self.writer.close()
         umask = os.umask(0)
@@ -173,14 +181,23 @@ class ParquetTableWriter:
         return False
 
 
-def write_table(path, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool] | None = None) -> None:
+def comments(path) -> list[str]:
+    """The comment lines a Parquet table was written with (none if it has none)."""
+    pa, pf = _open(path)
+    meta = pf.schema_arrow.metadata or {}
+    text = meta.get(COMMENTS_KEY)
+    return text.decode("utf-8", "replace").split("\n") if text else []
+
+
+def write_table(path, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool] | None = None,
+                comments: Sequence[str] = ()) -> None:
     """Write a numeric table ``data`` (n, k) as Parquet, atomically; NaN is written as null.
 
     ``integer``: per column, store as int64 when every value is whole (default: none).
     """
     data = np.asarray(data, dtype=np.float64)
     integer = [False] * len(columns) if integer is None else list(integer)
-    with ParquetTableWriter(path, columns, integer) as w:
+    with ParquetTableWriter(path, columns, integer, comments) as w:
         for start in range(0, max(len(data), 1), ROW_GROUP_ROWS):
             if len(data):
                 w.write(data[start:start + ROW_GROUP_ROWS])
