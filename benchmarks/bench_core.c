@@ -59,6 +59,7 @@ static int bench_estimate(const double *d, int repeats, int monitored)
     osp_estimator est;
     double best = 1e300, check = 0.0;
     int i, r;
+    memset(sensors, 0, sizeof sensors); /* fields the file does not give (rounding, calibration_cov): zero */
     for (i = 0; i < N; i++, s += 15) {
         memcpy(sensors[i].position_mm, s, 3 * sizeof(double));
         memcpy(sensors[i].x_axis, s + 3, 3 * sizeof(double));
