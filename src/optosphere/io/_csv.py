@@ -62,6 +62,43 @@ def _temporary_beside(path: Path) -> tuple[int, str]:
         raise _cannot_write(exc, path) from None
 
 
+def _publish(tmp: str, path: Path) -> None:
+    """Move a finished temporary file into place as an ordinary file (mkstemp makes 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
+def _discard(tmp: str) -> None:
+    """Remove a temporary file that will not be published (gone already: fine)."""
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
+
+
+class _PieceWriter:
+    """A table written in pieces: as a context manager, :meth:`close` publishes it when the
+    block completes and :meth:`abort` drops it on an exception (nothing is left behind)."""
+
+    def close(self) -> None:  # pragma: no cover - every writer defines it
+        raise NotImplementedError
+
+    def abort(self) -> None:  # pragma: no cover - every writer defines it
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
 def _atomic_write(path, fill) -> None:
     """Write through ``fill(binary_file)`` to ``path`` whole or not at all; ``-`` is stdout.
 
@@ -83,15 +120,9 @@ def _atomic_write(path, fill) -> None:
                     fill(gz)
             else:
                 fill(raw)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the result is an ordinary file
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        _discard(tmp)
         if isinstance(exc, OSError) and not isinstance(exc, InputError):
             raise _cannot_write(exc, path) from None
         raise
@@ -178,7 +209,7 @@ def _comment_lines(head: bytes) -> list[str]:
     return out
 
 
-class CsvTableWriter:
+class CsvTableWriter(_PieceWriter):
     """Write a numeric CSV table in pieces, atomically (the file appears only when complete).
 
     Parameters
@@ -226,10 +257,7 @@ class CsvTableWriter:
         if self.f is not self.raw:
             self.f.close()
         self.raw.close()
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self.tmp, 0o666 & ~umask)
-        os.replace(self.tmp, self.path)
+        _publish(self.tmp, self.path)
 
     def abort(self) -> None:
         """Drop everything written (the destination is untouched)."""
@@ -238,20 +266,7 @@ class CsvTableWriter:
         try:
             self.raw.close()
         finally:
-            try:
-                os.unlink(self.tmp)
-            except OSError:
-                pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
+            _discard(self.tmp)
 
 
 # ---------------------------------------------------------------------- reading

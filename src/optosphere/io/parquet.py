@@ -23,6 +23,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from ..errors import InputError
+from ._csv import _discard, _PieceWriter, _publish
 
 __all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "write_columns", "read_table",
            "iter_table", "ParquetTableWriter", "column_types"]
@@ -89,7 +90,7 @@ def _batch(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]
     return pa.RecordBatch.from_arrays(arrays, names=list(columns))
 
 
-class ParquetTableWriter:
+class ParquetTableWriter(_PieceWriter):
     """Write a numeric table to a Parquet file in pieces, atomically.
 
     Parameters
@@ -154,10 +155,7 @@ class ParquetTableWriter:
             self.schema = self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta)
             self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression=COMPRESSION)
         self.writer.close()
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self.tmp, 0o666 & ~umask)
-        os.replace(self.tmp, self.path)
+        _publish(self.tmp, self.path)
 
     def abort(self) -> None:
         """Drop everything written (the destination is untouched)."""
@@ -165,20 +163,7 @@ class ParquetTableWriter:
             if self.writer is not None:
                 self.writer.close()
         finally:
-            try:
-                os.unlink(self.tmp)
-            except OSError:
-                pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
+            _discard(self.tmp)
 
 
 def comments(path) -> list[str]:
@@ -226,15 +211,9 @@ def write_columns(path, columns: dict) -> None:
     os.close(fd)
     try:
         pq.write_table(table, tmp, compression="snappy")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        _discard(tmp)
         raise
 
 
