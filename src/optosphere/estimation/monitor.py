@@ -84,7 +84,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2 as _chi2
 
 from ..errors import InputError
 from ..geometry.layout import Layout
@@ -584,6 +583,8 @@ def thresholds(config: MonitorConfig, n_sensors: int) -> tuple[np.ndarray, float
     """The test's thresholds: ``T`` (2N + 1,) indexed by dof (``T[0] = inf``), and the 2-dof
     thresholds of "faulty again" and "consistent" (what the C core takes as its table)."""
     dofs = np.arange(2 * n_sensors + 1)
+    from scipy.stats import chi2 as _chi2  # here, not at import: scipy.stats costs every command ~2.5 s
+
     T = np.r_[np.inf, _chi2.isf(config.p_false_alarm, dofs[1:])]
     return T, float(_chi2.isf(config.p_false_alarm, 2)), float(_chi2.isf(config.p_consistent, 2))
 

@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.stats import chi2
 
 from ..geometry.layout import Layout
 from ..geometry.sensor_model import installation_jacobian
@@ -166,6 +165,8 @@ def predict(layout: Layout, *, duration_s: float = 100.0, dt_s: float = 0.02, t_
     sigma_angle = np.degrees(np.sqrt(var))
     sigma_axis = sigma_angle / np.sqrt(3.0)
     at_rest = np.degrees(np.sqrt(k[:, None] * np.diag(Q)[None, :]))
+    from scipy.stats import chi2  # here, not at import (slow to import)
+
     median = sigma_axis * np.sqrt(chi2.ppf(0.5, 3))
     p95 = sigma_axis * np.sqrt(chi2.ppf(0.95, 3))
     arw = float(np.degrees(np.sqrt(trQ / 3.0 / dt_s)) * np.sqrt(SECONDS_PER_HOUR))
