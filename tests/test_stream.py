@@ -41,3 +41,40 @@ def test_truth_chained_on_the_c_core_equals_the_numpy_chain():
             _, _, _, _, q_numpy, clean = s.next(4096)
             q_c = est.batch(clean, None, euler=False).quat
             assert _error_angle_deg(q_c, q_numpy).max() < 1e-9, kind
+
+
+def test_continuous_motions_in_chunks_are_simulate_bit_for_bit():
+    """Given one generator for motion and noise, a stream of a continuous motion gives the
+    counts and the true attitude of ``simulate`` with that generator, whatever the chunks
+    (a manoeuvre's finished turns folded into one factor, those to come left out)."""
+    lay = osp.Layout.octant().with_errors(misalignment_deg=np.linspace(-1, 1, 8))
+    for kind in ("coning", "vibration", "manoeuvre"):
+        kw = dict(cone_hz=4.0, cone_deg=2.0)
+        sim = osp.simulate(lay, truth_layout=lay, duration_s=7.0, dt_s=0.002, seed=np.random.default_rng(3),
+                           motion_kind=kind, **kw)
+        for k in (777, 3500):                  # manoeuvre turns start every 1.5 s: 0.3 s/7 s chunks
+            r = np.random.default_rng(3)
+            s = SimStream(lay, len(sim.t), 0.002, r, r, motion_kind=kind, duration_s=7.0, **kw)
+            assert s.motion_model == "continuous"
+            parts = []
+            while s.remaining:
+                parts.append(s.next(k))
+            assert np.array_equal(np.concatenate([p[0] for p in parts]), sim.t), kind
+            assert np.array_equal(np.concatenate([p[1] for p in parts]), sim.log.counts), kind
+            assert np.array_equal(np.concatenate([p[4] for p in parts]), sim.quat), kind
+
+
+def test_a_run_does_not_depend_on_its_chunks():
+    """Every generator of a stream draws in sequence: the counts and truth of a run are the
+    same whatever the chunk lengths (so a study's chunk_rows changes its speed only)."""
+    lay = osp.Layout.octant()
+    for kind in ("paper", "smooth", "spin"):
+        runs = []
+        for k in (1000, 333, 4096):
+            s = _stream(lay, 3000, kind=kind)
+            parts = []
+            while s.remaining:
+                parts.append(s.next(k))
+            runs.append([np.concatenate([p[i] for p in parts]) for i in (1, 5)])
+        for other in runs[1:]:
+            assert np.array_equal(other[0], runs[0][0]) and np.array_equal(other[1], runs[0][1]), kind

@@ -207,3 +207,56 @@ def test_estimate_many_logs_in_process_and_on_a_local_cluster(tmp_path, capsys, 
     for s in (1, 2, 3):
         assert ((tmp_path / "cluster" / f"r{s}-attitude.csv").read_bytes()
                 == (tmp_path / "serial" / f"r{s}-attitude.csv").read_bytes())
+
+
+CONE = """
+[study]
+name = "cone"
+seeds = 24
+seed = 3
+times_s = [5, 20]
+
+[base]
+motion = "coning"
+rate_hz = 200
+duration_s = 20
+cone_deg = 1.0
+
+[grid]
+cone_hz = [1, 4, 16]
+motion_model = ["continuous", "fixed-axis"]
+"""
+
+
+def test_coning_study_matches_simulate_and_estimate(tmp_path):
+    """A sweep of cone frequency: the error grows with the frequency (the fixed-axis model
+    misses the cone's rectified rate, the continuous one the coning correction's residual),
+    and each point's rms error angle at 20 s is that of the direct path, simulate + estimate
+    over the same number of seeds.  The seeds differ (a study's are spawned per point), so the
+    two agree within the Monte Carlo spread: sigma from 24 seeds x 3 axes has a relative
+    1-sigma of 1/sqrt(2 * 72) = 8 % where noise dominates, 12 % for the difference of two
+    (40 % is 3.4 of it); the drift of a cone at 16 Hz is deterministic (the random axis and
+    phase do not change its size): 5 %."""
+    import optosphere as osp
+    from optosphere.reports.study import _error_angle_deg
+
+    f = tmp_path / "cone.toml"
+    f.write_text(CONE)
+    res = run_study(load_study(f), tmp_path / "out", workers=0, quiet=True, figures=False)
+    lay = osp.Layout.octant()
+    got = {}
+    for i, p in enumerate(res.study.points):
+        mc, _ = _value(res, i, "sigma_axis_deg", 20.0)
+        direct = []
+        for seed in range(24):
+            sim = osp.simulate(lay, duration_s=20.0, dt_s=0.005, seed=100 + seed, motion_kind="coning",
+                               cone_hz=p["cone_hz"], cone_deg=1.0)
+            est = osp.Estimator(lay, uncertainty=False, motion_model=p["motion_model"])
+            direct.append(_error_angle_deg(est.batch(sim.log.counts, sim.t, euler=False).quat[-1:], sim.quat[-1:])[0])
+        sd = math.sqrt(np.mean(np.square(direct)) / 3.0)
+        got[(p["cone_hz"], p["motion_model"])] = mc
+        drift = p["cone_hz"] == 16 and p["motion_model"] == "fixed-axis"
+        assert mc == pytest.approx(sd, rel=0.05 if drift else 0.4), (p["cone_hz"], p["motion_model"])
+    for model in ("continuous", "fixed-axis"):
+        assert got[(1.0, model)] < got[(16.0, model)]
+    assert got[(16.0, "fixed-axis")] > 10 * got[(16.0, "continuous")]

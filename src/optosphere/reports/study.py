@@ -53,9 +53,13 @@ from ..io._csv import _atomic_write, atomic_write_text
 __all__ = ["PARAMS", "Study", "load_study", "run_study", "run_block", "StudyResult", "resolve_layout",
            "TABLE_COLUMNS", "make_client"]
 
-#: The streamed motions (simulation/stream.py) turn about a fixed axis within each interval,
-#: so the truth is chained, and the instrument estimated, with the paper's model (docs/motion.md).
+#: The truth of the fixed-axis motions (paper, smooth, spin: simulation/stream.py) is the chain
+#: of their exact increments, the paper's model (docs/motion.md); the continuous motions give
+#: their attitude in closed form.
 STREAM_MODEL = "fixed-axis"
+#: The estimator's motion model of a point: ``auto`` takes the one that matches the motion
+#: (``fixed-axis`` for paper, smooth, spin; ``continuous`` for coning, vibration, manoeuvre).
+_MOTION_MODELS = ("auto", "continuous", "fixed-axis")
 
 #: The parameters of a design point, with their defaults (the paper's Section 4.1 set-up).
 PARAMS: dict[str, object] = {
@@ -66,9 +70,12 @@ PARAMS: dict[str, object] = {
     "noise_mm": 0.0009,          # 1-sigma per axis per sample
     "rate_hz": 50.0,             # read rate (dt = 1 / rate_hz)
     "duration_s": 100.0,
-    "motion": "paper",           # paper, smooth, spin
+    "motion": "paper",           # paper, smooth, spin (fixed-axis); coning, vibration, manoeuvre (continuous)
     "max_step_deg": 0.573,       # paper motion: largest turn per sample
     "rate_dps": 10.0,            # smooth / spin motion
+    "cone_hz": 1.0,              # coning: cone frequency; vibration: band 1 .. 10 cone_hz; manoeuvre: its cone
+    "cone_deg": 1.0,             # coning, manoeuvre: half-angle; vibration: RMS per axis (as simulate)
+    "motion_model": "auto",      # the estimator's: auto (matches the motion), continuous, fixed-axis
     "misalignment_spread_deg": 0.0,  # 1-sigma of each sensor's true misalignment
     "scale_spread": 0.0,         # 1-sigma of each scale factor about 1
     "faults": [],                # "KIND:SENSOR:START:DURATION[:PARAM]" (as simulate --fault)
@@ -83,6 +90,8 @@ TABLE_COLUMNS = ("point", "label", "statistic", "t_s", "value", "predicted", "un
 _BYTES_PER_ROW_SENSOR, _BYTES_PER_ROW = 64, 400
 #: What one task may hold, bytes.
 TASK_MEMORY = 100e6
+#: Bytes of a chunk's counts array (rows x sensors x 2 x 8) by default: 16 384 rows of 8 sensors.
+CHUNK_COUNTS_BYTES = 2**21
 #: Most rows of calibration data kept (it is held whole).
 MAX_CALIBRATION_ROWS = 200_000
 
@@ -112,13 +121,15 @@ def _check_param(key, value, where, path):
     if key == "faults":
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise InputError(f"{where}: faults must be a list of strings like \"stuck:s3:20:5\"", path=path, field=key)
-    elif key in ("layout", "motion", "estimator_layout"):
+    elif key in ("layout", "motion", "estimator_layout", "motion_model"):
         if not isinstance(value, str):
             raise InputError(f"{where}: {key} must be a string", path=path, field=key)
+        if key == "motion_model" and value not in _MOTION_MODELS:
+            raise InputError(f"{where}: motion_model must be one of {', '.join(_MOTION_MODELS)}", path=path, field=key)
         if key == "estimator_layout" and value not in _ESTIMATOR_LAYOUTS:
             raise InputError(f"{where}: estimator_layout must be one of {', '.join(_ESTIMATOR_LAYOUTS)}", path=path, field=key)
         if key == "motion":
-            from ..simulation.stream import STREAM_MOTIONS as MOTIONS  # the streamed, fixed-axis motions
+            from ..simulation.stream import STREAM_MOTIONS as MOTIONS  # the motions a stream draws
             if value not in MOTIONS:
                 raise InputError(f"{where}: motion must be one of {', '.join(MOTIONS)}", path=path, field=key)
     elif key == "monitor":
@@ -129,7 +140,8 @@ def _check_param(key, value, where, path):
             raise InputError(f"{where}: {key} must be a number, got {value!r}", path=path, field=key)
         if key == "sensors" and (int(value) != value or value < 3):
             raise InputError(f"{where}: sensors must be a whole number >= 3", path=path, field=key)
-        positive = key in ("radius_mm", "cpi", "noise_mm", "rate_hz", "duration_s", "max_step_deg", "rate_dps")
+        positive = key in ("radius_mm", "cpi", "noise_mm", "rate_hz", "duration_s", "max_step_deg", "rate_dps",
+                           "cone_hz")
         if positive and value <= 0:
             raise InputError(f"{where}: {key} must be positive, got {value!r}", path=path, field=key)
         if not positive and value < 0:
@@ -295,8 +307,19 @@ def resolve_layout(p: dict, base_dir: Path = Path(".")) -> Layout:
 
 
 def _point_key(p: dict, layout_toml: str) -> int:
-    """CRC-32 of the point's resolved parameters and layout: its part of every run's seed."""
-    q = {k: v for k, v in p.items() if k != "layout"}
+    """CRC-32 of the point's resolved parameters and layout: its part of every run's seed.
+
+    The cone parameters of a fixed-axis motion and an ``auto`` motion model change nothing
+    in the run and are left out (the keys, so the runs, of studies written before they
+    existed stay the same)."""
+    from ..simulation.stream import FIXED_AXIS_STREAM_MOTIONS
+
+    unused = {"layout"}
+    if p["motion"] in FIXED_AXIS_STREAM_MOTIONS:
+        unused |= {"cone_hz", "cone_deg"}
+    if p.get("motion_model") == "auto":
+        unused.add("motion_model")
+    q = {k: v for k, v in p.items() if k not in unused}
     text = json.dumps(q, sort_keys=True) + layout_toml
     return zlib.crc32(text.encode())
 
@@ -353,18 +376,26 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
         scale = 1.0 + r_inst.normal(0.0, p["scale_spread"], (N, 2)) if p["scale_spread"] > 0 else None
         truth = design.with_errors(misalignment_deg=mis, scale=scale)
         stream = SimStream(truth, n_rows, dt, r_mot, r_noise, motion_kind=p["motion"],
-                           max_step_deg=p["max_step_deg"], rate_dps=p["rate_dps"], faults=faults)
+                           max_step_deg=p["max_step_deg"], rate_dps=p["rate_dps"], cone_hz=p["cone_hz"],
+                           cone_deg=p["cone_deg"], duration_s=p["duration_s"], faults=faults)
+        model_m = stream.motion_model if p["motion_model"] == "auto" else p["motion_model"]
+        # The truth: a fixed-axis motion's chained on the C core from the noise-free counts
+        # of the as-built layout (threads=1: see `est` below); a continuous one's from the stream.
+        truth_est = (Estimator(truth, uncertainty=False, motion_model=STREAM_MODEL, threads=1)
+                     if stream.motion is None else None)
+
+        def truth_quat(chunk):
+            return chunk[4] if truth_est is None else truth_est.batch(chunk[5], None, euler=False).quat
+
         pending = []
-        truth_est = None
         est_layout = design if p["estimator_layout"] == "design" else truth
         if n_cal > 0:
             got = 0
             while got < n_cal:
                 pending.append(stream.next(chunk_rows, chain=False))
                 got += len(pending[-1][0])
-            # The truth of the calibration rows, chained now; `truth_est` carries on from there.
-            truth_est = Estimator(truth, uncertainty=False, motion_model=STREAM_MODEL)
-            pending = [(*c[:4], truth_est.batch(c[5], None, euler=False).quat) for c in pending]
+            # The truth of the calibration rows, now; `truth_est` carries on from there.
+            pending = [(*c[:4], truth_quat(c)) for c in pending]
             t = np.concatenate([c[0] for c in pending])[:n_cal]
             counts = np.concatenate([c[1] for c in pending])[:n_cal]
             sq = None if pending[0][2] is None else np.concatenate([c[2] for c in pending])[:n_cal]
@@ -372,7 +403,7 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
             log = Log(t, counts, sq, design.names)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                ref = calibrate_report(log, design, (t, quat), model=model, motion_model=STREAM_MODEL)
+                ref = calibrate_report(log, design, (t, quat), model=model, motion_model=model_m)
                 slf = calibrate_report(log, design, None, model=model)
             out["cal_ref_err_deg"].append(ref.misalignment_deg - truth.misalignment_deg)
             out["cal_self_err_deg"].append(slf.misalignment_deg - truth.misalignment_deg)
@@ -385,18 +416,21 @@ def run_block(p: dict, layout_toml: str, seed_indices, study_seed: int, record_r
         monitor = MonitorConfig() if p["monitor"] else False
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            est = Estimator(est_layout, uncertainty=False, monitor=monitor, motion_model=STREAM_MODEL)
+            # One thread: a study's parallelism is its tasks (one worker process per core);
+            # threads inside a task would oversubscribe the cores, and the threaded batch's
+            # attitude differs from the sequential loop's in the last bits, so the results
+            # would depend on where a task ran.
+            est = Estimator(est_layout, uncertainty=False, monitor=monitor, motion_model=model_m, threads=1)
         err = np.full(len(record_rows), np.nan)
         mon = np.zeros(6)
         done = 0
-        if truth_est is None:
-            truth_est = Estimator(truth, uncertainty=False, motion_model=STREAM_MODEL)
         while done < n_rows:
             if pending:
                 t, counts, sq, hit, quat = pending.pop(0)
             else:
-                t, counts, sq, hit, _, clean = stream.next(chunk_rows, chain=False)
-                quat = truth_est.batch(clean, None, euler=False).quat
+                chunk = stream.next(chunk_rows, chain=False)
+                t, counts, sq, hit = chunk[:4]
+                quat = truth_quat(chunk)
             track = est.batch(counts, t, euler=False, squal=sq)
             k = len(t)
             sel = (record_rows >= done) & (record_rows < done + k)
@@ -442,6 +476,10 @@ class StudyResult:
     rows: int                        # rows of all sensors simulated and estimated, whole study
     seconds: float
     files: list
+    task_cpu_s: float = 0.0          # CPU time of the chunks computed now (their tasks' threads), s
+    task_wall_s: float = 0.0         # their wall time, s (task_cpu_s / task_wall_s < 1: a task
+                                     # waited for a core, e.g. something else ran beside it)
+    computed_rows: int = 0           # rows of the chunks computed now
 
 
 def _plan(study: Study) -> tuple[list, list, list, list]:
@@ -476,7 +514,14 @@ def _chunk_rows(study: Study, layout_toml: str) -> int:
     if study.chunk_rows:
         return study.chunk_rows
     n = layout_toml.count("[[sensor]]")
-    return int(max(1024, min(262_144, TASK_MEMORY / 2 / (_BYTES_PER_ROW + _BYTES_PER_ROW_SENSOR * n))))
+    # Far below TASK_MEMORY: a chunk's counts array of CHUNK_COUNTS_BYTES.  Larger chunks cost
+    # more, not less: their arrays are above glibc's allocation thresholds, every chunk's are
+    # mapped and page-faulted afresh (65 536 rows of 8 sensors: 10 faults per 1000 rows, 15-20 %
+    # of a task's CPU in the kernel, none at 16 384), and two workers streaming through the
+    # shared cache slow each other down (task CPU per row x1.16 in a 2-worker cluster at
+    # 65 536 rows, x1.02 at 8192; benchmarks/bench_study.py).
+    rows = CHUNK_COUNTS_BYTES // (16 * max(n, 1))
+    return int(max(1024, min(TASK_MEMORY / 2 / (_BYTES_PER_ROW + _BYTES_PER_ROW_SENSOR * n), rows)))
 
 
 def _manifest(study: Study, layouts, records) -> dict:
@@ -505,10 +550,25 @@ def make_client(scheduler: str | None = None, workers: int | None = None):
     # so the workers keep glibc's default; one thread of BLAS each, as Dask does.
     env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
            if k != "MALLOC_TRIM_THRESHOLD_"}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env, **LOCAL_CLUSTER_CONFIG}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, silence_logs=40)
     return Client(cluster), cluster
+
+
+#: Dask settings of the local cluster :func:`make_client` starts.  With Dask's defaults an
+#: idle local cluster of 2 workers keeps 0.13 of a core busy (measured: 0.078 in the two
+#: workers, 0.052 in the scheduler and nannies; 6.5 % of a 2-core machine, taken from the
+#: tasks): the statistical profiler samples the task's stack every 10 ms, every process's
+#: event loop ticks every 20 ms, the memory monitors run every 100 ms and the system monitor
+#: every 500 ms, for a dashboard the study does not start.  With these: 0.014 of a core.
+#: Memory is still watched, every second (a study task holds ~100 MB at most).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
 
 
 class _Progress:
@@ -580,7 +640,14 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, client=None, schedule
     prog = _Progress(study.name, len(chunks), len(chunks) - len(todo), quiet=quiet)
     prog.update(prog.done)
 
-    def keep(c: _Chunk, res: dict) -> None:
+    spent = [0.0, 0.0, 0]
+
+    def keep(c: _Chunk, timed: tuple) -> None:
+        res, cpu_s, wall_s = timed
+        spent[0] += cpu_s
+        spent[1] += wall_s
+        spent[2] += int(np.sum(res["rows"]))
+
         def fill(f):
             np.savez(f, **res)
         _atomic_write(chunk_dir / c.name, fill)
@@ -595,12 +662,14 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, client=None, schedule
     if todo:
         if client is None and workers == 0:
             for c in todo:
-                keep(c, run_block(*args(c)))
+                keep(c, _timed_block(*args(c)))
         else:
             made = client is None
             if made:
                 client, cluster = make_client(scheduler, workers)
             try:
+                # Longest first, so that no long chunk is left to run alone at the end.
+                todo.sort(key=lambda c: -_cost(study.points[c.point], len(c.seeds), layouts[c.point]))
                 _run_on(client, todo, args, keep)
             finally:
                 if made:  # ours to close (the cluster too, if we started it)
@@ -613,7 +682,29 @@ def run_study(study: Study, out_dir: str | os.PathLike, *, client=None, schedule
     if figures:
         files += _figures(study, per_point, out)
     rows = sum(int(pp["rows"].sum()) for pp in per_point)
-    return StudyResult(study, table, per_point, len(chunks), len(todo), rows, time.perf_counter() - t0, files)
+    return StudyResult(study, table, per_point, len(chunks), len(todo), rows, time.perf_counter() - t0, files,
+                       spent[0], spent[1], spent[2])
+
+
+def _cost(p: dict, seeds: int, layout_toml: str) -> float:
+    """Rough cost of a chunk (its ordering only): rows x (sensors + a fixed share), a
+    continuous motion's quadrature ~4x more."""
+    from ..simulation.stream import FIXED_AXIS_STREAM_MOTIONS
+
+    n = layout_toml.count("[[sensor]]")
+    w = 1.0 if p["motion"] in FIXED_AXIS_STREAM_MOTIONS else 4.0
+    return seeds * p["duration_s"] * p["rate_hz"] * (n + 8) * w
+
+
+def _timed_block(*args) -> tuple[dict, float, float]:
+    """:func:`run_block`, the CPU time of the thread that ran it and its wall time, s.
+
+    The task runs on one thread (the estimator's ``threads=1``, BLAS products below
+    OpenBLAS's threading size), so its thread's CPU is the task's; what else a worker
+    process spends (Dask's own threads) is the rest of the process's CPU."""
+    c0, w0 = time.thread_time(), time.perf_counter()
+    res = run_block(*args)
+    return res, time.thread_time() - c0, time.perf_counter() - w0
 
 
 def _run_on(client, todo, args, keep) -> None:
@@ -621,7 +712,7 @@ def _run_on(client, todo, args, keep) -> None:
 
     futures = {}
     for c in todo:
-        f = client.submit(run_block, *args(c), key=f"optosphere-study-{c.name[:-4]}-{id(todo):x}", pure=False)
+        f = client.submit(_timed_block, *args(c), key=f"optosphere-study-{c.name[:-4]}-{id(todo):x}", pure=False)
         futures[f] = c
     try:
         for f in as_completed(futures):
@@ -632,9 +723,31 @@ def _run_on(client, todo, args, keep) -> None:
 
 
 # ---------------------------------------------------------------------------------- results
+def _motion_cov(p: dict) -> np.ndarray:
+    """Second moment of one interval's increment, rad^2 (3, 3), for the predicted calibration.
+
+    Fixed-axis motions: :func:`~optosphere.simulation.motion_moment`.  Continuous ones: the
+    mean ``d d^T`` of 4096 intervals spread over a run of the motion drawn from seed 0 (of a
+    manoeuvre: its first 60 s), made isotropic (``trace / 3 I``: each run's axes are random)."""
+    from ..simulation import motion_moment
+    from ..simulation.simulator import continuous_motion
+    from ..simulation.stream import FIXED_AXIS_STREAM_MOTIONS
+
+    dt = 1.0 / p["rate_hz"]
+    if p["motion"] in FIXED_AXIS_STREAM_MOTIONS:
+        return motion_moment(p["motion"], dt, max_step_deg=p["max_step_deg"], rate_dps=p["rate_dps"])
+    # A manoeuvre is stationary after its first turns: 60 s of it stand for a longer run.
+    span = min(p["duration_s"], 60.0) if p["motion"] == "manoeuvre" else p["duration_s"]
+    m = continuous_motion(p["motion"], span, np.random.default_rng(0), rate_dps=p["rate_dps"],
+                          cone_hz=p["cone_hz"], cone_deg=p["cone_deg"])
+    n = max(1, int(round(span * p["rate_hz"])))
+    t0 = dt * np.unique(np.linspace(0, n - 1, min(n, 4096)).round())
+    d = m.dtheta_c(t0, t0 + dt)
+    return float(np.mean(np.einsum("ni,ni->n", d, d))) / 3.0 * np.eye(3)
+
+
 def _aggregate(study: Study, chunks, chunk_dir: Path, times) -> list:
     from ..estimation.predict import predict
-    from ..simulation import motion_moment
 
     per: list[dict] = []
     for i, p in enumerate(study.points):
@@ -652,8 +765,7 @@ def _aggregate(study: Study, chunks, chunk_dir: Path, times) -> list:
         n_cal = min(int(round(p["calibration_s"] * p["rate_hz"])), int(round(p["duration_s"] * p["rate_hz"])),
                     MAX_CALIBRATION_ROWS)
         agg["prediction"] = predict(lay, duration_s=p["duration_s"], dt_s=dt, t_s=times[i],
-                                    motion_cov=motion_moment(p["motion"], dt, max_step_deg=p["max_step_deg"],
-                                                             rate_dps=p["rate_dps"]),
+                                    motion_cov=_motion_cov(p),
                                     calibration_samples=max(n_cal, 1))
         per.append(agg)
     return per
