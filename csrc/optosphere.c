@@ -526,6 +526,45 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     est->motion = OSP_MOTION_CONTINUOUS; /* physical motion (docs/motion.md) */
     est->decimate = 1;
     est->n_sub_used = lay->n_sensors;
+    est->gap_factor = OSP_GAP_FACTOR;
+}
+
+int osp_estimator_time(osp_estimator *est, double t_s)
+{
+    double d[OSP_GAP_WINDOW], last, dmin, ref, v;
+    int k = 0, j, m, gap = 0;
+    const int cap = OSP_GAP_WINDOW + 1;
+    if (!isfinite(t_s)) return OSP_EINVAL;
+    last = est->n_recent > 0 ? est->t_recent[(est->t_next + cap - 1) % cap] : 0.0;
+    if (est->n_recent > 0 && !(t_s > last)) return OSP_EINVAL;
+    if (est->n_timed < est->n_samples) est->n_timed = est->n_samples;
+    est->n_timed++;
+    /* The intervals before this one, oldest first: between the stored times. */
+    for (j = est->n_recent - 1; j >= 1; j--) {
+        const int a = (est->t_next + cap - 1 - j) % cap, b = (est->t_next + cap - j) % cap;
+        d[k++] = est->t_recent[b] - est->t_recent[a];
+    }
+    if (k >= OSP_GAP_MIN_INTERVALS && est->gap_factor > 0.0) {
+        const double dt = t_s - last;
+        dmin = d[0];
+        for (j = 1; j < k; j++)
+            if (d[j] < dmin) dmin = d[j];
+        /* The median is at least the smallest interval: only beyond that is the sort needed. */
+        if (dt > est->gap_factor * dmin) {
+            for (j = 1; j < k; j++) { /* insertion sort of at most OSP_GAP_WINDOW values */
+                v = d[j];
+                for (m = j - 1; m >= 0 && d[m] > v; m--) d[m + 1] = d[m];
+                d[m + 1] = v;
+            }
+            ref = (k % 2) ? d[k / 2] : (d[k / 2 - 1] + d[k / 2]) / 2.0; /* as numpy.median */
+            gap = dt > est->gap_factor * ref;
+        }
+    }
+    est->t_recent[est->t_next] = t_s;
+    est->t_next = (est->t_next + 1) % cap;
+    if (est->n_recent < cap) est->n_recent++;
+    if (gap && est->gap_sample == 0) est->gap_sample = est->n_timed;
+    return gap;
 }
 
 /* Forget the coning history and any pending output interval. */
@@ -654,6 +693,8 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
     est->n_unsolved = 0;
+    est->n_recent = est->t_next = 0; /* a new start: the time-gap rule restarts too */
+    est->n_timed = est->gap_sample = 0;
     est->prev_solved = 2; /* a new start, as init: the sensors' remainders are zero */
     memset(est->cal_f, 0, sizeof est->cal_f);
     fold_clear(est);
@@ -925,7 +966,8 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     /* An interval with an unsolved sample keeps what was measured of it in the chain, but its
      * increment is not known. */
     if (flags & OSP_FLAG_UNSOLVED) phi[0] = phi[1] = phi[2] = OSP_NAN;
-    if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
+    if (est->n_unsolved > 0 || (est->gap_sample != 0 && est->n_samples + 1 >= est->gap_sample))
+        flags |= OSP_FLAG_AFTER_GAP; /* after an unsolved sample or a jump in t (osp_estimator_time) */
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
 

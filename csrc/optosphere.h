@@ -99,6 +99,16 @@ extern "C" {
  *  every sample after the first unsolved one (as `FLAG_AFTER_GAP` in Python). */
 #define OSP_FLAG_AFTER_GAP 32u
 
+/** The time-gap rule (osp_estimator_time(); docs/conventions.md §3.2 "Time gaps"; Python
+ *  optosphere.io.log.time_gaps): a sample whose interval t_n - t_(n-1) exceeds gap_factor
+ *  (default OSP_GAP_FACTOR) times the median of the up to OSP_GAP_WINDOW intervals before it
+ *  (at least OSP_GAP_MIN_INTERVALS of them) ends a jump in t: samples were lost, the
+ *  rotation in between is unknown, and it and every later sample carry OSP_FLAG_AFTER_GAP.
+ *  The rule looks only backwards, so a log, its pieces and a stream get the same flags. */
+#define OSP_GAP_FACTOR 5.0
+#define OSP_GAP_WINDOW 16
+#define OSP_GAP_MIN_INTERVALS 4
+
 /** Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register.
  *  A larger value (or NaN, inf) is not a reading: the sensor is treated as giving none,
  *  so one corrupted value can neither overflow the arithmetic nor spoil the monitor's
@@ -266,6 +276,15 @@ typedef struct osp_estimator {
     double fold_cov_rad2[3][3]; /**< sum of the pending samples' increment covariances */
     unsigned fold_flags;     /**< flags of the pending samples (UNSOLVED if one was) */
     int fold_valid;          /**< 1 if a pending sample was solved */
+    /* The time-gap rule (osp_estimator_time; OSP_GAP_FACTOR). */
+    /** A jump in t is an interval beyond gap_factor times the median of the previous ones;
+     *  OSP_GAP_FACTOR after init; set it after init to change it (<= 0 or NaN: no rule). */
+    double gap_factor;
+    double t_recent[OSP_GAP_WINDOW + 1]; /**< the latest times given, a ring (t_next is the next slot) */
+    int n_recent;            /**< times in t_recent, 0..OSP_GAP_WINDOW + 1 */
+    int t_next;              /**< slot of t_recent the next time goes to */
+    uint64_t n_timed;        /**< the sample number (1-based) of the latest time given */
+    uint64_t gap_sample;     /**< sample number of the first jump in t since init/reset; 0: none */
 } osp_estimator;
 
 /** Result of one sample. */
@@ -367,6 +386,23 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
  * @return OSP_OK or OSP_EINVAL (nothing changed)
  */
 int osp_estimator_set_motion(osp_estimator *est, int motion, int decimate);
+
+/**
+ * The time of a sample, for the time-gap rule (OSP_GAP_FACTOR): call it once per sample, in
+ * order, before or after the sample's osp_update* call. The time goes to the sample after
+ * the later of the last one timed and the last one processed (so samples processed without
+ * a time are skipped, and a program may give the times of a block of samples before
+ * processing them). A jump in t marks that sample and every later one OSP_FLAG_AFTER_GAP
+ * (until osp_estimator_reset), as Python's time_gaps does. It does not restart the coning
+ * history: a changed interval needs osp_estimator_restart_coning() before that sample (as
+ * Python's coning.restarts, which a jump always is).
+ *
+ * @param t_s  the sample's time, s (any unit works: the rule compares intervals), finite,
+ *             larger than the previous one
+ * @return 1 if the interval ending at t_s is a jump in t, 0 if not, OSP_EINVAL (time not
+ *         finite or not increasing: not registered, nothing changed)
+ */
+int osp_estimator_time(osp_estimator *est, double t_s);
 
 /** Forget the previous increments of the coning correction: call it when the next sample
  *  does not follow the last one at the same interval (a dropped sample, a time gap) or when

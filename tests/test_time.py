@@ -73,3 +73,62 @@ def test_gap_rule_is_the_same_in_pieces():
         with pytest.warns(UserWarning, match="after-gap"):
             estimate_pieces(lambda: (log.slice(i, i + cut) for i in range(0, len(log), cut)), LAYOUT, tracks.extend)
         np.testing.assert_array_equal(np.concatenate([t.flags for t in tracks]), whole.flags)
+
+
+def test_c_time_gap_rule_is_time_gaps():
+    # The rule in the C core (osp_estimator_time) decides as io.log.time_gaps on clocks with
+    # jitter, lost rows and changed rates, whatever the pieces the times come in.
+    from optosphere.estimation import Estimator
+    from optosphere.io.log import time_gaps
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(2, 60))
+        dt = rng.uniform(0.7, 1.3, n) * np.where(rng.random(n) < 0.1, rng.choice([3.0, 5.0, 7.0, 30.0], n), 1.0)
+        t = 100.0 + np.cumsum(dt)
+        est = Estimator(LAYOUT, uncertainty=False)
+        cut = int(rng.integers(0, n + 1))
+        gaps = []
+        for v in t[:cut]:  # sample by sample, then the rest in one batch
+            gaps.append(est.time(v))
+            est.update(np.zeros((LAYOUT.n_sensors, 2)))
+        tail = est.batch(np.zeros((n - cut, LAYOUT.n_sensors, 2)), t[cut:])
+        whole = time_gaps(t)
+        np.testing.assert_array_equal(gaps, whole[:cut])
+        first = np.flatnonzero(whole)
+        assert est.gap_sample == (first[0] + 1 if len(first) else 0)
+        np.testing.assert_array_equal((tail.flags & FLAG_AFTER_GAP) != 0, np.arange(cut, n) >= (first[0] if len(first) else n))
+    with pytest.raises(ValueError, match="not after"):
+        est.time(t[-1])
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_streaming_estimator_flags_a_time_jump_as_the_batch(threads):
+    # Before, the streaming Estimator (and so LiveAttitude, a recording's live attitude) took
+    # no notice of t: the rows after lost ones were not after-gap there, only in osp.estimate.
+    from optosphere.estimation import Estimator
+    from optosphere.estimation.live import LiveAttitude
+    from optosphere.io.assembly import Rows
+
+    sim = _sim()
+    keep = np.r_[0:600, 701:len(sim.t)]
+    log = osp.Log(sim.t[keep], sim.log.counts[keep], names=LAYOUT.names)
+    with pytest.warns(UserWarning, match="after-gap"):
+        whole = osp.estimate(log, LAYOUT, motion_model="fixed-axis", threads=threads)
+    est = Estimator(LAYOUT, monitor=True, motion_model="fixed-axis", threads=threads)
+    parts = [est.batch(log.counts[a:a + 250], log.t[a:a + 250]) for a in range(0, len(log), 250)]
+    np.testing.assert_array_equal(np.concatenate([p.flags for p in parts]), whole.flags)
+    one = Estimator(LAYOUT, monitor=True, motion_model="fixed-axis")
+    flags = []
+    for k in range(len(log)):
+        one.time(log.t[k])
+        one.update(log.counts[k])
+        flags.append(one.flags)
+    np.testing.assert_array_equal(flags, whole.flags)
+    assert one.gap_sample == 601
+    live = LiveAttitude(LAYOUT)  # a recording's live attitude: the same rows after the jump
+    rows = np.vstack([live.rows(Rows(log.t[a:a + 333], log.counts[a:a + 333], None)) for a in range(0, len(log), 333)])
+    np.testing.assert_array_equal(rows[:, live.columns.index("flags")].astype(np.int64) & FLAG_AFTER_GAP,
+                                  whole.flags & FLAG_AFTER_GAP)
+    one.reset()
+    assert one.gap_sample == 0

@@ -11,6 +11,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -764,6 +765,74 @@ static PyObject *Estimator_restart_coning(EstimatorObject *self, PyObject *unuse
     Py_RETURN_NONE;
 }
 
+/* _times(t, gap): the times of the next samples for the time-gap rule (osp_estimator_time);
+ * gap (int64, n) is set to 1 where a sample ends a jump in t. All times are checked before
+ * any is registered, so a bad one changes nothing. */
+static PyObject *Estimator_times(EstimatorObject *self, PyObject *args)
+{
+    PyObject *to, *go;
+    Py_buffer tv, gv;
+    Py_ssize_t n, r;
+    const double *t;
+    int64_t *gap;
+    if (check_ready(self) < 0) return NULL;
+    if (!PyArg_ParseTuple(args, "OO", &to, &go)) return NULL;
+    if (PyObject_GetBuffer(to, &tv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (!is_f64(&tv)) {
+        PyBuffer_Release(&tv);
+        PyErr_SetString(PyExc_ValueError, "t must be contiguous float64 values");
+        return NULL;
+    }
+    n = tv.len / 8;
+    if (get_i64(go, &gv, n, "gap") < 0) {
+        PyBuffer_Release(&tv);
+        return NULL;
+    }
+    t = (const double *)tv.buf;
+    gap = (int64_t *)gv.buf;
+    for (r = 0; r < n; r++) {
+        const int cap = OSP_GAP_WINDOW + 1;
+        const double prev = r > 0 ? t[r - 1]
+                            : (self->est.n_recent > 0 ? self->est.t_recent[(self->est.t_next + cap - 1) % cap] : -INFINITY);
+        if (!isfinite(t[r]) || !(t[r] > prev)) {
+            PyBuffer_Release(&tv);
+            PyBuffer_Release(&gv);
+            PyErr_Format(PyExc_ValueError, "t[%zd] = %g is not finite or not after the time before it", r, t[r]);
+            return NULL;
+        }
+    }
+    for (r = 0; r < n; r++) gap[r] = osp_estimator_time(&self->est, t[r]) == 1;
+    PyBuffer_Release(&tv);
+    PyBuffer_Release(&gv);
+    Py_RETURN_NONE;
+}
+
+static PyObject *get_gap_sample(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyLong_FromUnsignedLongLong(self->est.gap_sample);
+}
+
+static PyObject *get_gap_factor(EstimatorObject *self, void *c)
+{
+    (void)c;
+    return PyFloat_FromDouble(self->est.gap_factor);
+}
+
+static int set_gap_factor(EstimatorObject *self, PyObject *value, void *c)
+{
+    double f;
+    (void)c;
+    if (value == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "gap_factor cannot be deleted");
+        return -1;
+    }
+    f = PyFloat_AsDouble(value);
+    if (f == -1.0 && PyErr_Occurred()) return -1;
+    self->est.gap_factor = f;
+    return 0;
+}
+
 static PyObject *get_motion_code(EstimatorObject *self, void *c)
 {
     (void)c;
@@ -914,6 +983,12 @@ static PyGetSetDef Estimator_getset[] = {
     {"flags", (getter)get_flags, NULL, "Flags of the last sample (bit 0: unsolved).", NULL},
     {"n_used", (getter)get_n_used, NULL, "Sensors with a reading in the last sample.", NULL},
     {"n_samples", (getter)get_n_samples, NULL, "Samples processed since construction or reset().", NULL},
+    {"gap_sample", (getter)get_gap_sample, NULL,
+     "Sample number (1-based, since construction or reset()) of the first jump in t the time-gap rule found; 0: none.",
+     NULL},
+    {"gap_factor", (getter)get_gap_factor, (setter)set_gap_factor,
+     "Time-gap rule: an interval beyond gap_factor times the median of the previous ones is a jump in t "
+     "(default 5, OSP_GAP_FACTOR; <= 0: no rule).", NULL},
     {"n_sensors", (getter)get_n_sensors, NULL, "Sensors of the layout.", NULL},
     {"uncertainty", (getter)get_uncertainty, NULL, "True if the covariance is propagated.", NULL},
     {"chi2", (getter)get_chi2, NULL, "Residual statistic of the last sample's used sensors (None without monitoring).", NULL},
@@ -950,6 +1025,9 @@ static PyMethodDef Estimator_methods[] = {
     {"_set_motion", (PyCFunction)Estimator_set_motion, METH_VARARGS,
      "_set_motion(motion, decimate)\n--\n\n"
      "Motion model (0 fixed axis, 1 continuous) and decimation (use Estimator(layout, motion_model=..., decimate=...)).\n"},
+    {"_times", (PyCFunction)Estimator_times, METH_VARARGS,
+     "_times(t, gap)\n--\n\n"
+     "Low level: the times of the next samples for the time-gap rule; gap (int64) set to 1 at a jump in t.\n"},
     {"restart_coning", (PyCFunction)Estimator_restart_coning, METH_NOARGS,
      "restart_coning()\n--\n\n"
      "Forget the previous increments of the coning correction (call it at a time gap or dropped sample).\n"},

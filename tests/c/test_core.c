@@ -605,6 +605,51 @@ static void test_rls(void)
     }
 }
 
+/* The time-gap rule (osp_estimator_time): a jump beyond 5 times the median of the intervals
+ * before it marks that sample and every later one after-gap; jitter does not; a reset forgets. */
+static void test_time_gap(void)
+{
+    osp_sensor s[8];
+    osp_layout lay;
+    osp_estimator est;
+    osp_sample o;
+    double c[16], phi[3] = {0.003, -0.002, 0.001}, t = 0.0;
+    int k;
+    octant(s, 100);
+    CHECK(osp_layout_init(&lay, 8, s) == OSP_OK);
+    osp_estimator_init(&est, &lay, 1);
+    CHECK(est.gap_factor == OSP_GAP_FACTOR);
+    spec_counts(s, 8, phi, c);
+    for (k = 0; k < 30; k++) { /* 2 ms with +-40 % jitter: never a gap */
+        t += 0.002 * (k % 2 ? 1.4 : 0.6);
+        CHECK(osp_estimator_time(&est, t) == 0);
+        CHECK(osp_update(&est, c, &o) == 0);
+    }
+    CHECK(osp_estimator_time(&est, t) == OSP_EINVAL); /* not increasing: not registered */
+    CHECK(osp_estimator_time(&est, NAN) == OSP_EINVAL);
+    t += 0.2; /* 100 rows lost */
+    CHECK(osp_estimator_time(&est, t) == 1);
+    CHECK(est.gap_sample == 31);
+    CHECK(osp_update(&est, c, &o) == OSP_FLAG_AFTER_GAP);
+    t += 0.002;
+    CHECK(osp_estimator_time(&est, t) == 0);
+    CHECK(osp_update(&est, c, &o) == OSP_FLAG_AFTER_GAP); /* and every later sample */
+    CHECK(osp_estimator_reset(&est, NULL, NULL) == OSP_OK);
+    CHECK(est.gap_sample == 0);
+    CHECK(osp_update(&est, c, &o) == 0);
+    /* The first intervals have no reference: fewer than 4 before a jump are not enough. */
+    osp_estimator_init(&est, &lay, 0);
+    for (k = 0; k < 4; k++) CHECK(osp_estimator_time(&est, k * 0.002) == 0);
+    CHECK(osp_estimator_time(&est, 1.0) == 0); /* 3 intervals before it */
+    osp_estimator_init(&est, &lay, 0);
+    for (k = 0; k < 5; k++) CHECK(osp_estimator_time(&est, k * 0.002) == 0);
+    CHECK(osp_estimator_time(&est, 1.0) == 1); /* 4 */
+    osp_estimator_init(&est, &lay, 0);
+    est.gap_factor = 0.0; /* off */
+    for (k = 0; k < 6; k++) CHECK(osp_estimator_time(&est, k * 0.002) == 0);
+    CHECK(osp_estimator_time(&est, 1.0) == 0 && est.gap_sample == 0);
+}
+
 int main(void)
 {
     CHECK(osp_max_sensors() == OSP_MAX_SENSORS);
@@ -616,6 +661,7 @@ int main(void)
     test_unsolved();
     test_run_equals_update();
     test_motion();
+    test_time_gap();
     test_rls();
     printf("%d checks, %d failures\n", checks, failures);
     return failures != 0;

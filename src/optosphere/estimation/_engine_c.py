@@ -28,7 +28,7 @@ from ..geometry.layout import Layout
 from ..io.log import Log
 from . import coning
 from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
-from .track import Track
+from .track import FLAG_AFTER_GAP, Track
 
 _core = _native.core
 
@@ -161,6 +161,18 @@ class Estimator(_Base):
         f = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
         super().reset(f(quat), f(cov_c))
 
+    def time(self, t_s: float) -> bool:
+        """The time of the next sample, s, for the time-gap rule of the C core
+        (``osp_estimator_time``, docs/conventions.md §3.2 *Time gaps*): call it before
+        :meth:`update` of that sample.  Returns True if the interval ending at ``t_s`` is a
+        jump in ``t`` (beyond ``gap_factor`` times the median of the up to 16 intervals before
+        it); that sample and every later one then carry ``FLAG_AFTER_GAP`` until :meth:`reset`.
+        :meth:`batch` with ``t`` does this for every row.  ValueError if ``t_s`` is not finite
+        or not after the previous time."""
+        gap = np.zeros(1, dtype=np.int64)
+        self._times(np.array([t_s], dtype=np.float64), gap)
+        return bool(gap[0])
+
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
               squal: ArrayLike | None = None, restart: ArrayLike | None = None) -> Track:
         """Process many samples, continuing from the current state.
@@ -170,8 +182,10 @@ class Estimator(_Base):
         counts : array_like, shape (n, N, 2)
             Counts per interval, NaN where a sensor gave no reading.
         t : array_like, shape (n,), optional
-            Times for the returned track, s; default: the sample numbers since the
-            estimator started (1, 2, ...).
+            Times of the samples, s, strictly increasing (also across calls); default: the
+            sample numbers since the estimator started (1, 2, ...).  Given, they also feed
+            the C core's time-gap rule (:meth:`time`): from a jump in ``t`` on, every row
+            carries ``FLAG_AFTER_GAP``, as :func:`optosphere.estimate` flags it.
         euler : bool
             Compute Euler angles (``euler_deg``; NaN-filled if False).
         squal : array_like, shape (n, N), optional
@@ -201,6 +215,11 @@ class Estimator(_Base):
         n_in = len(c)
         start = self.n_samples
         k = self.decimate
+        if t is not None:
+            t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+            if len(t) != n_in:
+                raise ValueError(f"t has {len(t)} values for {n_in} rows")
+            self._times(t, np.zeros(n_in, dtype=np.int64))
         ends = np.flatnonzero((self.pending + np.arange(1, n_in + 1)) % k == 0)  # rows completing an output
         n = len(ends)
         quat = np.empty((n, 4))
@@ -223,10 +242,10 @@ class Estimator(_Base):
             eul.fill(np.nan)
         if t is None:
             t = np.arange(start + 1, start + n_in + 1, dtype=np.float64)
-        else:
-            t = np.asarray(t, dtype=np.float64).reshape(-1)
-            if len(t) != n_in:
-                raise ValueError(f"t has {len(t)} values for {n_in} rows")
+        if self.gap_sample:
+            # The C step flags the samples from the jump on; the threaded blocks (own estimators)
+            # are flagged here by the same sample numbers.
+            flags |= np.where(start + ends + 1 >= self.gap_sample, FLAG_AFTER_GAP, 0)
         t = t[ends]
         if mon:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
