@@ -77,3 +77,19 @@ def test_predict_attitude_closed_form():
     assert np.allclose(np.radians(p.sigma_axis_deg), per_sample * np.sqrt([50, 5000]), rtol=1e-12)
     assert np.allclose(p.sigma_axes_at_rest_deg, p.sigma_axis_deg[:, None], rtol=1e-12)
     assert p.arw_deg_per_sqrt_h == pytest.approx(np.degrees(per_sample * np.sqrt(50.0)) * 60.0, rel=1e-12)
+
+
+def test_design_spin_deg_turns_the_axes_as_the_layout_key_and_roll_deg_is_its_old_name(tmp_path):
+    """``--spin-deg`` turns every sensor's axes about its optical axis as ``spin_deg`` in a
+    layout file does; ``--roll-deg`` (the old name) gives the same layout."""
+    from optosphere.geometry.layout import spin_axes
+
+    common = ["design", "--sensors", "6", "--radius", "50", "--starts", "1", "--quiet"]
+    for flag, name in (("--spin-deg", "spin.toml"), ("--roll-deg", "roll.toml"), (None, "plain.toml")):
+        extra = [flag, "30"] if flag else []
+        assert main(common + extra + ["--out", str(tmp_path / name)]) == 0
+    spin, roll, plain = (osp.Layout.from_toml(tmp_path / n) for n in ("spin.toml", "roll.toml", "plain.toml"))
+    assert np.array_equal(spin.x_axis, roll.x_axis) and np.array_equal(spin.y_axis, roll.y_axis)
+    x, y = spin_axes(plain.x_axis, plain.y_axis, 30.0)
+    assert np.allclose(spin.x_axis, x, atol=1e-12) and np.allclose(spin.y_axis, y, atol=1e-12)
+    assert not np.allclose(spin.x_axis, plain.x_axis, atol=1e-3)

@@ -32,9 +32,9 @@ def add_parser(sub):
                    help="smallest angle between two sensors, deg (default 0)")
     d.add_argument("--loo-margin", type=float, default=0.5, metavar="F",
                    help="every leave-one-out subset keeps at least F of the ideal smallest information (default 0.5)")
-    d.add_argument("--roll-deg", type=float, default=0.0, metavar="DEG",
-                   help="turn of every sensor about its optical axis from the default axes (does not change the "
-                        "information; for the mount)")
+    d.add_argument("--spin-deg", "--roll-deg", dest="spin_deg", type=float, default=0.0, metavar="DEG",
+                   help="turn of every sensor about its optical axis from the default axes, as the layout key "
+                        "spin_deg (does not change the information; for the mount); --roll-deg is the old name")
     d.add_argument("--rate-hz", type=positive, default=50.0, metavar="HZ",
                    help="read rate the random walk is quoted at (default 50, the paper's 20 ms)")
     d.add_argument("--starts", type=count, default=12, help="random starts of the optimiser (default 12)")
@@ -58,7 +58,7 @@ def run(a) -> int:
     cons = DesignConstraints(zones_from_text(a.band, a.hemisphere, a.keep_out), a.min_spacing_deg, a.loo_margin)
     with prog.stage(f"designing {a.sensors} sensors ({a.starts} starts)"):
         res = design_layout(a.sensors, a.radius, cpi=a.cpi, noise_mm=a.noise_mm, constraints=cons,
-                            roll_deg=a.roll_deg, starts=a.starts, seed=a.seed)
+                            roll_deg=a.spin_deg, starts=a.starts, seed=a.seed)
     if not res.feasible:
         raise InputError("no start met every constraint (" + "; ".join(cons.describe()) + "): loosen them, or "
                          "try more --starts or more --sensors")

@@ -15,6 +15,13 @@ point the study simulates ``seeds`` runs, estimates each with the C core, and re
 * with faults: the monitor's alarm rate in fault-free rows, the fraction of faulty sensor-rows
   it excluded (isolation) and of healthy sensor-rows it excluded wrongly.
 
+The motions are the fixed-axis ``paper``, ``smooth``, ``spin`` and the continuous ``coning``,
+``vibration``, ``manoeuvre`` (``cone_hz``, ``cone_deg``), all streamed
+(:mod:`optosphere.simulation.stream`); the estimator's ``motion_model`` is the one that
+matches the motion unless the point says otherwise (a sweep of it shows what the coning
+correction buys).  Every task runs on one thread (the estimator's ``threads=1``): the
+parallelism of a study is its tasks, one worker process per core.
+
 Work is cut into chunks of (design point, block of seeds).  Every run draws its random
 numbers from ``SeedSequence(study seed, spawn_key=(point key, seed index))``, the point key a
 CRC of the point's resolved parameters, so a result does not depend on the number of
@@ -164,13 +171,14 @@ def load_study(path: str | os.PathLike) -> Study:
         seed = 1               # the study's seed
         times_s = [1, 10, 100] # optional: times of the error statistics (default 20 log-spaced)
         seeds_per_chunk = 50   # optional: seeds per task (default: ~500 000 rows per task)
-        chunk_rows = 65536     # optional: rows simulated and estimated at a time
+        chunk_rows = 16384     # optional: rows simulated and estimated at a time (default: 2 MB of counts)
 
         [base]                 # optional: parameters shared by every point (else the defaults)
         duration_s = 100
 
         [grid]                 # every combination of these values
         radius_mm = [50, 100, 200]
+        # motion = "coning"; cone_hz = [1, 4, 16]; motion_model = ["continuous", "fixed-axis"]
 
         [[point]]              # and/or a list of points (each on top of [base])
         label = "six sensors"
