@@ -740,6 +740,23 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
     }
 }
 
+void osp_chain_step(const double dq[4], double quat[4])
+{
+    double q[4], n;
+    int j;
+    osp_quat_multiply(dq, quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
+    n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    if (fabs(n - 1.0) < 1e-6) {
+        /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
+         * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
+        const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
+        for (j = 0; j < 4; j++) quat[j] = q[j] * inv;
+    } else {
+        n = sqrt(n);
+        for (j = 0; j < 4; j++) quat[j] = q[j] / n;
+    }
+}
+
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
 static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
@@ -748,13 +765,14 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     const osp_layout *lay = est->layout;
     const double(*P)[3];
     unsigned flags = 0;
-    double q[4], Pout[3][3];
+    double Pout[3][3];
     int i, j, k, solved, apply;
     const osp_gain *g = NULL;
     /* Under decimation the output interval's covariance is the sum of its samples' (the fold):
      * the rounding cross term between intervals and the calibration share are not propagated
      * there (docs/motion.md); estimation/_engine_numpy.py makes the same choice. */
     const int coning = est->motion != OSP_MOTION_FIXED_AXIS || est->decimate > 1, decim = est->decimate > 1;
+    osp_increment *const rec = est->record;
 
     mask &= lay->full_mask;
     if (sol != NULL) {
@@ -806,22 +824,19 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
             P = (const double(*)[3])est->fold_cov_rad2;
         }
     }
+    if (rec != NULL) rec->applied = 0;
     if (apply) {
-        double dq[4], n;
+        double dq[4];
         if (decim)
             memcpy(dq, est->fold_quat, sizeof dq); /* the composed samples of the interval */
         else
             osp_quat_from_rotvec(phi, dq); /* eq. 8 */
-        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
-        n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
-        if (fabs(n - 1.0) < 1e-6) {
-            /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
-             * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
-            const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
-            for (j = 0; j < 4; j++) est->quat[j] = q[j] * inv;
+        if (rec != NULL) {
+            /* The blocked batch chains the increments itself (osp_block_chain). */
+            memcpy(rec->dq, dq, sizeof dq);
+            rec->applied = 1;
         } else {
-            n = sqrt(n);
-            for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+            osp_chain_step(dq, est->quat);
         }
         if (est->with_cov) {
             /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n - (A X + X^T A^T): the recursion of
@@ -869,15 +884,29 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                                                          : R[j][0] * X[0][k] + R[j][1] * X[1][k] + R[j][2] * X[2][k];
                 cross = 1;
             }
-            for (j = 0; j < 3; j++)
-                for (k = 0; k < 3; k++)
-                    T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
-                              R[j][2] * est->cov_c_rad2[2][k];
-            for (j = 0; j < 3; j++)
-                for (k = j; k < 3; k++)
-                    est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k] +
-                        (cross ? -(AX[j][k] + AX[k][j]) : 0.0) + (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+            {
+                /* Q_n = P_n - (A X + X^T A^T) (+ the shared rounding of equal readings): the
+                 * increment's own term, summed before it is added to the propagated P_C, so that
+                 * the blocked batch, which propagates the Q_n in order itself (osp_block_chain),
+                 * gets these bits. */
+                double Q[3][3];
+                for (j = 0; j < 3; j++)
+                    for (k = j; k < 3; k++)
+                        Q[j][k] = Q[k][j] = (P[j][k] + (cross ? -(AX[j][k] + AX[k][j]) : 0.0)) +
+                                            (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+                if (rec != NULL) {
+                    memcpy(rec->q_rad2, Q, sizeof Q);
+                } else {
+                    for (j = 0; j < 3; j++)
+                        for (k = 0; k < 3; k++)
+                            T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
+                                      R[j][2] * est->cov_c_rad2[2][k];
+                    for (j = 0; j < 3; j++)
+                        for (k = j; k < 3; k++)
+                            est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
+                                T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
+                }
+            }
             if (lay->any_cal && !decim) {
                 /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */
                 const int np3 = 3 * lay->n_sensors;

@@ -266,7 +266,19 @@ typedef struct osp_estimator {
     double fold_cov_rad2[3][3]; /**< sum of the pending samples' increment covariances */
     unsigned fold_flags;     /**< flags of the pending samples (UNSOLVED if one was) */
     int fold_valid;          /**< 1 if a pending sample was solved */
+    /** NULL (default): the estimator chains the increments. Else each output sample's increment
+     *  quaternion and covariance term go here and the attitude and covariance stay as they
+     *  are: the blocked batch (osp_batch.h) chains them in order itself. */
+    struct osp_increment *record;
 } osp_estimator;
+
+/** An output sample's increment, for osp_estimator.record: the chain's step is then
+ *  q_n = dq (x) q_(n-1) (renormalised) and P_C,n = R(dq) P_C,n-1 R(dq)^T + q_rad2, if applied. */
+typedef struct osp_increment {
+    double dq[4];         /**< the increment's quaternion (the fold's product when decimating) */
+    double q_rad2[3][3];  /**< its covariance term Q_n (rounding cross terms included), rad^2 */
+    int applied;          /**< 0: the sample was not solved and the chain does not move */
+} osp_increment;
 
 /** Result of one sample. */
 typedef struct osp_sample {

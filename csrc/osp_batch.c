@@ -9,47 +9,118 @@
 #include <string.h>
 
 size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const double *counts, const double *squal,
-                       double *lquat, double *phi_rad, double *lcov, int64_t *n_used, int64_t *flags, double *chi2,
-                       int64_t *chi2_dof, int64_t *excluded)
+                       const unsigned char *restart, double *lquat, double *phi_rad, double *lcov, int64_t *n_used,
+                       int64_t *flags, double *chi2, int64_t *chi2_dof, int64_t *excluded, size_t *n_out)
 {
     const size_t N = (size_t)est->layout->n_sensors, stride = 2 * N;
-    size_t r, unsolved = 0;
+    size_t r, w = 0, unsolved = 0;
     osp_sample o;
     osp_decision d;
-    est->with_euler = 0; /* the fix-up computes the angles from the whole chain */
+    osp_increment inc;
+    est->with_euler = 0; /* osp_block_outputs computes the angles from the chain */
+    est->record = &inc;  /* the increments, not the chain: osp_block_chain chains them */
     for (r = 0; r < n; r++) {
         const double *c = counts + r * stride;
-        const unsigned f = mon != NULL ? osp_update_monitored(est, mon, c, squal ? squal + r * N : NULL, &o, &d)
-                                       : osp_update(est, c, &o);
-        memcpy(lquat + 4 * r, est->quat, sizeof est->quat);
-        if (lcov != NULL && est->with_cov) memcpy(lcov + 9 * r, est->cov_c_rad2, sizeof est->cov_c_rad2);
-        if (phi_rad) memcpy(phi_rad + 3 * r, o.phi_rad, sizeof o.phi_rad);
-        if (n_used) n_used[r] = o.n_used;
-        if (flags) flags[r] = (int64_t)f;
+        unsigned f;
+        if (restart != NULL && restart[r]) osp_estimator_restart_coning(est);
+        f = mon != NULL ? osp_update_monitored(est, mon, c, squal ? squal + r * N : NULL, &o, &d) : osp_update(est, c, &o);
+        if (f & OSP_FLAG_PENDING) continue; /* decimating: the output interval goes on */
+        if (inc.applied)
+            memcpy(lquat + 4 * w, inc.dq, sizeof inc.dq);
+        else
+            memset(lquat + 4 * w, 0, 4 * sizeof(double)); /* not a rotation: the chain stays */
+        if (lcov != NULL && est->with_cov) memcpy(lcov + 9 * w, inc.q_rad2, sizeof inc.q_rad2);
+        if (phi_rad) memcpy(phi_rad + 3 * w, o.phi_rad, sizeof o.phi_rad);
+        if (n_used) n_used[w] = o.n_used;
+        if (flags) flags[w] = (int64_t)f;
         if (mon != NULL) {
-            if (chi2) chi2[r] = d.chi2;
-            if (chi2_dof) chi2_dof[r] = d.dof;
-            if (excluded) excluded[r] = (int64_t)d.excluded;
+            if (chi2) chi2[w] = d.chi2;
+            if (chi2_dof) chi2_dof[w] = d.dof;
+            if (excluded) excluded[w] = (int64_t)d.excluded;
         }
         unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+        w++;
     }
+    est->record = NULL;
+    if (n_out) *n_out = w;
     return unsolved;
 }
 
-void osp_block_prime(osp_monitor *mon, size_t n_before, const double *counts, const double *squal)
+/* The speculation "nothing excluded, no suspension score". hold and good only matter for
+ * excluded sensors (an exclusion sets both), so clearing them is the clean state. */
+static void make_clean(osp_monitor *mon)
 {
-    const size_t N = (size_t)mon->layout->n_sensors, stride = 2 * N;
-    osp_decision d;
-    size_t r;
     int i;
-    osp_monitor_reset(mon);
-    for (r = 0; r < n_before; r++) osp_monitor_step(mon, counts + r * stride, squal ? squal + r * N : NULL, &d);
-    /* The speculation: nothing excluded, no suspension score. hold and good only matter for
-     * excluded sensors (an exclusion sets both), so clearing them is the clean state. */
     mon->excluded = 0;
     mon->score = 0;
     mon->suspended = 0;
     for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = 0;
+}
+
+void osp_block_take_history(osp_estimator *to, const osp_estimator *from)
+{
+    to->n_history = from->n_history;
+    memcpy(to->history_rad, from->history_rad, sizeof to->history_rad);
+    to->n_sub = from->n_sub;
+    to->n_sub_used = from->n_sub_used;
+    memcpy(to->fold_quat, from->fold_quat, sizeof to->fold_quat);
+    memcpy(to->fold_cov_rad2, from->fold_cov_rad2, sizeof to->fold_cov_rad2);
+    to->fold_flags = from->fold_flags;
+    to->fold_valid = from->fold_valid;
+    /* The previous row's pattern, for the rounding errors it shares with the next. */
+    to->prev_solved = from->prev_solved;
+    to->prev_mask = from->prev_mask;
+    memcpy(to->memo, from->memo, sizeof to->memo);
+    to->memo_last = from->memo_last;
+}
+
+void osp_block_start(osp_estimator *est, osp_monitor *mon, size_t n_before, const double *counts,
+                     const double *squal, const unsigned char *restart)
+{
+    const size_t N = (size_t)est->layout->n_sensors, stride = 2 * N;
+    /* The coning history needs the last OSP_CONING_ORDER increments; the rounding cross term
+     * the last row's pattern. */
+    const size_t H = n_before < OSP_CONING_ORDER ? n_before : OSP_CONING_ORDER;
+    osp_decision d;
+    osp_estimator hist;
+    size_t r;
+    if (mon != NULL) {
+        osp_monitor_reset(mon);
+        for (r = 0; r + H < n_before; r++) osp_monitor_step(mon, counts + r * stride, squal ? squal + r * N : NULL, &d);
+        make_clean(mon);
+    }
+    osp_estimator_reset(est, NULL, NULL);
+    est->with_euler = 0;
+    for (r = n_before - H; r < n_before; r++) {
+        const double *c = counts + r * stride;
+        if (restart != NULL && restart[r]) osp_estimator_restart_coning(est);
+        if (mon != NULL)
+            osp_update_monitored(est, mon, c, squal ? squal + r * N : NULL, NULL, NULL);
+        else
+            osp_update(est, c, NULL);
+    }
+    if (mon != NULL) make_clean(mon);
+    /* The chain back to the start, the history kept; the block starts an output interval. */
+    hist = *est;
+    osp_estimator_reset(est, NULL, NULL);
+    /* The block starts at an output interval's start: the history and the last row's
+     * pattern, no pending samples. */
+    est->n_history = hist.n_history;
+    memcpy(est->history_rad, hist.history_rad, sizeof est->history_rad);
+    est->prev_solved = hist.prev_solved;
+    est->prev_mask = hist.prev_mask;
+    memcpy(est->memo, hist.memo, sizeof est->memo);
+    est->memo_last = hist.memo_last;
+}
+
+int osp_block_same_history(const osp_estimator *a, const osp_estimator *b)
+{
+    if (a->n_history != b->n_history ||
+        memcmp(a->history_rad, b->history_rad, (size_t)a->n_history * sizeof a->history_rad[0]) != 0)
+        return 0;
+    if (a->with_cov && a->layout->any_rounding && !(a->decimate > 1)) /* the cross term's previous row */
+        return a->prev_solved == b->prev_solved && (!a->prev_solved || a->prev_mask == b->prev_mask);
+    return 1;
 }
 
 int osp_block_clean(const osp_monitor *mon)
@@ -57,58 +128,44 @@ int osp_block_clean(const osp_monitor *mon)
     return mon->excluded == 0 && mon->score == 0 && !mon->suspended;
 }
 
-/* q_r = L_r (x) q0, renormalised (the chain's product, docs/conventions.md §1's order). */
-static void chain(const double L[4], const double q0[4], double q[4])
+void osp_block_chain(size_t n, double q[4], double *P, double *lquat, double *lcov)
 {
-    double n;
-    int j;
-    osp_quat_multiply(L, q0, q);
-    n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    for (j = 0; j < 4; j++) q[j] /= n;
-}
-
-/* P = R(L) P0 R(L)^T + S (P0 NULL: P = S). */
-static void propagate(const double L[4], const double *P0, const double *S, double P[3][3])
-{
-    double R[3][3], T[3][3];
+    size_t r;
     int j, k;
-    if (P0 == NULL) {
-        for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) P[j][k] = S[3 * j + k];
-        return;
-    }
-    osp_quat_to_matrix(L, R);
-    for (j = 0; j < 3; j++)
-        for (k = 0; k < 3; k++) T[j][k] = R[j][0] * P0[k] + R[j][1] * P0[3 + k] + R[j][2] * P0[6 + k];
-    for (j = 0; j < 3; j++)
-        for (k = j; k < 3; k++)
-            P[j][k] = P[k][j] = T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + S[3 * j + k];
-}
-
-void osp_block_carry(const double lquat_end[4], const double *lcov_end, double q[4], double *P)
-{
-    double q2[4], P2[3][3];
-    chain(lquat_end, q, q2);
-    memcpy(q, q2, sizeof q2);
-    if (P != NULL && lcov_end != NULL) {
-        propagate(lquat_end, P, lcov_end, P2);
-        memcpy(P, P2, sizeof P2);
+    for (r = 0; r < n; r++) {
+        double *dq = lquat + 4 * r;
+        if (dq[0] != 0.0 || dq[1] != 0.0 || dq[2] != 0.0 || dq[3] != 0.0) {
+            /* step()'s arithmetic, operation for operation: the same bits as the sequential loop. */
+            if (P != NULL) {
+                double R[3][3], T[3][3];
+                const double *Q = lcov + 9 * r;
+                osp_quat_to_matrix(dq, R);
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++) T[j][k] = R[j][0] * P[k] + R[j][1] * P[3 + k] + R[j][2] * P[6 + k];
+                for (j = 0; j < 3; j++)
+                    for (k = j; k < 3; k++)
+                        P[3 * j + k] = P[3 * k + j] = T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[3 * j + k];
+            }
+            osp_chain_step(dq, q);
+        }
+        memcpy(dq, q, 4 * sizeof(double));
+        if (P != NULL) memcpy(lcov + 9 * r, P, 9 * sizeof(double));
     }
 }
 
-void osp_block_fixup(size_t n, const double q0[4], const double *P0, int gap_before, double *lquat, double *lcov,
-                     double *euler_deg, double *sigma_euler_deg, int64_t *flags)
+void osp_block_outputs(size_t n, int gap_before, double *lquat, double *lcov, double *euler_deg,
+                       double *sigma_euler_deg, int64_t *flags)
 {
     size_t r;
     double e_s[3];
     for (r = 0; r < n; r++) {
         double q[4], P[3][3];
         const int unsolved = (flags[r] & OSP_FLAG_UNSOLVED) != 0;
-        chain(lquat + 4 * r, q0, q);
-        if (lcov != NULL) propagate(lquat + 4 * r, P0, lcov + 9 * r, P);
+        memcpy(q, lquat + 4 * r, sizeof q); /* the outputs overwrite the state in place */
+        if (lcov != NULL) memcpy(P, lcov + 9 * r, sizeof P);
         if (gap_before) flags[r] |= OSP_FLAG_AFTER_GAP;
         osp_attitude_outputs(q, (const double(*)[3])P, unsolved, euler_deg != NULL, lquat + 4 * r,
-                             euler_deg ? euler_deg + 3 * r : e_s, lcov ? lcov + 9 * r : NULL,
+                             euler_deg ? euler_deg + 3 * r : e_s, NULL,
                              lcov ? sigma_euler_deg ? sigma_euler_deg + 3 * r : NULL : NULL);
     }
 }

@@ -6,23 +6,24 @@
  * split the work of osp_run() / osp_run_monitored() into steps over row ranges that a
  * caller with threads (the Python binding, src/optosphere/_core.c) runs in parallel:
  *
- *  1. osp_block_local() for every block of rows, in parallel: the increments, the monitor's
- *     decisions and the block's own attitude chain and covariance, started from the identity
- *     (the chain is a product, q_r = L_r (x) q_start with L_r the block's own product).
- *     A block other than the first starts its monitor from osp_block_prime() (the window of
- *     the rows before it, nothing excluded, no suspension): a speculation, right whenever
- *     the monitor is in that state at the end of the block before, which the caller checks in order
- *     (osp_block_clean()) and otherwise runs the block again from the true monitor.
- *  2. osp_block_carry(), in order: the state at each block's start from the block before
- *     (q_start' = L_end (x) q_start, P_start' = R(L_end) P_start R(L_end)^T + S_end).
- *  3. osp_block_fixup() for every block, in parallel: the rows' attitude, covariance,
- *     Euler angles and 1-sigma from the block's start state.
+ *  1. osp_block_local() for every block of rows, in parallel: the increments (their
+ *     quaternions and covariance terms, osp_estimator.record) and the monitor's decisions.
+ *     A block other than the first starts from osp_block_start(): its monitor the window of
+ *     the rows before it, nothing excluded, no suspension; its coning history the increments
+ *     of the rows just before it (recomputed: each is the least squares of its own row). A
+ *     speculation, right whenever the monitor is in that state at the end of the block
+ *     before and the history is that block's, which the caller checks in order
+ *     (osp_block_clean(), osp_block_same_history()) and otherwise runs the block again from
+ *     the true state. With decimation the blocks start at output interval boundaries.
+ *  2. osp_block_chain(), in order: the attitude chain and covariance row by row from the
+ *     increments (the sequential loop's own arithmetic: its bits).
+ *  3. osp_block_outputs() for every block, in parallel: the rows' attitude, Euler angles
+ *     and 1-sigma from the chain's states.
  *
- * The rows' increments, monitor decisions, flags and sensor counts are those of osp_run()
- * bit for bit; the attitude and covariance differ from the one-chain result by rounding
- * only (~1e-16 per row of the chain, measured ~1e-13 over millions of rows). The block
- * boundaries, not the number of threads, decide the rounding: fixed boundaries give the
- * same bits for any number of threads.
+ * Every output is that of osp_run() / osp_run_monitored() bit for bit: the increments
+ * (coning-corrected under OSP_MOTION_CONTINUOUS), monitor decisions, flags, sensor counts,
+ * the attitude, Euler angles, the covariance and 1-sigma, for any number of threads and any
+ * block boundaries.
  */
 #ifndef OSP_BATCH_H
 #define OSP_BATCH_H
@@ -35,50 +36,75 @@ extern "C" {
 #endif
 
 /**
- * The block's own pass over n rows: the estimator must start at the identity with zero
- * covariance and no gap (osp_estimator_reset(est, NULL, NULL)); its Euler output is
- * switched off here (the fix-up computes it). mon: the monitor at the block's start, or
- * NULL for no monitoring.
+ * The block's own pass over n input rows: the estimator must have no gap
+ * (osp_block_start(), or osp_estimator_reset(est, NULL, NULL)), and the coning history and
+ * any pending output interval of the rows before the block (its chain is not used);
+ * its Euler output is switched off here (the fix-up computes it). mon: the monitor at the
+ * block's start, or NULL for no monitoring. restart: n flags or NULL, nonzero: the coning
+ * history is forgotten before that row (osp_estimator_restart_coning).
  *
- * @param lquat  n * 4: the block's chain L_r after each row (the estimator's state)
- * @param lcov   n * 9 or NULL: the block's covariance S_r after each row (with_cov)
+ * Outputs have one row per completed output interval (every row without decimation; see
+ * osp_run()), *n_out of them:
+ * @param lquat  n_out * 4: each output row's increment quaternion dq (zeros: not applied)
+ * @param lcov   n_out * 9 or NULL: its covariance term (with_cov; osp_increment.q_rad2)
  * Other outputs as osp_run_monitored() (each may be NULL; chi2, chi2_dof, excluded are
  * not written without a monitor). flags lack OSP_FLAG_AFTER_GAP for gaps before the block.
- * @return number of unsolved rows
+ * @return number of unsolved output rows
  */
 size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const double *counts, const double *squal,
-                       double *lquat, double *phi_rad, double *lcov, int64_t *n_used, int64_t *flags, double *chi2,
-                       int64_t *chi2_dof, int64_t *excluded);
+                       const unsigned char *restart, double *lquat, double *phi_rad, double *lcov, int64_t *n_used,
+                       int64_t *flags, double *chi2, int64_t *chi2_dof, int64_t *excluded, size_t *n_out);
 
 /**
- * A monitor for a block that starts after the rows `counts` (n_before rows, normally the
- * cfg.window rows just before the block): reset, those rows fed through it, then
- * everything it excluded forgotten. Its window is then what the monitor run over the whole
- * log has at the block's start (exactly, for whole-number counts); its exclusions and
- * suspension score are the speculation "nothing excluded, score 0".
+ * The speculative start of a block after the rows `counts` (n_before of them, normally the
+ * cfg.window rows just before the block, at least OSP_CONING_ORDER): the estimator `est`
+ * (its layout, covariance switch and motion set, any state) and the monitor `mon` (NULL
+ * without monitoring) as the sequential run has them at the block's start whenever the
+ * monitor there has nothing excluded and a zero suspension score (osp_block_clean()).
+ *
+ * The monitor is reset and those rows fed through it (the last OSP_CONING_ORDER of them
+ * with the estimator too, so that its coning history holds their increments, solved from
+ * the sensors the monitor kept), with everything it excluded forgotten before those last
+ * rows and again at the end. Its window is then what the monitor run over the whole log has
+ * at the block's start (exactly, for whole-number counts). The estimator is then at the
+ * identity, zero covariance, no gap and no pending output interval (the block starts one),
+ * with that coning history. restart: n_before flags or NULL (as osp_block_local()).
  */
-void osp_block_prime(osp_monitor *mon, size_t n_before, const double *counts, const double *squal);
+void osp_block_start(osp_estimator *est, osp_monitor *mon, size_t n_before, const double *counts,
+                     const double *squal, const unsigned char *restart);
+
+/** 1 if the coning histories of a and b are the same (the same number of previous increments,
+ *  the same bits): a block started with one gives what it gives started with the other. */
+int osp_block_same_history(const osp_estimator *a, const osp_estimator *b);
+
+/** The estimator `to` takes the coning history and the pending output interval of `from`
+ *  (the rest of its state, the chain included, is kept). */
+void osp_block_take_history(osp_estimator *to, const osp_estimator *from);
 
 /** 1 if the monitor has nothing excluded, a zero suspension score and no suspension: a
- *  block starting from this state gives what the speculative start of osp_block_prime()
+ *  block starting from this state gives what the speculative start of osp_block_start()
  *  gave (the monitor's other state is its window, which the priming reproduces). */
 int osp_block_clean(const osp_monitor *mon);
 
 /**
- * The state after a block from the state before it and the block's chain and covariance
- * at its last row: q <- L_end (x) q (renormalised), P <- R(L_end) P R(L_end)^T + S_end
- * (P, S_end may be NULL without covariance).
+ * The chain over a block's n output rows, in order (the one pass that is not parallel: a few
+ * dozen operations per row): from the state q (4), P (9, or NULL without covariance) before
+ * the block, lquat (the increments dq of osp_block_local, zero where the chain does not move)
+ * becomes the chain's state after each row and lcov (the increments' covariance terms) its
+ * covariance; q and P end as the state after the block. The arithmetic of the sequential
+ * step (P_C,n = R P_C,n-1 R^T + Q_n), so the attitude and covariance are the sequential
+ * loop's bit for bit.
  */
-void osp_block_carry(const double lquat_end[4], const double *lcov_end, double q[4], double *P);
+void osp_block_chain(size_t n, double q[4], double *P, double *lquat, double *lcov);
 
 /**
- * The rows' outputs from the block's start state q0 (4), P0 (9 or NULL): in place, lquat
- * becomes the attitude quat (w >= 0, NaN where unsolved) and lcov the covariance; Euler
- * angles (if euler_deg) and 1-sigma (if sigma_euler_deg, needs lcov) as osp_run().
- * gap_before: a row before the block was unsolved (sets OSP_FLAG_AFTER_GAP in flags).
+ * The rows' outputs from the chain's states, in place (in parallel, any rows): lquat becomes
+ * the attitude quat (w >= 0, NaN where unsolved); Euler angles (if euler_deg) and 1-sigma
+ * (if sigma_euler_deg, needs lcov) as osp_run(). gap_before: a row before these was unsolved
+ * (sets OSP_FLAG_AFTER_GAP in flags).
  */
-void osp_block_fixup(size_t n, const double q0[4], const double *P0, int gap_before, double *lquat, double *lcov,
-                     double *euler_deg, double *sigma_euler_deg, int64_t *flags);
+void osp_block_outputs(size_t n, int gap_before, double *lquat, double *lcov, double *euler_deg,
+                       double *sigma_euler_deg, int64_t *flags);
 
 #ifdef __cplusplus
 }

@@ -64,4 +64,8 @@ int osp_internal_sym3_inverse(const double a[6], double scale, double inv[3][3])
 void osp_attitude_outputs(const double state[4], const double P[3][3], int unsolved, int want_euler, double quat[4],
                           double euler_deg[3], double *cov, double *sigma);
 
+/* q <- dq (x) q, renormalised: the chain's step (optosphere.c; step() and the blocked batch's
+ * osp_block_chain run this one function, so both give the same bits). */
+void osp_chain_step(const double dq[4], double quat[4]);
+
 #endif

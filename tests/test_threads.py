@@ -1,10 +1,13 @@
 """Both cores (issue 13): the blocked, threaded batch against the sequential loop.
 
-The increments, monitor decisions, flags and chi2 are the sequential loop's bit for bit; the
-attitude differs by the rounding of a differently bracketed product of unit quaternions
-(1e-16 per row, a random walk: ~1e-13 after 1e5 rows), so 1e-12 holds with a margin. Small
-blocks (the binding's test hook) put many blocks, failed speculations (a sensor excluded
-across a block boundary) and rounds into a small log.
+Every output is the sequential loop's bit for bit: the blocks compute the increments, the
+monitor's decisions and the coning correction in parallel (each block's monitor and coning
+history recomputed from the rows before it, checked in order and the block run again where
+that speculation failed), the chain and covariance run in order with the step's own
+arithmetic, and the Euler angles and 1-sigma in parallel again.  Small blocks (the binding's
+test hook) put many blocks, failed speculations (a sensor excluded across a block boundary,
+a gap, an unresolved row or a restart of the coning history just before one) and rounds
+into a small log.
 """
 
 from __future__ import annotations
@@ -21,6 +24,17 @@ from optosphere.simulation.faults import Fault
 pytestmark = pytest.mark.skipif(_native.core is None, reason="the C core is not built")
 
 EXACT_FIELDS = ("phi_c", "n_used", "flags", "chi2", "chi2_dof", "excluded")
+ALL_FIELDS = ("t", "quat", "euler_deg", "phi_c", "cov_c", "sigma_euler_deg", "n_used", "flags", "chi2", "chi2_dof",
+              "excluded")
+
+
+def assert_same(a, b, what=""):
+    """Two tracks equal bit for bit (NaN where the other has NaN)."""
+    for f in ALL_FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        assert (x is None) == (y is None), f
+        if x is not None:
+            np.testing.assert_array_equal(x, y, err_msg=f"{f} {what}")
 
 
 @pytest.fixture
@@ -40,8 +54,8 @@ def sim():
     return osp.simulate(osp.Layout.octant(), duration_s=10.0, dt_s=0.002, rounding=True, seed=11, faults=faults)
 
 
-def run(sim, threads, monitor=True, uncertainty=True, euler=True):
-    est = Estimator(sim.layout, uncertainty=uncertainty, monitor=monitor, threads=threads)
+def run(sim, threads, monitor=True, uncertainty=True, euler=True, **motion):
+    est = Estimator(sim.layout, uncertainty=uncertainty, monitor=monitor, threads=threads, **motion)
     track = est.batch(sim.log.counts, sim.log.t, squal=sim.log.squal, euler=euler)
     return track, est
 
@@ -57,24 +71,15 @@ def test_threads_equal_the_sequential_loop(sim, small_blocks, monitor, uncertain
         assert (a is None) == (b is None)
         if a is not None:
             np.testing.assert_array_equal(a, b, err_msg=f)
-    np.testing.assert_array_equal(np.isnan(seq.quat), np.isnan(par.quat))
-    np.testing.assert_allclose(par.quat, seq.quat, rtol=0, atol=1e-12)
-    # Euler angles: the same attitude within 1e-12 rad, away from gimbal lock's 1/cos(psi_y).
-    ok = np.abs(np.nan_to_num(seq.euler_deg[:, 1])) < 80
-    np.testing.assert_allclose(np.radians(par.euler_deg[ok]), np.radians(seq.euler_deg[ok]), rtol=0, atol=1e-11)
-    if uncertainty:
-        np.testing.assert_allclose(par.cov_c, seq.cov_c, rtol=1e-9, atol=1e-22)
-        np.testing.assert_allclose(par.sigma_euler_deg[ok], seq.sigma_euler_deg[ok], rtol=1e-9)
+    assert_same(par, seq)  # the attitude, Euler angles, covariance and 1-sigma too
     # The state after the batch, and the properties of its last row, as the loop leaves them.
     assert est1.n_samples == est2.n_samples and est1.flags == est2.flags
-    np.testing.assert_allclose(est2.quat, est1.quat, rtol=0, atol=1e-12)
+    assert est2.quat == est1.quat and est2.cov_c == est1.cov_c
     if monitor:
         assert (est1.chi2, est1.excluded) == (est2.chi2, est2.excluded)
     # ... so the next rows continue alike: the monitor's state came through the blocks.
     more = np.ascontiguousarray(sim.log.counts[:700])
-    a, b = est1.batch(more), est2.batch(more)
-    np.testing.assert_array_equal(a.flags, b.flags)
-    np.testing.assert_allclose(b.quat, a.quat, rtol=0, atol=1e-12)
+    assert_same(est1.batch(more), est2.batch(more))
 
 
 def test_threads_are_deterministic(sim, small_blocks):
@@ -123,6 +128,73 @@ def test_threads_with_the_monitor_suspended(small_blocks):
     seq = Estimator(design, monitor=True, threads=1).batch(sim.log.counts)
     par = Estimator(design, monitor=True, threads=2).batch(sim.log.counts)
     assert (seq.flags & osp.estimation.FLAG_UNRESOLVED).mean() > 0.3
-    for f in EXACT_FIELDS:
-        np.testing.assert_array_equal(getattr(par, f), getattr(seq, f), err_msg=f)
-    np.testing.assert_allclose(par.quat, seq.quat, rtol=0, atol=1e-12)
+    assert_same(par, seq)
+
+
+@pytest.mark.parametrize("monitor", [True, False])
+@pytest.mark.parametrize("motion_model,decimate", [("continuous", 1), ("fixed-axis", 1), ("continuous", 3),
+                                                   ("fixed-axis", 4)])
+def test_threads_under_both_motion_models_and_decimation(sim, small_blocks, monitor, motion_model, decimate):
+    # The coning history of a block's first rows is recomputed from the rows before it, and
+    # with decimation the blocks start at output interval boundaries: the sequential bits.
+    kw = dict(motion_model=motion_model, decimate=decimate)
+    seq, est1 = run(sim, 1, monitor, **kw)
+    par, est2 = run(sim, 2, monitor, **kw)
+    assert len(seq.t) == len(sim.log.t) // decimate
+    assert_same(par, seq, f"{motion_model}, decimate {decimate}")
+    assert (est1.n_samples, est1.pending, est1.quat, est1.cov_c) == (est2.n_samples, est2.pending, est2.quat,
+                                                                     est2.cov_c)
+    # Batches that start and end inside an output interval (the pending samples carried in
+    # and out of the blocked batch) continue alike.
+    more = np.ascontiguousarray(sim.log.counts[:777])
+    assert_same(est1.batch(more), est2.batch(more))
+    assert_same(est1.batch(more), est2.batch(more))
+
+
+def boundary_log(layout, rows=64, n=2000, seed=5):
+    """Counts of a coning motion with, just before block boundaries (every `rows` rows) and
+    at their first rows: unsolved rows (every reading lost), rows whose residual test cannot
+    be resolved (three sensors off at once, max_excluded = 2) and restarts of the coning
+    history (a changed sampling interval)."""
+    sim = osp.simulate(layout, duration_s=n * 0.002, dt_s=0.002, motion_kind="coning", rounding=True, seed=seed)
+    c = sim.log.counts.copy()
+    restart = np.zeros(len(c), bool)
+    for k, b in enumerate(range(rows, n - rows, rows)):
+        off = k % 4  # 0: the boundary's first row; 1..3 the last rows before it
+        r = b - off
+        kind = (k // 4) % 3
+        if kind == 0:
+            c[r] = np.nan  # unsolved: the history restarts after it
+        elif kind == 1:
+            c[r, :3] += 400.0  # unresolved: three faulty sensors
+        else:
+            restart[r] = True
+    return sim.layout, c, restart
+
+
+@pytest.mark.parametrize("decimate", [1, 2])
+@pytest.mark.parametrize("monitor", [True, False])
+def test_threads_with_gaps_unresolved_rows_and_restarts_at_block_boundaries(small_blocks, monitor, decimate):
+    layout, counts, restart = boundary_log(osp.Layout.octant())
+    out = []
+    for threads in (1, 2):
+        est = Estimator(layout, monitor=monitor, threads=threads, decimate=decimate)
+        out.append(est.batch(counts, restart=restart))
+    seq, par = out
+    assert (seq.flags & osp.estimation.FLAG_UNSOLVED).any()
+    if monitor:
+        assert (seq.flags & osp.estimation.FLAG_UNRESOLVED).any()
+    assert_same(par, seq, f"decimate {decimate}")
+
+
+def test_estimate_with_threads_equals_one_thread_under_the_default_motion_model(small_blocks):
+    # osp.estimate's default (a log without a motion-model comment: continuous), monitor and
+    # 1-sigma on, threads=None (all cores), with a changed sampling interval in the log.
+    layout, counts, _ = boundary_log(osp.Layout.octant())
+    t = 0.002 * np.arange(1, len(counts) + 1)
+    t[700:] += 0.0003 * np.arange(len(t) - 700)  # the interval changes at row 700 (a restart)
+    log = osp.Log(t, counts)
+    a = osp.estimate(log, layout, threads=1)
+    b = osp.estimate(log, layout)
+    assert a.motion_model == "continuous"
+    assert_same(b, a)

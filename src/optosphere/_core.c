@@ -294,9 +294,11 @@ static PyObject *Estimator_update(EstimatorObject *self, PyObject *const *args, 
 
 /* Rows per block and blocks per round of the threaded batch (csrc/osp_batch.h). Fixed, not
  * derived from the thread count: the block boundaries decide the rounding of the chain, so
- * any number of threads > 1 gives the same bits. A round holds one monitor per block
- * (~140 KB each with the 256-row window): 32 blocks bound that to ~5 MB; a round is
- * 262144 rows, the CLI's piece, so a log in pieces has the block boundaries of one piece. */
+ * any number of threads > 1 gives the same bits. The boundaries are at whole multiples of
+ * the block (rounded up to whole output intervals when decimating) counted from the
+ * estimator's start, not from the batch's: a log in pieces of whole blocks has the block
+ * boundaries of one piece. A round holds one monitor and one estimator per block
+ * (~140 KB with the 256-row window): 32 blocks bound that to ~5 MB. */
 #define ROUND_BLOCKS 32
 static size_t block_rows = 8192;
 static size_t round_blocks = ROUND_BLOCKS;
@@ -304,17 +306,25 @@ static size_t round_blocks = ROUND_BLOCKS;
 typedef struct {
     EstimatorObject *self;
     const double *counts, *squal;
+    const unsigned char *restart;
     double *quat, *euler, *phi, *cov, *sigma, *chi2;
     int64_t *n_used, *flags, *dofs, *excl;
-    size_t n;
+    size_t n;        /* input rows */
+    size_t K;        /* decimation */
+    size_t n_sub0;   /* samples of the pending output interval at the batch's start */
+    size_t B;        /* rows per block, a whole number of output intervals */
+    size_t first;    /* start of block 1 (block 0 is [0, first)) */
+    size_t lead;     /* rows a speculative start reads before its block */
+    size_t n_blocks_all;
     /* the round */
-    size_t first_row;      /* first row of the round */
-    size_t n_blocks;       /* blocks in the round */
-    int speculate_first;   /* block 0 of the round starts from mons[-1] state (0) or as given (1) */
-    osp_monitor *mons;     /* n_blocks (NULL without monitoring) */
+    size_t first_block;           /* global index of the round's block 0 */
+    size_t n_blocks;              /* blocks in the round */
+    osp_monitor *mons;            /* n_blocks (NULL without monitoring) */
+    osp_estimator *ests;          /* n_blocks: each block's estimator, its state at the block's end */
+    osp_estimator *specs;         /* n_blocks: the speculative start's coning history */
     const osp_monitor *start_mon; /* the true monitor at the round's start */
-    size_t unsolved[ROUND_BLOCKS];
-    double q0[ROUND_BLOCKS][4], P0[ROUND_BLOCKS][9];
+    const osp_estimator *start_est; /* the true estimator (history, pending interval) there */
+    size_t unsolved[ROUND_BLOCKS], n_out[ROUND_BLOCKS], out0[ROUND_BLOCKS];
     int gap[ROUND_BLOCKS];
     int phase;
 #if OSP_THREADS
@@ -323,50 +333,57 @@ typedef struct {
     size_t next;
 } batch_job;
 
-static void block_span(const batch_job *j, size_t b, size_t *r0, size_t *m)
+/* Input rows [*s, *e) of the round's block b. */
+static void block_span(const batch_job *j, size_t b, size_t *s, size_t *e)
 {
-    *r0 = j->first_row + b * block_rows;
-    *m = j->n - *r0 < block_rows ? j->n - *r0 : block_rows;
+    const size_t g = j->first_block + b;
+    *s = g == 0 ? 0 : j->first + (g - 1) * j->B;
+    *e = j->first + g * j->B;
+    if (*e > j->n) *e = j->n;
 }
 
-/* Phase 1 of block b: its own pass; `from`: the monitor to start from (NULL: speculate). */
-static void block_local(batch_job *j, size_t b, const osp_monitor *from)
+/* Phase 1 of block b: its own pass from the true monitor and estimator state `from_mon`,
+ * `from_est` (NULL: the speculative start of osp_block_start). */
+static void block_local(batch_job *j, size_t b, const osp_monitor *from_mon, const osp_estimator *from_est)
 {
     EstimatorObject *self = j->self;
     const size_t N = (size_t)self->layout.n_sensors, stride = 2 * N;
-    size_t r0, m;
-    osp_estimator e;
+    size_t s, e, o;
+    osp_estimator *est = &j->ests[b];
     osp_monitor *mon = j->mons != NULL ? &j->mons[b] : NULL;
-    block_span(j, b, &r0, &m);
-    osp_estimator_init(&e, &self->layout, self->est.with_cov);
-    /* The estimator's motion model (fixed-axis: the blocked batch runs under no other). */
-    osp_estimator_set_motion(&e, self->est.motion, self->est.decimate);
-    if (mon != NULL) {
-        if (from != NULL) {
-            memcpy(mon, from, sizeof *mon);
-        } else {
-            size_t W;
-            memcpy(mon, j->start_mon, sizeof *mon); /* the layout and settings; the state is reset */
-            W = (size_t)mon->cfg.window; /* <= block_rows <= r0 */
-            osp_block_prime(mon, W, j->counts + (r0 - W) * stride, j->squal ? j->squal + (r0 - W) * N : NULL);
-        }
+    block_span(j, b, &s, &e);
+    o = (j->n_sub0 + s) / j->K; /* its first output row */
+    j->out0[b] = o;
+    osp_estimator_init(est, &self->layout, self->est.with_cov);
+    osp_estimator_set_motion(est, self->est.motion, self->est.decimate);
+    if (from_est != NULL) {
+        if (mon != NULL) memcpy(mon, from_mon, sizeof *mon);
+        osp_block_take_history(est, from_est);
+    } else {
+        const size_t L = j->lead; /* <= s: block 1 starts at or after it */
+        if (mon != NULL) memcpy(mon, j->start_mon, sizeof *mon); /* the layout and settings; the state is reset */
+        osp_block_start(est, mon, L, j->counts + (s - L) * stride, j->squal ? j->squal + (s - L) * N : NULL,
+                        j->restart ? j->restart + (s - L) : NULL);
+        osp_block_take_history(&j->specs[b], est);
     }
-    j->unsolved[b] = osp_block_local(&e, mon, m, j->counts + r0 * stride, j->squal ? j->squal + r0 * N : NULL,
-                                     j->quat + 4 * r0, j->phi + 3 * r0, j->cov ? j->cov + 9 * r0 : NULL,
-                                     j->n_used + r0, j->flags + r0, j->chi2 ? j->chi2 + r0 : NULL,
-                                     j->dofs ? j->dofs + r0 : NULL, j->excl ? j->excl + r0 : NULL);
+    j->unsolved[b] = osp_block_local(est, mon, e - s, j->counts + s * stride, j->squal ? j->squal + s * N : NULL,
+                                     j->restart ? j->restart + s : NULL, j->quat + 4 * o, j->phi + 3 * o,
+                                     j->cov ? j->cov + 9 * o : NULL, j->n_used + o, j->flags + o,
+                                     j->chi2 ? j->chi2 + o : NULL, j->dofs ? j->dofs + o : NULL,
+                                     j->excl ? j->excl + o : NULL, &j->n_out[b]);
 }
 
 static void block_work(batch_job *j, size_t b)
 {
     if (j->phase == 1) {
-        block_local(j, b, b == 0 ? j->start_mon : NULL);
-    } else {
-        size_t r0, m;
-        block_span(j, b, &r0, &m);
-        osp_block_fixup(m, j->q0[b], j->cov ? j->P0[b] : NULL, j->gap[b], j->quat + 4 * r0,
-                        j->cov ? j->cov + 9 * r0 : NULL, j->euler ? j->euler + 3 * r0 : NULL,
-                        j->sigma ? j->sigma + 3 * r0 : NULL, j->flags + r0);
+        if (b == 0)
+            block_local(j, b, j->start_mon, j->start_est);
+        else
+            block_local(j, b, NULL, NULL);
+    } else if (j->n_out[b] > 0) {
+        const size_t o = j->out0[b];
+        osp_block_outputs(j->n_out[b], j->gap[b], j->quat + 4 * o, j->cov ? j->cov + 9 * o : NULL,
+                          j->euler ? j->euler + 3 * o : NULL, j->sigma ? j->sigma + 3 * o : NULL, j->flags + o);
     }
 }
 
@@ -410,24 +427,50 @@ static void run_phase(batch_job *j, int phase, int threads)
     for (b = 0; b < j->n_blocks; b++) block_work(j, b);
 }
 
+/* The block layout of a batch of n rows (j->n, K, n_sub0 set); 0 if it has fewer than two blocks. */
+static int plan_blocks(EstimatorObject *self, batch_job *j)
+{
+    const size_t K = j->K;
+    const uint64_t ns = self->est.n_samples;
+    /* Position of row 0 counted from the estimator's start (from the pending interval's start
+     * if the sample count and the interval disagree, e.g. after set_motion mid-stream). */
+    const uint64_t pos0 = (ns - j->n_sub0) % K == 0 ? ns : j->n_sub0;
+    const size_t W = self->mon != NULL ? (size_t)self->mon->cfg.window : 0;
+    j->B = (block_rows + K - 1) / K * K;
+    j->lead = W > OSP_CONING_ORDER ? W : OSP_CONING_ORDER;
+    j->first = (size_t)((j->B - pos0 % j->B) % j->B);
+    while (j->first < j->lead || j->first == 0) j->first += j->B;
+    if (j->first >= j->n) return 0;
+    j->n_blocks_all = 1 + (j->n - j->first + j->B - 1) / j->B;
+    return j->n_blocks_all >= 2;
+}
+
 /* The batch in rounds of blocks: (1) the blocks' own passes in parallel, (2) in order: the
- * monitor's speculation checked (a block after one that ends with a sensor excluded runs
- * again from the true monitor) and the chain carried from block to block, (3) the fix-up
- * in parallel. Leaves the estimator and monitor as the sequential loop would (the chain to
- * rounding). Returns the number of unsolved rows, or (size_t)-1 if out of memory. */
+ * speculation checked (a block after one that ends with a sensor excluded, or whose coning
+ * history differs from the recomputed one, runs again from the true state) and the chain
+ * over the rows, (3) the rows' outputs (Euler angles, 1-sigma) in parallel. Leaves the
+ * estimator and monitor as the sequential loop would. Returns the number of unsolved
+ * output rows, or (size_t)-1 if out of memory. */
 static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
 {
     const int with_cov = self->est.with_cov;
     double q[4], P[9];
-    size_t unsolved = 0, row = 0, b;
+    size_t unsolved = 0, b;
     int k;
     osp_monitor *carry = NULL; /* the true monitor at the next round's start */
+    osp_estimator *carry_est;  /* the true estimator's history and pending interval there */
+    j->ests = (osp_estimator *)malloc((2 * ROUND_BLOCKS + 1) * sizeof(osp_estimator));
+    if (j->ests == NULL) return (size_t)-1;
+    j->specs = j->ests + ROUND_BLOCKS;
+    carry_est = j->ests + 2 * ROUND_BLOCKS;
+    memcpy(carry_est, &self->est, sizeof *carry_est);
     if (self->mon != NULL) {
         j->mons = (osp_monitor *)malloc(ROUND_BLOCKS * sizeof(osp_monitor));
         carry = (osp_monitor *)malloc(sizeof(osp_monitor));
         if (j->mons == NULL || carry == NULL) {
             free(j->mons);
             free(carry);
+            free(j->ests);
             return (size_t)-1;
         }
         memcpy(carry, self->mon, sizeof *carry);
@@ -437,26 +480,23 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
 #endif
     memcpy(q, self->est.quat, sizeof q);
     memcpy(P, self->est.cov_c_rad2, sizeof P);
-    while (row < j->n) {
-        const size_t left = (j->n - row + block_rows - 1) / block_rows;
-        j->first_row = row;
+    for (j->first_block = 0; j->first_block < j->n_blocks_all; j->first_block += j->n_blocks) {
+        const size_t left = j->n_blocks_all - j->first_block;
         j->n_blocks = left < round_blocks ? left : round_blocks;
         j->start_mon = carry;
+        j->start_est = carry_est;
         run_phase(j, 1, threads);
         for (b = 0; b < j->n_blocks; b++) {
-            size_t r0, m;
-            block_span(j, b, &r0, &m);
-            if (b > 0 && j->mons != NULL && !osp_block_clean(&j->mons[b - 1]))
-                block_local(j, b, &j->mons[b - 1]); /* the speculation did not hold: again, in order */
-            memcpy(j->q0[b], q, sizeof q);
-            memcpy(j->P0[b], P, sizeof P);
+            if (b > 0 && ((j->mons != NULL && !osp_block_clean(&j->mons[b - 1])) ||
+                          !osp_block_same_history(&j->ests[b - 1], &j->specs[b])))
+                block_local(j, b, j->mons != NULL ? &j->mons[b - 1] : NULL, &j->ests[b - 1]); /* again, in order */
             j->gap[b] = self->est.n_unsolved + unsolved > 0;
-            osp_block_carry(j->quat + 4 * (r0 + m - 1), with_cov ? j->cov + 9 * (r0 + m - 1) : NULL, q,
-                            with_cov ? P : NULL);
+            osp_block_chain(j->n_out[b], q, with_cov ? P : NULL, j->quat + 4 * j->out0[b],
+                            with_cov ? j->cov + 9 * j->out0[b] : NULL);
             unsolved += j->unsolved[b];
-            row = r0 + m;
         }
         if (carry != NULL) memcpy(carry, &j->mons[j->n_blocks - 1], sizeof *carry);
+        memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
         run_phase(j, 3, threads);
     }
 #if OSP_THREADS
@@ -468,18 +508,25 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         for (k = 0; k < 9; k++) self->est.cov_c_rad2[k / 3][k % 3] = P[k];
     self->est.n_samples += j->n;
     self->est.n_unsolved += unsolved;
+    osp_block_take_history(&self->est, carry_est);
+    /* The rounding cross term's memory of the last row (its pattern and gain). */
+    self->est.prev_solved = carry_est->prev_solved;
+    self->est.prev_mask = carry_est->prev_mask;
+    memcpy(self->est.memo, carry_est->memo, sizeof self->est.memo);
+    self->est.memo_last = carry_est->memo_last;
     if (carry != NULL) {
         memcpy(self->mon, carry, sizeof *carry);
         free(carry);
         free(j->mons);
     }
+    free(j->ests);
     return unsolved;
 }
 
-/* The last row's outputs into the properties (self->out, self->dec). */
-static void last_row_properties(EstimatorObject *self, const batch_job *j)
+/* The last output row's outputs into the properties (self->out, self->dec). */
+static void last_row_properties(EstimatorObject *self, const batch_job *j, size_t n_out)
 {
-    const size_t last = j->n - 1;
+    const size_t last = n_out - 1;
     osp_sample *o = &self->out;
     const unsigned f = (unsigned)j->flags[last];
     memset(o, 0, sizeof *o);
@@ -499,27 +546,29 @@ static void last_row_properties(EstimatorObject *self, const batch_job *j)
 
 static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
 {
-    enum { NB = 12 };
+    enum { NB = 13 };
     PyObject *o[NB];
     Py_buffer v[NB];
     int have[NB] = {0}, k, ok = 1;
     /* 0 counts, 1-5 float outputs, 6-7 int outputs, 8 squal (input), 9 chi2 (float),
-     * 10-11 chi2_dof, excluded (int): the last four only with monitoring. */
+     * 10-11 chi2_dof, excluded (int): the last four only with monitoring; 12 restart (n bytes). */
     const char *names[NB] = {"counts", "quat", "euler_deg", "phi_rad", "cov_c", "sigma_euler_deg", "n_used", "flags",
-                             "squal", "chi2", "chi2_dof", "excluded"};
-    const Py_ssize_t per[NB] = {0, 4, 3, 3, 9, 3, 1, 1, 0, 1, 1, 1};
+                             "squal", "chi2", "chi2_dof", "excluded", "restart"};
+    const Py_ssize_t per[NB] = {0, 4, 3, 3, 9, 3, 1, 1, 0, 1, 1, 1, 0};
     Py_ssize_t n, n_out, stride;
     size_t unsolved = 0;
     double *out[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
     int64_t *ints[2] = {NULL, NULL};
     const double *squal = NULL;
+    const unsigned char *restart = NULL;
     double *chi2 = NULL;
     int64_t *dofs = NULL, *excl = NULL;
+    batch_job *j = NULL;
 
     if (check_ready(self) < 0) return NULL;
     for (k = 8; k < NB; k++) o[k] = Py_None;
-    if (!PyArg_ParseTuple(args, "OOOOOOOO|OOOO:_run", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
-                          &o[9], &o[10], &o[11]))
+    if (!PyArg_ParseTuple(args, "OOOOOOOO|OOOOO:_run", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7], &o[8],
+                          &o[9], &o[10], &o[11], &o[12]))
         return NULL;
     stride = 2 * (Py_ssize_t)self->layout.n_sensors;
     if (PyObject_GetBuffer(o[0], &v[0], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
@@ -544,7 +593,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         else
             ints[k - 6] = (int64_t *)v[k].buf;
     }
-    for (k = 8; ok && k < NB; k++) {
+    for (k = 8; ok && k < 12; k++) {
         if (o[k] == Py_None || self->mon == NULL) continue;
         if (k == 8 ? get_f64(o[k], &v[k], n * self->layout.n_sensors, 0, names[k])
                    : (k == 9 ? get_f64(o[k], &v[k], n_out, 1, names[k]) : get_i64(o[k], &v[k], n_out, names[k]))) {
@@ -553,16 +602,72 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         }
         have[k] = 1;
     }
+    if (ok && o[12] != Py_None) {
+        /* restart: n bytes (a bool array), nonzero: forget the coning history before that row. */
+        if (PyObject_GetBuffer(o[12], &v[12], PyBUF_C_CONTIGUOUS) < 0) {
+            ok = 0;
+        } else {
+            have[12] = 1;
+            if (v[12].itemsize != 1 || v[12].len != n) {
+                PyErr_Format(PyExc_ValueError, "restart must be %zd contiguous bool values", n);
+                ok = 0;
+            } else {
+                restart = (const unsigned char *)v[12].buf;
+            }
+        }
+    }
     if (have[8]) squal = (const double *)v[8].buf;
     if (have[9]) chi2 = (double *)v[9].buf;
     if (have[10]) dofs = (int64_t *)v[10].buf;
     if (have[11]) excl = (int64_t *)v[11].buf;
-    /* The blocked batch solves the fixed-axis chain only: under the continuous motion model
-     * (the coning correction needs each sample's three predecessors) the sequential loop runs.
-     * Blocks start from a zero covariance and add up by superposition: not so for the rounding
-     * errors shared across a block's first row, nor for the calibration's share (quadratic in
-     * its propagation): those layouts run the sequential loop when the covariance is wanted. */
-    if (ok && n > 0 && self->est.decimate > 1) {
+    /* Both cores: blocks of rows in parallel (csrc/osp_batch.h), under either motion model and
+     * with decimation (blocks start at output interval boundaries, their coning history
+     * recomputed from the rows before them). The calibration's share of the covariance (its
+     * own chain F, added to every row's) is not split into blocks: those layouts run the
+     * sequential loop when the covariance is wanted. */
+    if (ok && n > 0 && self->threads > 1 && n_out > 0 && out[0] && out[2] && ints[0] && ints[1] &&
+        (!self->est.with_cov ||
+         (out[3] && out[4] && !self->layout.any_cal)) &&
+        (self->mon == NULL || (chi2 && dofs && excl && (size_t)self->mon->cfg.window <= block_rows))) {
+        j = (batch_job *)calloc(1, sizeof(batch_job));
+        if (j == NULL) ok = 0;
+        if (j != NULL) {
+            j->self = self;
+            j->n = (size_t)n;
+            j->K = (size_t)self->est.decimate;
+            j->n_sub0 = (size_t)self->est.n_sub;
+            if (!plan_blocks(self, j)) {
+                free(j);
+                j = NULL;
+            }
+        }
+        if (!ok) {
+            for (k = 0; k < NB; k++)
+                if (have[k]) PyBuffer_Release(&v[k]);
+            return PyErr_NoMemory();
+        }
+    }
+    if (j != NULL) {
+        size_t st;
+        j->counts = (const double *)v[0].buf;
+        j->squal = squal;
+        j->restart = restart;
+        j->quat = out[0], j->euler = out[1], j->phi = out[2], j->cov = out[3], j->sigma = out[4];
+        j->n_used = ints[0], j->flags = ints[1], j->chi2 = chi2, j->dofs = dofs, j->excl = excl;
+        self->busy = 1;
+        Py_BEGIN_ALLOW_THREADS
+        st = run_blocked(self, j, self->threads);
+        if (st != (size_t)-1) last_row_properties(self, j, (size_t)n_out);
+        Py_END_ALLOW_THREADS
+        self->busy = 0;
+        free(j);
+        if (st == (size_t)-1) {
+            for (k = 0; k < NB; k++)
+                if (have[k]) PyBuffer_Release(&v[k]);
+            return PyErr_NoMemory();
+        }
+        unsolved = st;
+    } else if (ok && n > 0 && self->est.decimate > 1) {
         /* Row by row through the streaming call, which folds the samples; the properties
          * then describe the last output. */
         const double *counts = (const double *)v[0].buf;
@@ -574,6 +679,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         Py_BEGIN_ALLOW_THREADS
         for (r = 0; r < n; r++) {
             unsigned f;
+            if (restart != NULL && restart[r]) osp_estimator_restart_coning(&self->est);
             if (self->mon != NULL)
                 f = osp_update_monitored(&self->est, self->mon, counts + r * stride, squal ? squal + r * ns : NULL, &so,
                                          &sd);
@@ -597,52 +703,39 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         }
         Py_END_ALLOW_THREADS
         self->busy = 0;
-    } else if (ok && (size_t)n >= 2 * block_rows && self->est.motion == OSP_MOTION_FIXED_AXIS && self->threads > 1 && out[0] && out[2] && ints[0] && ints[1] &&
-        (!self->est.with_cov || (out[3] && out[4] && !self->layout.any_rounding && !self->layout.any_cal)) &&
-        (self->mon == NULL || (chi2 && dofs && excl)) &&
-        (self->mon == NULL || (size_t)self->mon->cfg.window <= block_rows)) {
-        /* Both cores: blocks of rows in parallel (csrc/osp_batch.h). */
-        batch_job *j = (batch_job *)calloc(1, sizeof(batch_job));
-        size_t st = (size_t)-1;
-        if (j != NULL) {
-            j->self = self;
-            j->counts = (const double *)v[0].buf;
-            j->squal = squal;
-            j->quat = out[0], j->euler = out[1], j->phi = out[2], j->cov = out[3], j->sigma = out[4];
-            j->n_used = ints[0], j->flags = ints[1], j->chi2 = chi2, j->dofs = dofs, j->excl = excl;
-            j->n = (size_t)n;
-            self->busy = 1;
-            Py_BEGIN_ALLOW_THREADS
-            st = run_blocked(self, j, self->threads);
-            if (st != (size_t)-1) last_row_properties(self, j);
-            Py_END_ALLOW_THREADS
-            self->busy = 0;
-            free(j);
-        }
-        if (st == (size_t)-1) {
-            for (k = 0; k < NB; k++)
-                if (have[k]) PyBuffer_Release(&v[k]);
-            return PyErr_NoMemory();
-        }
-        unsolved = st;
     } else if (ok && n > 0) {
         const double *counts = (const double *)v[0].buf;
         const Py_ssize_t last = n - 1;
         self->busy = 1;
         Py_BEGIN_ALLOW_THREADS
         /* All rows but the last by osp_run, the last by osp_update so that the properties
-         * describe it; both run the same per-sample code (identical results). */
-        if (self->mon != NULL) {
-            const Py_ssize_t ns = self->layout.n_sensors;
-            unsolved = osp_run_monitored(&self->est, self->mon, (size_t)last, counts, squal, out[0], out[1], out[2],
-                                         out[3], out[4], ints[0], ints[1], chi2, dofs, excl);
+         * describe it; both run the same per-sample code (identical results). The coning
+         * history restarts before the rows `restart` marks: the loop in segments between them. */
+        Py_ssize_t a = 0, b;
+        const Py_ssize_t ns = self->layout.n_sensors;
+        while (a < last) {
+            if (restart != NULL && restart[a]) osp_estimator_restart_coning(&self->est);
+            for (b = a + 1; b < last && !(restart != NULL && restart[b]); b++) {}
+            if (self->mon != NULL)
+                unsolved += osp_run_monitored(&self->est, self->mon, (size_t)(b - a), counts + a * stride,
+                                              squal ? squal + a * ns : NULL, out[0] ? out[0] + 4 * a : NULL,
+                                              out[1] ? out[1] + 3 * a : NULL, out[2] ? out[2] + 3 * a : NULL,
+                                              out[3] ? out[3] + 9 * a : NULL, out[4] ? out[4] + 3 * a : NULL,
+                                              ints[0] ? ints[0] + a : NULL, ints[1] ? ints[1] + a : NULL,
+                                              chi2 ? chi2 + a : NULL, dofs ? dofs + a : NULL, excl ? excl + a : NULL);
+            else
+                unsolved += osp_run(&self->est, (size_t)(b - a), counts + a * stride, out[0] ? out[0] + 4 * a : NULL,
+                                    out[1] ? out[1] + 3 * a : NULL, out[2] ? out[2] + 3 * a : NULL,
+                                    out[3] ? out[3] + 9 * a : NULL, out[4] ? out[4] + 3 * a : NULL,
+                                    ints[0] ? ints[0] + a : NULL, ints[1] ? ints[1] + a : NULL);
+            a = b;
+        }
+        if (restart != NULL && restart[last]) osp_estimator_restart_coning(&self->est);
+        if (self->mon != NULL)
             osp_update_monitored(&self->est, self->mon, counts + last * stride, squal ? squal + last * ns : NULL,
                                  &self->out, &self->dec);
-        } else {
-            unsolved = osp_run(&self->est, (size_t)last, counts, out[0], out[1], out[2], out[3], out[4], ints[0],
-                               ints[1]);
+        else
             osp_update(&self->est, counts + last * stride, &self->out);
-        }
         Py_END_ALLOW_THREADS
         self->busy = 0;
         unsolved += (self->out.flags & OSP_FLAG_UNSOLVED) != 0;
@@ -903,8 +996,8 @@ static int set_threads(EstimatorObject *self, PyObject *value, void *c)
 
 static PyGetSetDef Estimator_getset[] = {
     {"threads", (getter)get_threads, (setter)set_threads,
-     "Threads of batch(): 1 the sequential loop; more: blocks of rows in parallel (the same increments, "
-     "decisions and flags; the attitude chain to rounding, ~1e-13).", NULL},
+     "Threads of batch(): 1 the sequential loop; more: blocks of rows in parallel (the same result "
+     "bit for bit).", NULL},
     {"quat", (getter)get_quat, NULL, "Attitude after the last sample, (w, x, y, z), w >= 0; NaN if it was unsolved.", NULL},
     {"euler_deg", (getter)get_euler, NULL, "(psi_z, psi_y, psi_x) of the last sample, Z-Y-X, degrees.", NULL},
     {"phi_c", (getter)get_phi, NULL, "Increment of the last interval, rotation vector in C, rad (NaN if unsolved).", NULL},
@@ -954,9 +1047,11 @@ static PyMethodDef Estimator_methods[] = {
      "restart_coning()\n--\n\n"
      "Forget the previous increments of the coning correction (call it at a time gap or dropped sample).\n"},
     {"_run", (PyCFunction)Estimator_run, METH_VARARGS,
-     "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags)\n--\n\n"
+     "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags, squal=None, chi2=None, "
+     "chi2_dof=None, excluded=None, restart=None)\n--\n\n"
      "Low level batch: fill preallocated C-contiguous outputs (or None to skip); returns the\n"
-     "number of unsolved rows. Use Estimator.batch.\n"},
+     "number of unsolved rows. restart: n bools, the coning history restarts before those rows.\n"
+     "Use Estimator.batch.\n"},
     {"reset", (PyCFunction)(void (*)(void))Estimator_reset, METH_VARARGS | METH_KEYWORDS,
      "reset(quat=None, cov_c=None)\n--\n\n"
      "Restart at attitude ``quat`` (w, x, y, z; identity if None) with covariance ``cov_c``\n"

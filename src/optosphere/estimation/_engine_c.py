@@ -87,8 +87,7 @@ class Estimator(_Base):
     threads : int or None
         Cores :meth:`batch` uses (None: all this process may run on; 1, the default: the
         sequential loop of the firmware library).  See the attribute ``threads``.
-        Under ``"continuous"`` the sequential loop runs whatever ``threads`` says (the
-        coning correction needs each sample's predecessors).
+        Any motion model and decimation; the result is the sequential loop's bit for bit.
 
     Notes
     -----
@@ -129,8 +128,7 @@ class Estimator(_Base):
         self.motion_model = motion_model
         #: Threads of :meth:`batch` (None: all cores). 1 (default): the firmware's sequential
         #: loop, bit for bit the same as repeated :meth:`update`; more: blocks of rows in parallel
-        #: (``csrc/osp_batch.h``), the same increments, monitor decisions and flags, the attitude
-        #: to rounding (~1e-13), the same bits for any number of threads > 1.
+        #: (``csrc/osp_batch.h``), with the same result bit for bit.
         self.threads = resolve_threads(threads)
         self.monitor_config = None
         self.exclusion = False
@@ -190,10 +188,6 @@ class Estimator(_Base):
             ``chi2_dof`` and ``excluded`` (n,) too.  Decimating, one row per completed
             output interval (at the time of its last sample).
         """
-        if restart is not None:
-            cut = np.flatnonzero(np.asarray(restart, bool).reshape(-1)[1:]) + 1
-            if cut.size:
-                return self._batch_segments(counts, t, euler, squal, cut)
         c = np.ascontiguousarray(counts, dtype=np.float64)
         N = self.n_sensors
         if c.ndim != 3 or c.shape[1:] != (N, 2):
@@ -210,7 +204,14 @@ class Estimator(_Base):
         sig = np.empty((n, 3)) if self.uncertainty else None
         n_used = np.empty(n, dtype=np.int64)
         flags = np.empty(n, dtype=np.int64)
-        mon = ()
+        rs = None
+        if restart is not None:
+            rs = np.ascontiguousarray(restart, dtype=bool).reshape(-1)
+            if len(rs) != n_in:
+                raise ValueError(f"restart has {len(rs)} values for {n_in} rows")
+            if not rs.any():
+                rs = None
+        mon = (None, None, None, None)
         if self.monitoring:
             sq = None
             if squal is not None and self.monitor_config.min_squal is not None:
@@ -218,7 +219,7 @@ class Estimator(_Base):
                 if sq.shape != (n_in, N):
                     raise ValueError(f"squal must have shape ({n_in}, {N}), got {sq.shape}")
             mon = (sq, np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
-        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon)
+        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon, rs)
         if not euler and not self.uncertainty:
             eul.fill(np.nan)
         if t is None:
@@ -228,28 +229,9 @@ class Estimator(_Base):
             if len(t) != n_in:
                 raise ValueError(f"t has {len(t)} values for {n_in} rows")
         t = t[ends]
-        if mon:
+        if self.monitoring:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
-
-
-    def _batch_segments(self, counts, t, euler, squal, cut) -> Track:
-        """:meth:`batch` in pieces, the coning history restarted before each row of ``cut``."""
-        c = np.asarray(counts, dtype=np.float64)
-        n = len(c)
-        if t is None:
-            t = np.arange(self.n_samples + 1, self.n_samples + n + 1, dtype=np.float64)
-        t = np.asarray(t, dtype=np.float64).reshape(-1)
-        if len(t) != n:
-            raise ValueError(f"t has {len(t)} values for {n} rows")
-        sq = None if squal is None else np.asarray(squal, dtype=np.float64)
-        bounds = [0, *cut.tolist(), n]
-        parts = []
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            if a > 0:
-                self.restart_coning()
-            parts.append(self.batch(c[a:b], t[a:b], euler=euler, squal=None if sq is None else sq[a:b]))
-        return Track.concatenate(parts)
 
 
 def resolve_threads(threads: int | None) -> int:

@@ -67,12 +67,9 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         and ``excluded`` those of its last row.
     threads : int or None
         Cores the C engine uses (None, the default: all this process may run on).  1 is the
-        firmware library's sequential loop; with more, blocks of rows run in parallel and the
-        attitude chain is a blocked product: the same increments, monitor decisions and flags,
-        the attitude within 1e-12 of the sequential loop's (rounding), and the same bits for
-        any number of threads > 1 and from run to run.  The NumPy engine ignores it.  Under the
-        ``"continuous"`` motion model the C engine runs the sequential loop (the coning
-        correction needs each row's predecessors; the blocked batch is fixed-axis only).
+        firmware library's sequential loop; with more, blocks of rows run in parallel (under
+        either motion model and with decimation) and the chain in order: the sequential
+        loop's result bit for bit.  The NumPy engine ignores it.
 
     Returns
     -------

@@ -172,8 +172,7 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         threads the pieces must be whole multiples of the C core's 8192-row blocks for the
         one-piece result bit for bit (for logs of whole counts, as sensors report them; else
         to rounding: a window sum of fractional counts depends on where it was started); a
-        last piece shorter than two blocks is joined to the one before.  Under the continuous
-        motion model the C core runs its sequential loop (threads are not used).
+        last piece shorter than two blocks is joined to the one before.
 
     Returns
     -------
