@@ -427,6 +427,29 @@ int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, 
 }
 #endif
 
+int osp_layout_set_calibration_cov(osp_layout *lay, const double *cov)
+{
+    const int m = 3 * lay->n_sensors;
+    int j, k, i;
+    if (cov == NULL) {
+        lay->cal_full = NULL;
+        return OSP_OK;
+    }
+    for (j = 0; j < m; j++)
+        for (k = 0; k < m; k++) {
+            const double a = cov[j * m + k], b = cov[k * m + j];
+            if (!isfinite(a) || fabs(a - b) > 1e-9 * (fabs(a) + fabs(b))) return OSP_EINVAL;
+        }
+    lay->cal_full = cov;
+    lay->any_cal = 0;
+    for (i = 0; i < lay->n_sensors; i++)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) lay->cal_cov[i][j][k] = cov[(3 * i + j) * m + 3 * i + k];
+    for (j = 0; j < m * m; j++)
+        if (cov[j] != 0.0) lay->any_cal = 1;
+    return OSP_OK;
+}
+
 int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 {
     double info[6] = {0, 0, 0, 0, 0, 0}, shifted[6], d[3], l[3], inv[3][3];
@@ -974,7 +997,25 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     /* The reported covariance: the noise's and, with a calibration covariance, F S F^T. */
     for (j = 0; j < 3; j++)
         for (k = 0; k < 3; k++) Pout[j][k] = est->cov_c_rad2[j][k];
-    if (lay->any_cal && est->with_cov) {
+    if (lay->any_cal && est->with_cov && lay->cal_full != NULL) {
+        /* All of S, with the terms between sensors: Pout += F S F^T, F (3, 3N). */
+        const int m = 3 * lay->n_sensors;
+        double FS[3][3 * OSP_MAX_SENSORS];
+        int m2, a;
+        for (j = 0; j < 3; j++)
+            for (a = 0; a < m; a++) {
+                double fs = 0.0;
+                for (m2 = 0; m2 < m; m2++) fs += est->cal_f[j][m2] * lay->cal_full[m2 * m + a];
+                FS[j][a] = fs;
+            }
+        for (j = 0; j < 3; j++)
+            for (k = j; k < 3; k++) {
+                double acc = 0.0;
+                for (a = 0; a < m; a++) acc += FS[j][a] * est->cal_f[k][a];
+                Pout[j][k] += acc;
+                if (k != j) Pout[k][j] += acc;
+            }
+    } else if (lay->any_cal && est->with_cov) {
         for (i = 0; i < lay->n_sensors; i++) {
             const double(*S)[3] = lay->cal_cov[i];
             double FS[3][3];

@@ -220,6 +220,10 @@ typedef struct osp_layout {
     double cal_de[OSP_MAX_SENSORS][3][2][2];
     double sens_mm_per_rad[OSP_MAX_SENSORS][2][3];
     int any_cal; /**< some sensor has a calibration covariance */
+    /** The calibration's covariance with the terms between sensors, (3N, 3N) row-major in
+     *  sensor order (osp_layout_set_calibration_cov; refers to, does not copy, the caller's
+     *  array), or NULL: the per-sensor blocks cal_cov are all. */
+    const double *cal_full;
     /** w_i B_i^T B_i, upper triangle {xx, xy, xz, yy, yz, zz}, rad^-2. */
     double info_rad2inv[OSP_MAX_SENSORS][6];
     /** Largest eigenvalue of the full layout's information, rad^-2 (the scale of the
@@ -333,6 +337,19 @@ void osp_quat_to_euler_zyx_deg(const double q[4], double euler_deg[3]);
  *         cannot observe the three rotation axes.
  */
 int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[]);
+
+/**
+ * Give the layout the calibration's whole covariance of every sensor's (misalignment_deg,
+ * scale[0], scale[1]), (3N, 3N) row-major in sensor order, deg^2, deg, 1 (Python:
+ * Layout.calibration_cov_full): a self-calibration's parameters are correlated between
+ * sensors through the increments they share, and the attitude covariance's calibration share
+ * F S F^T (osp_sensor.calibration_cov) then uses all of S. The layout refers to `cov` (it must
+ * outlive the layout); its diagonal blocks replace the sensors' calibration_cov. Call after
+ * osp_layout_init and before the estimators start. NULL: back to the per-sensor blocks (as
+ * they are now).
+ * @return OSP_OK, or OSP_EINVAL (not finite or not symmetric) with the layout unchanged
+ */
+int osp_layout_set_calibration_cov(osp_layout *lay, const double *cov);
 
 /**
  * Gain of any pattern of sensors (paper eq. 7): `L = (B^T W B)^-1 B^T W` over the

@@ -37,6 +37,7 @@ typedef struct {
     int initialised;
     int busy; /* a batch runs without the GIL: refuse concurrent calls */
     int threads; /* threads of a batch: 1 is the plain sequential loop (osp_run*) */
+    double *cal_full; /* PyMem copy of the (3N, 3N) calibration covariance the layout refers to, or NULL */
 } EstimatorObject;
 
 /* ------------------------------------------------------------------ buffers */
@@ -94,6 +95,7 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
                              "misalignment_deg", "scale", "uncertainty", "rounding", "calibration_cov", NULL};
     PyObject *o[7], *ro = NULL, *cco = NULL;
     Py_buffer v[7];
+    double *full = NULL;
     int uncertainty = 1, k, i, st, n;
     osp_sensor sensors[OSP_MAX_SENSORS];
     const char *names[7] = {"position_mm", "x_axis", "y_axis", "counts_per_mm", "noise_mm", "misalignment_deg", "scale"};
@@ -146,11 +148,25 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         PyBuffer_Release(&rv);
     }
     if (cco != NULL && cco != Py_None) {
-        /* calibration_cov: N 3x3 covariances of (misalignment_deg, kx, ky). */
+        /* calibration_cov: N 3x3 covariances of (misalignment_deg, kx, ky), or all of them
+         * (3N x 3N, with the terms between sensors). */
         Py_buffer cv;
-        if (get_f64(cco, &cv, (Py_ssize_t)n * 9, 0, "calibration_cov") < 0) return -1;
-        for (i = 0; i < n; i++) memcpy(sensors[i].calibration_cov, (const double *)cv.buf + 9 * i, 9 * sizeof(double));
-        PyBuffer_Release(&cv);
+        if (PyObject_GetBuffer(cco, &cv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
+        if (n > 1 && is_f64(&cv) && cv.len == (Py_ssize_t)n * n * 9 * 8) {
+            full = PyMem_Malloc((size_t)n * n * 9 * sizeof(double));
+            if (full == NULL) {
+                PyBuffer_Release(&cv);
+                PyErr_NoMemory();
+                return -1;
+            }
+            memcpy(full, cv.buf, (size_t)n * n * 9 * sizeof(double));
+            PyBuffer_Release(&cv);
+        } else {
+            PyBuffer_Release(&cv);
+            if (get_f64(cco, &cv, (Py_ssize_t)n * 9, 0, "calibration_cov") < 0) return -1;
+            for (i = 0; i < n; i++) memcpy(sensors[i].calibration_cov, (const double *)cv.buf + 9 * i, 9 * sizeof(double));
+            PyBuffer_Release(&cv);
+        }
     }
     /* __init__ may run again on a live object: until it succeeds, the object is unusable
      * (osp_layout_init clears the layout first, and the old monitor points at it). */
@@ -158,6 +174,9 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
     PyMem_Free(self->mon);
     self->mon = NULL;
     st = osp_layout_init(&self->layout, n, sensors);
+    PyMem_Free(self->cal_full); /* the layout was cleared: nothing refers to the old copy */
+    self->cal_full = full;
+    if (st == OSP_OK && full != NULL && osp_layout_set_calibration_cov(&self->layout, full) != OSP_OK) st = OSP_EINVAL;
     if (st == OSP_EINVAL) {
         PyErr_SetString(PyExc_ValueError, "invalid layout (non-finite values, non-positive resolution or noise, "
                                           "or axes not orthogonal)");
@@ -183,6 +202,7 @@ static void Estimator_dealloc(EstimatorObject *self)
     PyTypeObject *tp = Py_TYPE((PyObject *)self);
     freefunc tp_free = (freefunc)PyType_GetSlot(tp, Py_tp_free);
     PyMem_Free(self->mon);
+    PyMem_Free(self->cal_full);
     tp_free((PyObject *)self);
     Py_DECREF(tp); /* heap type */
 }

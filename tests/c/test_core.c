@@ -650,6 +650,50 @@ static void test_time_gap(void)
     CHECK(osp_estimator_time(&est, 1.0) == 0 && est.gap_sample == 0);
 }
 
+/* The calibration's whole covariance (osp_layout_set_calibration_cov): without terms between
+ * sensors it gives what the per-sensor blocks give; the terms between sensors add to it;
+ * an asymmetric matrix is refused. */
+static void test_calibration_cov_full(void)
+{
+    osp_sensor s[8];
+    osp_layout a, b;
+    osp_estimator ea, eb;
+    osp_sample oa, ob;
+    static double S[24 * 24];
+    double c[16], phi[3] = {0.01, 0.02, -0.005};
+    int i, j, k;
+    octant(s, 100);
+    for (i = 0; i < 8; i++) {
+        memset(s[i].calibration_cov, 0, sizeof s[i].calibration_cov);
+        s[i].calibration_cov[0][0] = 1e-4 * (i + 1); /* deg^2 */
+        s[i].calibration_cov[1][1] = s[i].calibration_cov[2][2] = 1e-8;
+    }
+    CHECK(osp_layout_init(&a, 8, s) == OSP_OK);
+    CHECK(osp_layout_init(&b, 8, s) == OSP_OK);
+    memset(S, 0, sizeof S);
+    for (i = 0; i < 8; i++)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) S[(3 * i + j) * 24 + 3 * i + k] = s[i].calibration_cov[j][k];
+    CHECK(osp_layout_set_calibration_cov(&b, S) == OSP_OK && b.any_cal);
+    osp_estimator_init(&ea, &a, 1);
+    osp_estimator_init(&eb, &b, 1);
+    spec_counts(s, 8, phi, c);
+    for (k = 0; k < 20; k++) {
+        osp_update(&ea, c, &oa);
+        osp_update(&eb, c, &ob);
+    }
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) CHECK_CLOSE(ob.cov_c_rad2[j][k], oa.cov_c_rad2[j][k], 1e-12 * oa.cov_c_rad2[0][0]);
+    /* theta of s1 and s2 fully correlated: their errors add, the 1-sigma grows. */
+    S[0 * 24 + 3] = S[3 * 24 + 0] = sqrt(S[0] * S[3 * 24 + 3]);
+    osp_estimator_init(&eb, &b, 1);
+    for (k = 0; k < 20; k++) osp_update(&eb, c, &ob);
+    CHECK(ob.cov_c_rad2[0][0] + ob.cov_c_rad2[1][1] + ob.cov_c_rad2[2][2] !=
+          oa.cov_c_rad2[0][0] + oa.cov_c_rad2[1][1] + oa.cov_c_rad2[2][2]);
+    S[0 * 24 + 3] = 0.0; /* asymmetric */
+    CHECK(osp_layout_set_calibration_cov(&b, S) == OSP_EINVAL);
+}
+
 int main(void)
 {
     CHECK(osp_max_sensors() == OSP_MAX_SENSORS);
@@ -662,6 +706,7 @@ int main(void)
     test_run_equals_update();
     test_motion();
     test_time_gap();
+    test_calibration_cov_full();
     test_rls();
     printf("%d checks, %d failures\n", checks, failures);
     return failures != 0;

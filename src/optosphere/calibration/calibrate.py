@@ -846,8 +846,8 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     cal = layout.with_errors(misalignment_deg=np.degrees(th), scale=scale,
                              name=(layout.name + "-calibrated") if layout.name else "calibrated",
                              noise_mm=noise_out, noise_mm_sigma=sigma_noise,
-                             calibration_cov=_per_sensor_cov(cov, N, len(kinds), np.degrees(s_th), s_scale, max_sigma,
-                                                             layout.calibration_cov))
+                             calibration_cov=_calibration_cov(cov, N, len(kinds), np.degrees(s_th), s_scale, max_sigma,
+                                                              layout))
     return CalibrationResult(
         layout=cal, design=layout, model=model, method=method, names=names,
         misalignment_deg=np.degrees(th), sigma_misalignment_deg=np.degrees(s_th), scale=np.array(scale),
@@ -859,25 +859,40 @@ def calibrate_report(log: Log, layout: Layout, reference=None, *, model: str = "
     )
 
 
-def _per_sensor_cov(cov: np.ndarray, N: int, q: int, sigma_theta_deg, sigma_scale, max_sigma: float,
-                    before: np.ndarray | None) -> np.ndarray:
-    """The calibrated layout's ``calibration_cov`` (N, 3, 3) of ``(misalignment_deg, kx, ky)``
-    from the calibration's covariance ``cov`` (N q, N q) of ``(theta rad[, kx, ky])`` per
-    sensor: its diagonal blocks (Cramér-Rao bound).  A parameter the log did not determine
-    keeps the layout's value and the layout's covariance of it (0 if it had none); with the
-    misalignment model the scale is the layout's, and so is its covariance."""
-    out = np.zeros((N, 3, 3)) if before is None else np.array(before, float)
-    to_deg = np.array([np.degrees(1.0), 1.0, 1.0])[:q]
-    for i in range(N):
-        b = cov[i * q:(i + 1) * q, i * q:(i + 1) * q] * np.outer(to_deg, to_deg)
-        keep = np.r_[sigma_theta_deg[i] <= np.degrees(max_sigma), (np.asarray(sigma_scale[i]) <= max_sigma)][:q]
-        idx = np.flatnonzero(keep)
-        # The identified parameters' block replaces the layout's (and their correlation with
-        # the rest, which calibration did not estimate, is dropped).
-        out[i, idx, :] = 0.0
-        out[i, :, idx] = 0.0
-        out[i][np.ix_(idx, idx)] = b[np.ix_(idx, idx)]
-    return 0.5 * (out + np.swapaxes(out, 1, 2))
+def _calibration_cov(cov: np.ndarray, N: int, q: int, sigma_theta_deg, sigma_scale, max_sigma: float,
+                     before: Layout) -> np.ndarray:
+    """The calibrated layout's ``calibration_cov`` of ``(misalignment_deg, kx, ky)`` from the
+    calibration's covariance ``cov`` (N q, N q) of ``(theta rad[, kx, ky])`` per sensor (the
+    Cramér-Rao bound): (3N, 3N) with the terms between sensors when it has them (a
+    self-calibration: the sensors' parameters are correlated through the increments they
+    share, and leaving that out makes the attitude's 1-sigma wrong, too small along some
+    combinations, too large along others), else its (N, 3, 3) blocks (with a reference each
+    sensor is fitted on its own).  A parameter the log did not determine keeps the layout's
+    value and the layout's covariance of it (0 if it had none), uncorrelated with the
+    identified ones; with the misalignment model the scale is the layout's, and so is its
+    covariance."""
+    out = np.zeros((3 * N, 3 * N))
+    if before.calibration_cov_full is not None:
+        out[:] = before.calibration_cov_full
+    elif before.calibration_cov is not None:
+        for i in range(N):
+            out[3 * i:3 * i + 3, 3 * i:3 * i + 3] = before.calibration_cov[i]
+    to_deg = np.tile(np.array([np.degrees(1.0), 1.0, 1.0])[:q], N)
+    c = cov * np.outer(to_deg, to_deg)
+    keep = [(i, p) for i in range(N) for p in range(q)
+            if (sigma_theta_deg[i] <= np.degrees(max_sigma) if p == 0 else np.asarray(sigma_scale[i])[p - 1] <= max_sigma)]
+    g = np.array([3 * i + p for i, p in keep], dtype=int)  # rows of the output
+    k = np.array([q * i + p for i, p in keep], dtype=int)  # rows of cov
+    # The identified parameters' covariance replaces the layout's (and their correlation with
+    # the rest, which calibration did not estimate, is dropped).
+    out[g, :] = 0.0
+    out[:, g] = 0.0
+    out[np.ix_(g, g)] = c[np.ix_(k, k)]
+    out = 0.5 * (out + out.T)
+    blocks = np.kron(np.eye(N), np.ones((3, 3))) > 0
+    if not np.any(out[~blocks]):
+        return np.array([out[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(N)])
+    return out
 
 
 def _identified(sigma_theta_rad, sigma_scale, model: str, max_sigma: float) -> np.ndarray:

@@ -119,7 +119,8 @@ class Estimator(_Base):
         super().__init__(
             f(layout.position_mm), f(layout.x_axis), f(layout.y_axis), f(layout.counts_per_mm),
             f(layout.noise_mm), f(layout.misalignment_deg), f(layout.scale), bool(uncertainty),
-            f(layout.rounding), None if layout.calibration_cov is None else f(layout.calibration_cov),
+            f(layout.rounding), None if layout.calibration_cov is None else f(
+                layout.calibration_cov if layout.calibration_cov_full is None else layout.calibration_cov_full),
         )
         self.layout = layout
         if int(decimate) != decimate or decimate < 1:

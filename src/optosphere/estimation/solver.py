@@ -247,7 +247,9 @@ def calibration_covariance(layout: Layout, quat: np.ndarray, phi_c: np.ndarray, 
     An installation error ``dp`` the layout does not know turns each increment by ``L_n J_n
     dp`` (:func:`calibration_jacobian`), the same ``dp`` in every row: the errors add up
     coherently (a spin makes them grow linearly), ``eps_n = R_n sum_k R_k^T L_k J_k dp``, and
-    the covariance is ``F_n S F_n^T`` with ``F_n`` that sum and ``S`` the per-sensor blocks.
+    the covariance is ``F_n S F_n^T`` with ``F_n`` that sum and ``S`` the parameters'
+    covariance: all of it (``layout.calibration_cov_full``, a self-calibration's parameters
+    being correlated between sensors) or its per-sensor blocks.
     ``gains`` (n, 3, 2N): each row's gain (zero where unsolved, ``solved`` False).
     """
     n, N = len(quat), layout.n_sensors
@@ -258,6 +260,9 @@ def calibration_covariance(layout: Layout, quat: np.ndarray, phi_c: np.ndarray, 
     Rt = np.swapaxes(R, 1, 2)
     F = np.cumsum(np.einsum("nkl,nlip->nkip", Rt, G), axis=0)
     F = np.einsum("nkl,nlip->nkip", R, F)
+    if layout.calibration_cov_full is not None:
+        Ff = F.reshape(n, 3, 3 * N)  # columns 3 i + p: sensor i's parameter p, as the full matrix
+        return Ff @ layout.calibration_cov_full @ np.swapaxes(Ff, 1, 2)
     return np.einsum("nkip,ipq,nliq->nkl", F, layout.calibration_cov, F)
 
 

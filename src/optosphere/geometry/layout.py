@@ -89,7 +89,7 @@ def spin_axes(x_axis: np.ndarray, y_axis: np.ndarray, spin_deg) -> tuple[np.ndar
 
 
 #: Keys of a layout file (docs/conventions.md §3.1): the top level, and each [[sensor]] table.
-TOP_KEYS = {"name", "radius_mm", "sensor"}
+TOP_KEYS = {"name", "radius_mm", "sensor", "calibration_cov"}
 SENSOR_KEYS = {"name", "position_mm", "x_axis", "y_axis", "spin_deg", "counts_per_mm", "cpi", "noise_mm",
                "noise_mm_sigma",
                "rounding", "misalignment_deg", "scale", "calibration_cov"}
@@ -151,13 +151,15 @@ class Layout:
     noise_mm_sigma : array_like, shape (N,), optional
         1-sigma of ``noise_mm`` where it was measured from data (``calibrate``); NaN or
         None where it was given by hand.
-    calibration_cov : array_like, shape (N, 3, 3), optional
-        Covariance of each sensor's calibrated ``(misalignment_deg, kx, ky)`` (deg^2, deg,
+    calibration_cov : array_like, shape (N, 3, 3) or (3N, 3N), optional
+        Covariance of the sensors' calibrated ``(misalignment_deg, kx, ky)`` (deg^2, deg,
         1), as ``calibrate`` identified them (its Cramér-Rao bound); the attitude's 1-sigma
         then includes the calibration's own uncertainty (:func:`optosphere.estimate`).
-        Sensors are taken as calibrated independently (the blocks of a reference
-        calibration are exact; a self-calibration's cross-sensor terms are left out).
-        None (default): the installation is taken as exact.
+        ``(N, 3, 3)``: one block per sensor, the sensors calibrated independently (exact for a
+        calibration with a reference).  ``(3N, 3N)``: all of them, in sensor order, with the
+        terms between sensors (a self-calibration's parameters are correlated through the
+        increments they share); kept as :attr:`calibration_cov_full`, and its diagonal blocks
+        as :attr:`calibration_cov`.  None (default): the installation is taken as exact.
 
     Notes
     -----
@@ -174,7 +176,9 @@ class Layout:
     ``rounding`` (true/false); either may be omitted (defaults above), so a hand-written
     layout without either describes a whole-count sensor without further noise, the same
     as what ``simulate --rounding`` writes for noise-free readings.  ``calibration_cov``
-    (nested 3 x 3 list, optional): see the parameter.
+    (nested 3 x 3 list, optional): see the parameter; a top-level ``calibration_cov``
+    (3N lists of 3N numbers, before the sensor tables) is the whole matrix, and the sensors'
+    own blocks must then agree with it.
 
     Construction validates everything and raises :class:`~optosphere.InputError`
     naming the sensor and field at fault; a layout whose sensors cannot observe
@@ -195,6 +199,9 @@ class Layout:
     source: str | None = field(default=None, repr=False)
     calibration_cov: np.ndarray | None = None
     noise_mm_sigma: np.ndarray | None = None
+    #: (3N, 3N) covariance of all sensors' ``(misalignment_deg, kx, ky)`` when the calibration
+    #: gave the terms between sensors (else None: :attr:`calibration_cov`'s blocks are all).
+    calibration_cov_full: np.ndarray | None = None
 
     def __init__(
         self,
@@ -271,8 +278,17 @@ class Layout:
                                  path=path, field="noise_mm_sigma")
             ns.setflags(write=False)
             noise_sigma = None if np.all(np.isnan(ns)) else ns
-        ccov = None
-        if calibration_cov is not None:
+        ccov = ccov_full = None
+        if calibration_cov is not None and np.shape(calibration_cov) == (3 * n, 3 * n):
+            full = arr(calibration_cov, (3 * n, 3 * n), "calibration_cov")
+            if not np.allclose(full, full.T, rtol=1e-9, atol=0) or np.linalg.eigvalsh(0.5 * (full + full.T))[0] < -1e-9 * max(
+                    np.abs(full).max(), 1e-300):
+                raise InputError(f"calibration_cov must be a symmetric positive semi-definite {3 * n} x {3 * n} matrix",
+                                 path=path, field="calibration_cov")
+            ccov_full = full
+            ccov = np.array([full[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(n)])
+            ccov.setflags(write=False)
+        elif calibration_cov is not None:
             ccov = arr(calibration_cov, (n, 3, 3), "calibration_cov")
             for i in range(n):
                 c = ccov[i]
@@ -325,6 +341,7 @@ class Layout:
         set_(self, "noise_mm", noise)
         set_(self, "rounding", rnd)
         set_(self, "calibration_cov", ccov)
+        set_(self, "calibration_cov_full", ccov_full)
         set_(self, "misalignment_deg", mis)
         set_(self, "scale", sc)
         set_(self, "name", name)
@@ -400,7 +417,7 @@ class Layout:
         scale change (or is given); a new ``noise_mm`` drops the old ``noise_mm_sigma`` unless one is
         given with it."""
         if calibration_cov is None and misalignment_deg is None and scale is None:
-            calibration_cov = self.calibration_cov
+            calibration_cov = self.calibration_cov if self.calibration_cov_full is None else self.calibration_cov_full
         return Layout(
             self.names, self.position_mm, self.x_axis, self.y_axis, self.counts_per_mm,
             noise_mm=self.noise_mm if noise_mm is None else noise_mm,
@@ -421,7 +438,9 @@ class Layout:
             [self.names[i] for i in idx], self.position_mm[idx], self.x_axis[idx], self.y_axis[idx],
             self.counts_per_mm[idx], self.noise_mm[idx], self.misalignment_deg[idx], self.scale[idx],
             name=self.name, radius_mm=self.radius_mm, rounding=self.rounding[idx],
-            calibration_cov=None if self.calibration_cov is None else self.calibration_cov[idx],
+            calibration_cov=None if self.calibration_cov is None else (
+                self.calibration_cov[idx] if self.calibration_cov_full is None else
+                self.calibration_cov_full[np.ix_(*[(3 * np.array(idx)[:, None] + np.arange(3)).ravel()] * 2)]),
             noise_mm_sigma=None if self.noise_mm_sigma is None else self.noise_mm_sigma[idx],
         )
 
@@ -670,11 +689,14 @@ class Layout:
         # A sensor without noise_mm is a whole-count sensor (rounding on) without further noise; one
         # with noise_mm only keeps the old meaning (all its noise, white).
         rounding = [v is None if r is None else r for v, r in zip(cols["noise_mm"], cols["rounding"])]
+        ccov = _calibration_cov(cols["calibration_cov"], source)
+        if "calibration_cov" in doc:
+            ccov = _calibration_cov_full(doc["calibration_cov"], ccov, len(sensors), source)
         layout = cls(
             cols["name"], cols["position_mm"], cols["x_axis"], cols["y_axis"], cpm,
             noise_mm=opt("noise_mm", 0.0), misalignment_deg=opt("misalignment_deg", 0.0), scale=opt("scale", [1.0, 1.0]),
             name=doc.get("name"), radius_mm=radius, source=source, rounding=np.array(rounding, bool),
-            calibration_cov=_calibration_cov(cols["calibration_cov"], source),
+            calibration_cov=ccov,
             noise_mm_sigma=None if all(v is None for v in cols["noise_mm_sigma"]) else cols["noise_mm_sigma"],
         )
         _check_geometry(layout.names, layout.position_mm, layout.x_axis, layout.y_axis, layout.radius_mm, source,
@@ -710,6 +732,10 @@ class Layout:
             lines.append(f"name = {_toml_str(self.name)}")
         if self.radius_mm is not None:
             lines.append(f"radius_mm = {num(self.radius_mm)}")
+        if self.calibration_cov_full is not None:
+            # All sensors' (misalignment_deg, kx, ky) in sensor order, with the terms between
+            # sensors; each sensor's block is repeated in its table.
+            lines.append("calibration_cov = [\n" + "".join(f"  {vec(r)},\n" for r in self.calibration_cov_full) + "]")
         for i, s in enumerate(self.names):
             lines += [
                 "",
@@ -754,6 +780,10 @@ class Layout:
             return False
         if self.calibration_cov is not None:
             pairs.append((self.calibration_cov, other.calibration_cov))
+        if (self.calibration_cov_full is None) != (other.calibration_cov_full is None):
+            return False
+        if self.calibration_cov_full is not None:
+            pairs.append((self.calibration_cov_full, other.calibration_cov_full))
         return all(np.allclose(a, b, rtol=0, atol=atol) for a, b in pairs)
 
 
@@ -765,6 +795,25 @@ def _calibration_cov(values: list, source) -> np.ndarray | None:
         raise InputError("calibration_cov is given for some sensors only; give it for all or none",
                          path=source, field="calibration_cov")
     return np.array(values, float)
+
+
+def _calibration_cov_full(value, blocks, n: int, source) -> np.ndarray:
+    """The top-level calibration_cov (3N x 3N) of a TOML document; the sensors' own blocks,
+    where given, must be its diagonal blocks."""
+    try:
+        full = np.array(value, float)
+    except (ValueError, TypeError):
+        full = None
+    if full is None or full.shape != (3 * n, 3 * n):
+        raise InputError(f"the top-level calibration_cov must be {3 * n} lists of {3 * n} numbers (all sensors' "
+                         "misalignment_deg, kx, ky in sensor order)", path=source, field="calibration_cov")
+    if blocks is not None:
+        for i in range(n):
+            b = full[3 * i:3 * i + 3, 3 * i:3 * i + 3]
+            if not np.allclose(blocks[i], b, rtol=1e-9, atol=1e-300):
+                raise InputError(f"sensor[{i + 1}]: its calibration_cov differs from its block of the top-level "
+                                 "calibration_cov", path=source, field="calibration_cov")
+    return full
 
 
 #: Largest angle of a measuring axis out of the sensor's tangent plane: beyond it the file
