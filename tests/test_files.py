@@ -261,3 +261,32 @@ def test_exact_columns_read_back_epoch_time_stamps(tmp_path, file_path):
         return len(s.lower().lstrip("-").split("e")[0].replace(".", "").strip("0"))
 
     assert [c for c, v in zip(cells, x) if digits(c) > digits(repr(float(v)))] == []
+
+
+def test_attitude_files_with_unsolved_rows_read_back(tmp_path):
+    # Track.write leaves an unsolved row's attitude empty (docs/conventions.md §3.3); before,
+    # read_attitude refused the file it had written ("not unit length (|q| = nan)").
+    from optosphere.estimation.track import FLAG_UNSOLVED
+
+    sim = osp.simulate(duration_s=2.0, seed=3)
+    c = np.array(sim.log.counts)
+    c[40:43, 1:] = np.nan  # one sensor only: those rows cannot be solved
+    track = osp.estimate(osp.Log(sim.t, c, names=sim.layout.names), sim.layout, monitor=False)
+    unsolved = (track.flags & FLAG_UNSOLVED) != 0
+    assert unsolved.sum() == 3
+    for name in ("att.csv", "att.csv.gz"):
+        track.write(tmp_path / name)
+        t, q = osp.read_attitude(tmp_path / name)
+        np.testing.assert_array_equal(t, track.t)
+        assert np.isnan(q[unsolved]).all() and np.isfinite(q[~unsolved]).all()
+        np.testing.assert_allclose(q[~unsolved], track.quat[~unsolved], rtol=0, atol=1e-14)
+    # As a reference, the intervals next to an unsolved row have no increment; the rest
+    # calibrates as before.
+    ref = osp.calibrate_report(sim.log, sim.layout, reference=tmp_path / "att.csv", robust=False)
+    full = osp.calibrate_report(sim.log, sim.layout, reference=(sim.t, track.quat), robust=False)
+    assert np.isfinite(ref.misalignment_deg).all() and np.isfinite(ref.sigma_misalignment_deg).all()
+    np.testing.assert_allclose(ref.misalignment_deg, full.misalignment_deg, rtol=0, atol=1e-9)
+    # Half a quaternion is still an error that names the line.
+    p = write(tmp_path, "t,qw,qx,qy,qz\n0.1,1,0,0,0\n0.2,,0,0,0\n", name="half.csv")
+    with pytest.raises(osp.InputError, match=r"line 3, column qw.*1 of its 4 cells empty"):
+        osp.read_attitude(p)

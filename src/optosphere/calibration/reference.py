@@ -100,7 +100,8 @@ def reference_increments(log: Log, t_ref, q_ref, *, source: str | None = None,
     phi : ndarray, shape (n, 3)
         Increments, rad, in C.  NaN for the first row when the reference does not reach
         back to the start of the first interval: the attitude there is unknown, and
-        assuming the identity would break the offset invariance above.
+        assuming the identity would break the offset invariance above.  NaN too where an
+        end of the interval falls next to an unsolved (NaN) row of the reference.
     valid : ndarray, shape (n,) bool
 
     Raises
@@ -133,6 +134,9 @@ def reference_increments(log: Log, t_ref, q_ref, *, source: str | None = None,
         phi = np.vstack([np.full((1, 3), np.nan), phi_inner])
         valid = np.ones(len(t), bool)
         valid[0] = False
+    # An interval next to an unsolved row of the reference (NaN quaternion, as an attitude
+    # file writes it) has no reference increment.
+    valid &= np.isfinite(phi).all(axis=1)
     if coning.motion_code(motion_model):
         phi = integrated_rates(phi, valid, coning.restarts(t))
     return phi, valid

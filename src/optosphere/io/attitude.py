@@ -83,15 +83,25 @@ def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read an attitude file (docs/conventions.md §3): returns ``t`` (n,) and ``quat`` (n, 4), w first.
 
     Only ``t,qw,qx,qy,qz`` are required.  Quaternions must be unit length within 1e-6
-    (they are renormalised); the sign is made ``w >= 0``.
+    (they are renormalised); the sign is made ``w >= 0``.  A row whose four quaternion cells
+    are all empty (or ``nan``) is an unsolved row, as :meth:`Track.write` writes it
+    (docs/conventions.md §3.3): its quaternion is NaN.  Used as a reference, the intervals
+    next to it have no reference increment.
     """
     path = Path(path)
     need = ["t", "qw", "qx", "qy", "qz"]
     table = read_table(path, need, need)
     t, q = table.data[:, 0], table.data[:, 1:5]
     _check_finite_time(path, t, table.line_of_row)
+    blank = np.isnan(q)
+    part = blank.any(axis=1) & ~blank.all(axis=1)
+    if part.any():
+        k = int(np.argmax(part))
+        raise InputError(f"quaternion has {int(blank[k].sum())} of its 4 cells empty: give all four, or none for "
+                         "an unsolved row", path=path, row=table.line_of_row(k),
+                         field=("qw", "qx", "qy", "qz")[int(np.argmax(blank[k]))])
     norm = np.linalg.norm(q, axis=1)
-    bad = ~(np.abs(norm - 1.0) <= 1e-6)
+    bad = ~(np.abs(norm - 1.0) <= 1e-6) & ~blank.all(axis=1)
     if bad.any():
         k = int(np.argmax(bad))
         raise InputError(f"quaternion is not unit length (|q| = {norm[k]:.9g})", path=path,
