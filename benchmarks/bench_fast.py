@@ -6,7 +6,10 @@
 The baseline is the plain scalar C loop of the firmware library (``benchmarks/bench_core.c``,
 compiled here with the extension's flags): least squares + quaternion chain + Euler angles,
 one core, no 1-sigma, no monitor, into output buffers it allocated and touched before timing.
-Every figure below is a ratio to that loop's rate measured in the same run.  The API pays
+Every figure below is a ratio to that loop's rate measured in the same run.  The motion model
+is ``continuous`` throughout -- the default a user gets for a sensor log (the benchmark's log
+carries no motion-model comment) and the default of the C library's estimator, so the plain
+loop runs the coning correction too; with threads the batch runs both cores under it.  The API pays
 for what the loop does not: fresh output arrays (page faults), the 1-sigma (covariance and
 Euler Jacobian per row) and the fault monitor (row and 50-row window tests).
 
@@ -65,8 +68,9 @@ def main(argv=None) -> int:
     assert abs(check - (plain.quat[-1, 0] + plain.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
     del plain
 
-    print(f"\n{n:,} samples of {L.n_sensors} sensors ({a.missing:.0%} readings missing); rates in M samples/s, "
-          "ratio to the plain C loop of the same run\n")
+    print(f"\n{n:,} samples of {L.n_sensors} sensors ({a.missing:.0%} readings missing), motion model "
+          f"{osp.estimate(log.slice(0, 10), layout, monitor=False).motion_model} (the default of a sensor log); "
+          "rates in M samples/s, ratio to the plain C loop of the same run\n")
     print(f"  {'plain C loop: LS + chain + Euler, 1 core (osp_run, no sigma)':<66}{r_c / 1e6:8.3f}   1.00 x")
     print(f"  {'plain C loop with covariance + Euler 1-sigma (osp_run)':<66}{r_c_cov / 1e6:8.3f}   "
           f"{r_c_cov / r_c:4.2f} x")

@@ -781,6 +781,16 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
     }
 }
 
+void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
+{
+    double T[3][3];
+    int j, k;
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) T[j][k] = R[j][0] * P[0][k] + R[j][1] * P[1][k] + R[j][2] * P[2][k];
+    for (j = 0; j < 3; j++)
+        for (k = j; k < 3; k++) P[j][k] = P[k][j] = T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
+}
+
 void osp_chain_step(const double dq[4], double quat[4])
 {
     double q[4], n;
@@ -882,7 +892,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
         if (est->with_cov) {
             /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n - (A X + X^T A^T): the recursion of
              * solver.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k - cross) R_n^T. */
-            double R[3][3], T[3][3], AX[3][3];
+            double R[3][3], AX[3][3];
             int cross = 0;
             osp_quat_to_matrix(dq, R);
             if (lay->any_rounding && g == NULL) g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
@@ -935,18 +945,10 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                     for (k = j; k < 3; k++)
                         Q[j][k] = Q[k][j] = (P[j][k] + (cross ? -(AX[j][k] + AX[k][j]) : 0.0)) +
                                             (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
-                if (rec != NULL) {
+                if (rec != NULL)
                     memcpy(rec->q_rad2, Q, sizeof Q);
-                } else {
-                    for (j = 0; j < 3; j++)
-                        for (k = 0; k < 3; k++)
-                            T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
-                                      R[j][2] * est->cov_c_rad2[2][k];
-                    for (j = 0; j < 3; j++)
-                        for (k = j; k < 3; k++)
-                            est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                                T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
-                }
+                else
+                    osp_cov_step((const double(*)[3])R, est->cov_c_rad2, (const double(*)[3])Q);
             }
             if (lay->any_cal && !decim) {
                 /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */

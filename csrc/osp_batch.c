@@ -131,20 +131,14 @@ int osp_block_clean(const osp_monitor *mon)
 void osp_block_chain(size_t n, double q[4], double *P, double *lquat, double *lcov)
 {
     size_t r;
-    int j, k;
     for (r = 0; r < n; r++) {
         double *dq = lquat + 4 * r;
         if (dq[0] != 0.0 || dq[1] != 0.0 || dq[2] != 0.0 || dq[3] != 0.0) {
             /* step()'s arithmetic, operation for operation: the same bits as the sequential loop. */
             if (P != NULL) {
-                double R[3][3], T[3][3];
-                const double *Q = lcov + 9 * r;
+                double R[3][3];
                 osp_quat_to_matrix(dq, R);
-                for (j = 0; j < 3; j++)
-                    for (k = 0; k < 3; k++) T[j][k] = R[j][0] * P[k] + R[j][1] * P[3 + k] + R[j][2] * P[6 + k];
-                for (j = 0; j < 3; j++)
-                    for (k = j; k < 3; k++)
-                        P[3 * j + k] = P[3 * k + j] = T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[3 * j + k];
+                osp_cov_step((const double(*)[3])R, (double(*)[3])P, (const double(*)[3])(lcov + 9 * r));
             }
             osp_chain_step(dq, q);
         }

@@ -67,5 +67,8 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
 /* q <- dq (x) q, renormalised: the chain's step (optosphere.c; step() and the blocked batch's
  * osp_block_chain run this one function, so both give the same bits). */
 void osp_chain_step(const double dq[4], double quat[4]);
+/* P <- R P R^T + Q (symmetric; the upper triangle's sums mirrored): the covariance's step, shared
+ * the same way. */
+void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3]);
 
 #endif

@@ -330,8 +330,10 @@ typedef struct {
     int phase;
 #if OSP_THREADS
     pthread_mutex_t lock;
+    pthread_cond_t chained_cond;
 #endif
     size_t next;
+    size_t chained; /* phase 3: blocks whose chain is done (their outputs may start) */
 } batch_job;
 
 /* Input rows [*s, *e) of the round's block b. */
@@ -396,6 +398,8 @@ static void *worker(void *arg)
         size_t b;
         pthread_mutex_lock(&j->lock);
         b = j->next++;
+        /* Phase 3: a block's outputs wait for its chain (the in-order pass runs alongside). */
+        while (j->phase == 3 && b < j->n_blocks && j->chained <= b) pthread_cond_wait(&j->chained_cond, &j->lock);
         pthread_mutex_unlock(&j->lock);
         if (b >= j->n_blocks) break;
         block_work(j, b);
@@ -404,12 +408,18 @@ static void *worker(void *arg)
 }
 #endif
 
-/* Every block of the round's current phase, on up to `threads` threads (this one included). */
-static void run_phase(batch_job *j, int phase, int threads)
+static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved);
+
+/* Every block of the round's phase 1 (in parallel) or 3 (the in-order pass on this thread,
+ * each block's outputs on the other threads as soon as its chain is done, then on this one
+ * too), on up to `threads` threads (this one included). */
+static void run_phase(EstimatorObject *self, batch_job *j, int phase, int threads, double q[4], double P[9],
+                      size_t *unsolved)
 {
     size_t b;
     j->phase = phase;
     j->next = 0;
+    j->chained = 0;
 #if OSP_THREADS
     {
         pthread_t tid[64];
@@ -418,6 +428,15 @@ static void run_phase(batch_job *j, int phase, int threads)
         if ((size_t)threads > j->n_blocks) threads = (int)j->n_blocks;
         for (t = 1; t < threads; t++)
             if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
+        if (phase == 3) {
+            for (b = 0; b < j->n_blocks; b++) {
+                in_order(self, j, b, q, P, unsolved);
+                pthread_mutex_lock(&j->lock);
+                j->chained = b + 1;
+                pthread_cond_broadcast(&j->chained_cond);
+                pthread_mutex_unlock(&j->lock);
+            }
+        }
         worker(j);
         for (t = 0; t < started; t++) pthread_join(tid[t], NULL);
         return;
@@ -425,7 +444,24 @@ static void run_phase(batch_job *j, int phase, int threads)
 #else
     (void)threads;
 #endif
+    if (phase == 3)
+        for (b = 0; b < j->n_blocks; b++) in_order(self, j, b, q, P, unsolved);
     for (b = 0; b < j->n_blocks; b++) block_work(j, b);
+}
+
+/* The in-order pass over block b: the speculation checked (a block after one that ends with a
+ * sensor excluded, or whose coning history differs from the recomputed one, runs again from
+ * the true state), then the chain over its rows. */
+static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved)
+{
+    const int with_cov = self->est.with_cov;
+    if (b > 0 && ((j->mons != NULL && !osp_block_clean(&j->mons[b - 1])) ||
+                  !osp_block_same_history(&j->ests[b - 1], &j->specs[b])))
+        block_local(j, b, j->mons != NULL ? &j->mons[b - 1] : NULL, &j->ests[b - 1]); /* again, in order */
+    j->gap[b] = self->est.n_unsolved + *unsolved > 0;
+    osp_block_chain(j->n_out[b], q, with_cov ? P : NULL, j->quat + 4 * j->out0[b],
+                    with_cov ? j->cov + 9 * j->out0[b] : NULL);
+    *unsolved += j->unsolved[b];
 }
 
 /* The block layout of a batch of n rows (j->n, K, n_sub0 set); 0 if it has fewer than two blocks. */
@@ -456,7 +492,7 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
 {
     const int with_cov = self->est.with_cov;
     double q[4], P[9];
-    size_t unsolved = 0, b;
+    size_t unsolved = 0;
     int k;
     osp_monitor *carry = NULL; /* the true monitor at the next round's start */
     osp_estimator *carry_est;  /* the true estimator's history and pending interval there */
@@ -478,6 +514,7 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
     }
 #if OSP_THREADS
     pthread_mutex_init(&j->lock, NULL);
+    pthread_cond_init(&j->chained_cond, NULL);
 #endif
     memcpy(q, self->est.quat, sizeof q);
     memcpy(P, self->est.cov_c_rad2, sizeof P);
@@ -486,21 +523,13 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         j->n_blocks = left < round_blocks ? left : round_blocks;
         j->start_mon = carry;
         j->start_est = carry_est;
-        run_phase(j, 1, threads);
-        for (b = 0; b < j->n_blocks; b++) {
-            if (b > 0 && ((j->mons != NULL && !osp_block_clean(&j->mons[b - 1])) ||
-                          !osp_block_same_history(&j->ests[b - 1], &j->specs[b])))
-                block_local(j, b, j->mons != NULL ? &j->mons[b - 1] : NULL, &j->ests[b - 1]); /* again, in order */
-            j->gap[b] = self->est.n_unsolved + unsolved > 0;
-            osp_block_chain(j->n_out[b], q, with_cov ? P : NULL, j->quat + 4 * j->out0[b],
-                            with_cov ? j->cov + 9 * j->out0[b] : NULL);
-            unsolved += j->unsolved[b];
-        }
+        run_phase(self, j, 1, threads, q, P, &unsolved);
+        run_phase(self, j, 3, threads, q, P, &unsolved);
         if (carry != NULL) memcpy(carry, &j->mons[j->n_blocks - 1], sizeof *carry);
         memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
-        run_phase(j, 3, threads);
     }
 #if OSP_THREADS
+    pthread_cond_destroy(&j->chained_cond);
     pthread_mutex_destroy(&j->lock);
 #endif
     /* The state after the last row, as the sequential loop leaves it. */

@@ -172,7 +172,7 @@ class Estimator(_Base):
         return bool(gap[0])
 
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
-              squal: ArrayLike | None = None, restart: ArrayLike | None = None) -> Track:
+              squal: ArrayLike | None = None, restart: ArrayLike | None = None, _time_rule: bool = True) -> Track:
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -213,7 +213,8 @@ class Estimator(_Base):
             t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
             if len(t) != n_in:
                 raise ValueError(f"t has {len(t)} values for {n_in} rows")
-            self._times(t, np.zeros(n_in, dtype=np.int64))
+            if _time_rule:  # (osp.estimate applies the same rule to the whole log at once, vectorised)
+                self._times(t, np.zeros(n_in, dtype=np.int64))
         ends = np.flatnonzero((self.pending + np.arange(1, n_in + 1)) % k == 0)  # rows completing an output
         n = len(ends)
         quat = np.empty((n, 4))
@@ -271,7 +272,7 @@ def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, unce
     """Every sensor with a reading, no monitor: the C counterpart of
     :func:`._engine_numpy.estimate_unmonitored`."""
     est = Estimator(layout, uncertainty=uncertainty, motion_model=motion_model, decimate=decimate, threads=threads)
-    return est.batch(counts, t, restart=restart)
+    return est.batch(counts, t, restart=restart, _time_rule=False)  # the front applies the time-gap rule
 
 
 def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool, *,
@@ -285,6 +286,8 @@ def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: boo
                                     decimate=decimate, restart=restart), False
     est = Estimator(layout, uncertainty=uncertainty, monitor=config, motion_model=motion_model, decimate=decimate,
                     threads=threads, _stacklevel=stacklevel)
-    track = est.batch(log.counts, log.t, squal=log.squal, restart=restart)
+    # The time-gap rule: the front's (io.log.time_gaps over the whole log, vectorised; the same
+    # rows as the C core's per-sample rule, which costs ~0.1 us a row in order).
+    track = est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False)
     warn_unresolved(track.flags, config, est.exclusion, stacklevel=stacklevel)
     return track, est.exclusion
