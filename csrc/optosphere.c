@@ -704,10 +704,11 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
              * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
             const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
             const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
+            const double s = -2 * (quat[1] * quat[3] - quat[0] * quat[2]); /* -R20 = sin(psi_y), as euler_zyx_rad */
             cy = sqrt(r00 * r00 + r10 * r10);
             cz = r00 / cy;
             sz = r10 / cy;
-            sy = sin(e[1]);
+            sy = s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s); /* sin(asin(s)) without the sin */
         } else {
             cz = cos(e[0]);
             sz = sin(e[0]);
@@ -991,6 +992,13 @@ unsigned osp_update_solved(osp_estimator *est, const double counts[], uint32_t m
         est->n_sub_used = est->layout->n_sensors;
     }
     return o->flags;
+}
+
+unsigned osp_internal_step(osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                           int want_euler, double quat[4], double euler_deg[3], double phi_rad[3], double *cov,
+                           double *sigma)
+{
+    return step(est, counts, mask, sol, want_euler, quat, euler_deg, phi_rad, cov, sigma);
 }
 
 unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)

@@ -17,12 +17,10 @@
 /* Sensors in a pattern mask. */
 static inline int osp_popcount32(uint32_t m)
 {
-    int n = 0;
-    while (m) {
-        m &= m - 1u;
-        n++;
-    }
-    return n;
+    /* SWAR: a dozen operations whatever the mask (not one loop turn per set bit). */
+    m = m - ((m >> 1) & 0x55555555u);
+    m = (m & 0x33333333u) + ((m >> 2) & 0x33333333u);
+    return (int)((((m + (m >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
 }
 
 /* P = (B^T W B)^-1 of the sensors in mask (cov_rad2 may be NULL: the test only); returns
@@ -55,6 +53,14 @@ typedef struct osp_solution {
 /* osp_update_masked with the row's increment given (sol != NULL) or solved here (NULL). */
 unsigned osp_update_solved(struct osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
                            struct osp_sample *out);
+
+/* The estimator's step of one row without decimation (est->decimate == 1: it never returns
+ * OSP_FLAG_PENDING), its outputs written straight into the caller's arrays (a batch loop's
+ * rows): as osp_update_solved, which goes through an osp_sample. quat, euler_deg (written
+ * if want_euler or sigma) and phi_rad are required; cov and sigma may be NULL. */
+unsigned osp_internal_step(struct osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                           int want_euler, double quat[4], double euler_deg[3], double phi_rad[3], double *cov,
+                           double *sigma);
 
 /* Inverse of a symmetric positive definite 3x3 given as its upper triangle {xx, xy, xz, yy,
  * yz, zz}, by LDL^T on a / scale (scale > 0, e.g. its largest eigenvalue); returns 0 if not

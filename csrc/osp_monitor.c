@@ -7,7 +7,17 @@
 #include "osp_internal.h"
 
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
+
+/* SSE2 (every x86-64) for the residuals of a double build: two counts per operation, the
+ * same operations in the same order as the scalar code (the same bits). */
+#if defined(__SSE2__) && !OSP_MONITOR_FLOAT && !defined(OSP_NO_SIMD)
+#include <emmintrin.h>
+#define OSP_MONITOR_SSE2 1
+#else
+#define OSP_MONITOR_SSE2 0
+#endif
 
 #if OSP_MONITOR_CACHE < 2
 #error "OSP_MONITOR_CACHE must be at least 2 (a row holds its row and window patterns)"
@@ -186,13 +196,14 @@ static void pinv2(double a, double b, double c, double out[3])
 static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_monitor_pattern *pat)
 {
     const osp_layout *lay = mon->layout;
-    memset(pat, 0, sizeof *pat);
+    /* The header only: the C_j^-1 table (most of the struct) is filled on demand. */
+    memset(pat, 0, offsetof(osp_monitor_pattern, cinv_per_count2));
     pat->mask = mask;
     pat->win = win;
     pat->dof = 2 * osp_popcount32(mask) - 3;
     /* P only; each C_j^-1 when a t_j is first needed (pattern_cinv). Observability is the
-     * geometry's: decided with the row's weights, also for window sums. */
-    pat->solved = osp_layout_cov(lay, mask, pat->cov_rad2);
+     * geometry's: decided with the row's weights, also for window sums (whose P follows). */
+    pat->solved = osp_layout_cov(lay, mask, win ? NULL : pat->cov_rad2);
     if (pat->solved && win) {
         /* P of the window sums: (sum_i w_win_i B_i^T B_i)^-1 over the used sensors. */
         double info[6] = {0, 0, 0, 0, 0, 0};
@@ -208,7 +219,10 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_mo
         int j, k;
         double worst = 0.0;
         for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
+            for (k = 0; k < 3; k++) {
+                pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
+                pat->kappa += fabs(pat->cov_rad2[j][k]) * sqrt(mon->win_info_diag[j] * mon->win_info_diag[k]);
+            }
 #if OSP_SP_FPU
         /* |d phi_j| <= sum_k |P_jk| 2^-31 max|(B^T W)_k| sum|c| */
         for (j = 0; j < 3; j++) {
@@ -300,94 +314,197 @@ static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win
  * `scale` multiplies both (1 for a row; 1/W for the window, whose counts are the plain
  * sums: chi2 of sums / sqrt(W) is chi2 of the sums / W). A row test solves its increment
  * in double (the estimator chains it); the residuals, the statistics and the window's
- * solve are in osp_mreal. */
+ * solve are in osp_mreal.
+ *
+ * Why the residuals themselves and not chi2 = c^T W c - phi^T (B^T W B) phi (which needs
+ * no residual): that difference cancels. Its rounding error is ~n eps c^T W c, against a
+ * chi2 of about its dof: with the octant's 0.35-count noise and 100-count readings
+ * c^T W c ~ 1e6 for chi2 ~ 13, a relative error ~1e-10..1e-9 (the C = NumPy tolerance of
+ * chi2 is 1e-9), with the 40000-count readings of a fast spin ~1e-5, and the window's sums
+ * of W rows are W times larger still. The residuals cost 3 multiply-adds per count. */
 typedef struct {
     osp_monitor_pattern *pat; /* valid until the next get_pattern() but one (cache >= 2) */
     double scale;
     int solved, dof;
     double x2;
     double phi[3];
-    uint32_t r_done, t_done;
-    osp_mreal c[2 * OSP_MAX_SENSORS];
+    uint32_t mask, t_done;
+    int r_done;         /* r holds the residuals */
+    const osp_mreal *c; /* the tested counts: the caller's array, which outlives the result */
     osp_mreal phi_m[3];
+    /* Every sensor's c_j - B_j phi (a residual if used, else a prediction error): a row
+     * test's always, a window test's once its exact statistic or a t_j needs them. */
     osp_mreal r[OSP_MAX_SENSORS][2];
     double t[OSP_MAX_SENSORS];
 } test_result;
 
-static void residual(const osp_monitor *mon, test_result *res, int j)
+/* The residuals of every sensor (one pass over B's columns, no per-sensor bookkeeping);
+ * returns the weighted sum of squares of the sensors in res->mask. */
+static osp_mreal residuals(const osp_monitor *mon, test_result *res, const osp_mreal *wm)
 {
-    const osp_mreal(*B)[3] = mon->reading_m[j];
-    const osp_mreal *phi = res->phi_m;
-    res->r[j][0] = res->c[2 * j] - (B[0][0] * phi[0] + B[0][1] * phi[1] + B[0][2] * phi[2]);
-    res->r[j][1] = res->c[2 * j + 1] - (B[1][0] * phi[0] + B[1][1] * phi[1] + B[1][2] * phi[2]);
-    res->r_done |= (uint32_t)1 << j;
+    const int N = mon->layout->n_sensors;
+    const uint32_t mask = res->mask;
+    const osp_mreal p0 = res->phi_m[0], p1 = res->phi_m[1], p2 = res->phi_m[2];
+    const osp_mreal *cm = res->c;
+    osp_mreal x2 = 0;
+    int j;
+#if OSP_MONITOR_SSE2
+    const __m128d P0 = _mm_set1_pd(p0), P1 = _mm_set1_pd(p1), P2 = _mm_set1_pd(p2);
+    for (j = 0; j < N; j++) {
+        const double *bt = mon->column_m[j][0];
+        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(bt), P0), _mm_mul_pd(_mm_loadu_pd(bt + 2), P1)),
+                                     _mm_mul_pd(_mm_loadu_pd(bt + 4), P2));
+        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cm + 2 * j), v);
+        _mm_storeu_pd(res->r[j], r);
+        if ((mask >> j) & 1u) {
+            const __m128d q = _mm_mul_pd(r, r);
+            x2 += wm[j] * _mm_cvtsd_f64(_mm_add_sd(q, _mm_unpackhi_pd(q, q)));
+        }
+    }
+#else
+    for (j = 0; j < N; j++) {
+        const osp_mreal(*Bt)[2] = mon->column_m[j];
+        const osp_mreal r0 = cm[2 * j] - (Bt[0][0] * p0 + Bt[1][0] * p1 + Bt[2][0] * p2);
+        const osp_mreal r1 = cm[2 * j + 1] - (Bt[0][1] * p0 + Bt[1][1] * p1 + Bt[2][1] * p2);
+        res->r[j][0] = r0;
+        res->r[j][1] = r1;
+        if ((mask >> j) & 1u) x2 += wm[j] * (r0 * r0 + r1 * r1);
+    }
+#endif
+    res->r_done = 1;
+    return x2;
 }
 
-static void run_test(osp_monitor *mon, const double *c, uint32_t mask, double scale, int row, test_result *res)
+static void test_start(osp_monitor_pattern *p, uint32_t mask, const osp_mreal *cm, double scale, test_result *res)
 {
-    const osp_layout *lay = mon->layout;
-    const int N = lay->n_sensors;
-    osp_monitor_pattern *p = get_pattern(mon, mask, !row);
-    const osp_mreal *wm = p->win ? mon->weight_win_m : mon->weight_m;
-    osp_mreal x2 = 0;
-    int j, k;
-#if OSP_SP_FPU
-    double btwc_fx[3];
-#endif
     res->pat = p;
     res->scale = scale;
     res->solved = p->solved;
     res->dof = p->solved ? p->dof : 0;
     res->x2 = OSP_NAN;
-    res->r_done = res->t_done = 0;
-    if (!p->solved) return;
-    for (j = 0; j < 2 * N; j++) res->c[j] = (osp_mreal)c[j];
+    res->mask = mask;
+    res->t_done = 0;
+    res->r_done = 0;
+    res->c = cm;
+}
+
+/* The row test: c (double: the row's solve, which the estimator chains) and cm (the same
+ * counts in osp_mreal: the statistics). */
+static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm, uint32_t mask, test_result *res)
+{
+    const osp_layout *lay = mon->layout;
+    const int N = lay->n_sensors;
+    osp_monitor_pattern *p = get_pattern(mon, mask, 0);
+    int j;
 #if OSP_SP_FPU
-    if (row && mask == lay->full_mask && osp_solve_full_fixed(lay, c, res->phi)) {
+    double btwc_fx[3];
+    int k;
+#endif
+    test_start(p, mask, cm, 1.0, res);
+    if (!p->solved) return;
+#if OSP_SP_FPU
+    if (mask == lay->full_mask && osp_solve_full_fixed(lay, c, res->phi)) {
         /* solved in fixed point, as osp_update does it in this build */
-    } else if (row && osp_btwc_fixed(lay, c, mask, p->fixed_max_sum, btwc_fx)) {
+    } else if (osp_btwc_fixed(lay, c, mask, p->fixed_max_sum, btwc_fx)) {
         for (k = 0; k < 3; k++)
             res->phi[k] = p->cov_rad2[k][0] * btwc_fx[0] + p->cov_rad2[k][1] * btwc_fx[1] + p->cov_rad2[k][2] * btwc_fx[2];
     } else
 #endif
-    if (row && mask == lay->full_mask) {
-        /* phi = L c with the layout's precomputed gain (paper eq. 7), as osp_update. */
-        const osp_gain *g = &lay->full;
-        res->phi[0] = res->phi[1] = res->phi[2] = 0.0;
-        for (j = 0; j < N; j++)
-            for (k = 0; k < 3; k++)
-                res->phi[k] += g->gain_rad_per_count[k][2 * j] * c[2 * j] + g->gain_rad_per_count[k][2 * j + 1] * c[2 * j + 1];
-    } else if (row) {
-        /* phi = P B^T W c over the used sensors. */
-        double btwc[3] = {0.0, 0.0, 0.0};
-        for (j = 0; j < N; j++) {
-            if (!((mask >> j) & 1u)) continue;
-            for (k = 0; k < 3; k++)
-                btwc[k] += lay->weight_per_count2[j] * (lay->reading_counts_per_rad[j][0][k] * c[2 * j] +
-                                                         lay->reading_counts_per_rad[j][1][k] * c[2 * j + 1]);
+    if (mask == lay->full_mask) {
+        /* phi = L c with the layout's precomputed gain (paper eq. 7), as osp_update (the
+         * same operations in the same order: the same bits). */
+        const double(*g)[2 * OSP_MAX_SENSORS] = (const double(*)[2 * OSP_MAX_SENSORS])lay->full.gain_rad_per_count;
+        double f0 = 0.0, f1 = 0.0, f2 = 0.0;
+        for (j = 0; j < 2 * N; j += 2) {
+            const double a = c[j], b = c[j + 1];
+            f0 += g[0][j] * a + g[0][j + 1] * b;
+            f1 += g[1][j] * a + g[1][j + 1] * b;
+            f2 += g[2][j] * a + g[2][j + 1] * b;
         }
-        for (k = 0; k < 3; k++)
-            res->phi[k] = p->cov_rad2[k][0] * btwc[0] + p->cov_rad2[k][1] * btwc[1] + p->cov_rad2[k][2] * btwc[2];
-    }
-    if (row) {
-        for (k = 0; k < 3; k++) res->phi_m[k] = (osp_mreal)res->phi[k];
+        res->phi[0] = f0;
+        res->phi[1] = f1;
+        res->phi[2] = f2;
     } else {
-        /* The window's increment only serves its statistic: solved in osp_mreal. */
-        osp_mreal btwc[3] = {0, 0, 0};
+        /* phi = P B^T W c over the used sensors. */
+        const double(*P)[3] = (const double(*)[3])p->cov_rad2;
+        double b0 = 0.0, b1 = 0.0, b2 = 0.0;
         for (j = 0; j < N; j++) {
+            const double(*B)[3] = lay->reading_counts_per_rad[j];
+            const double w = lay->weight_per_count2[j], a = c[2 * j], b = c[2 * j + 1];
             if (!((mask >> j) & 1u)) continue;
-            for (k = 0; k < 3; k++)
-                btwc[k] += wm[j] * (mon->reading_m[j][0][k] * res->c[2 * j] + mon->reading_m[j][1][k] * res->c[2 * j + 1]);
+            b0 += w * (B[0][0] * a + B[1][0] * b);
+            b1 += w * (B[0][1] * a + B[1][1] * b);
+            b2 += w * (B[0][2] * a + B[1][2] * b);
         }
-        for (k = 0; k < 3; k++) res->phi_m[k] = p->cov_m[k][0] * btwc[0] + p->cov_m[k][1] * btwc[1] + p->cov_m[k][2] * btwc[2];
-        for (k = 0; k < 3; k++) res->phi[k] = (double)res->phi_m[k];
+        res->phi[0] = P[0][0] * b0 + P[0][1] * b1 + P[0][2] * b2;
+        res->phi[1] = P[1][0] * b0 + P[1][1] * b1 + P[1][2] * b2;
+        res->phi[2] = P[2][0] * b0 + P[2][1] * b1 + P[2][2] * b2;
     }
+    res->phi_m[0] = (osp_mreal)res->phi[0];
+    res->phi_m[1] = (osp_mreal)res->phi[1];
+    res->phi_m[2] = (osp_mreal)res->phi[2];
+    /* The row's chi2 is an output (to 1e-9 of the reference's): from the residuals. */
+    res->x2 = (double)residuals(mon, res, mon->weight_m);
+}
+
+/* The window test of the sums cm (the plain sums: chi2 of sums / sqrt(W) is chi2 of the
+ * sums / W, scale = 1/W). Only its comparison with the threshold matters (T: the
+ * thresholds by dof), and in a double build that comes from
+ *
+ *     chi2 = (S - b^T P b) / W,   S = sum_j w_j |s_j|^2,  b = B^T W s   (one pass, no residuals)
+ *
+ * whose rounding error is at most  u S ((N + 3) + kappa (2N + 12))  (u = 2^-53; from
+ * |fl(b) - b|_k <= gamma_(N+3) sum_j w_j |B_j e_k| |s_j| <= gamma_(N+3) sqrt(D_k S) by
+ * Cauchy-Schwarz, and the same bound for the products with P: kappa = sum |P| sqrt(D D)).
+ * Within twice that bound (plus 1e-9 T) of the threshold the statistic is recomputed from
+ * the residuals, so every decision is the residual form's. With 100-count readings and
+ * W = 50 the band is ~1e-7 of a threshold of ~30: the recomputation is rare. (A float
+ * build, whose u is 2^-24, always takes the residuals.) */
+static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, double scale, const double *T,
+                         test_result *res)
+{
+    const int N = mon->layout->n_sensors;
+    osp_monitor_pattern *p = get_pattern(mon, mask, 1);
+    const osp_mreal *wm = p->win ? mon->weight_win_m : mon->weight_m;
+    const osp_mreal(*P)[3] = (const osp_mreal(*)[3])p->cov_m;
+    osp_mreal b0 = 0, b1 = 0, b2 = 0, S = 0, p0, p1, p2;
+    int j;
+    test_start(p, mask, cm, scale, res);
+    if (!p->solved) return;
+    /* The window's increment only serves its statistic: solved in osp_mreal. */
     for (j = 0; j < N; j++) {
+        const osp_mreal(*B)[3] = (const osp_mreal(*)[3])mon->reading_m[j];
+        const osp_mreal w = wm[j], a = cm[2 * j], b = cm[2 * j + 1];
         if (!((mask >> j) & 1u)) continue;
-        residual(mon, res, j);
-        x2 += wm[j] * (res->r[j][0] * res->r[j][0] + res->r[j][1] * res->r[j][1]);
+        S += w * (a * a + b * b);
+        b0 += w * (B[0][0] * a + B[1][0] * b);
+        b1 += w * (B[0][1] * a + B[1][1] * b);
+        b2 += w * (B[0][2] * a + B[1][2] * b);
     }
-    res->x2 = (double)x2 * scale;
+    p0 = P[0][0] * b0 + P[0][1] * b1 + P[0][2] * b2;
+    p1 = P[1][0] * b0 + P[1][1] * b1 + P[1][2] * b2;
+    p2 = P[2][0] * b0 + P[2][1] * b1 + P[2][2] * b2;
+    res->phi[0] = (double)p0;
+    res->phi[1] = (double)p1;
+    res->phi[2] = (double)p2;
+    res->phi_m[0] = p0;
+    res->phi_m[1] = p1;
+    res->phi_m[2] = p2;
+#if !OSP_MONITOR_FLOAT
+    if (res->dof >= 1) {
+        const double u = 1.1102230246251565e-16; /* 2^-53 */
+        const double x2 = (S - (p0 * b0 + p1 * b1 + p2 * b2)) * scale;
+        const double bound = 2.0 * u * S * scale * ((N + 4) + p->kappa * (2 * N + 14)) + 4.0 * u * fabs(x2);
+        if (fabs(x2 - T[res->dof]) > 2.0 * bound + 1e-9 * T[res->dof]) {
+            res->x2 = x2;
+            return;
+        }
+    }
+#else
+    (void)S;
+    (void)T;
+#endif
+    res->x2 = (double)residuals(mon, res, wm) * scale;
 }
 
 /* The row test's increment, for the estimator (its P stays valid: the row's pattern is
@@ -408,7 +525,7 @@ static double test_t(osp_monitor *mon, test_result *res, int j)
     if (!(res->t_done & bit)) {
         const osp_mreal *ci = pattern_cinv(mon, res->pat, j);
         osp_mreal r0, r1;
-        if (!(res->r_done & bit)) residual(mon, res, j);
+        if (!res->r_done) (void)residuals(mon, res, res->pat->win ? mon->weight_win_m : mon->weight_m);
         r0 = res->r[j][0];
         r1 = res->r[j][1];
         res->t[j] = (double)(r0 * (ci[0] * r0 + ci[1] * r1) + r1 * (ci[1] * r0 + ci[2] * r1)) * res->scale;
@@ -448,7 +565,11 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
         }
         mon->weight_win_m[i] = (osp_mreal)(1.0 / mon->var_win_count2[i]);
         for (a = 0; a < 2; a++)
-            for (k = 0; k < 3; k++) mon->reading_m[i][a][k] = (osp_mreal)lay->reading_counts_per_rad[i][a][k];
+            for (k = 0; k < 3; k++) {
+                const double bak = lay->reading_counts_per_rad[i][a][k];
+                mon->reading_m[i][a][k] = mon->column_m[i][k][a] = (osp_mreal)bak;
+                mon->win_info_diag[k] += bak * bak / mon->var_win_count2[i];
+            }
     }
     /* Redundancy (monitor.redundancy): j is undetectable if the others do not observe all
      * axes; i and j are inseparable if the sensors other than both do not. */
@@ -484,6 +605,7 @@ void osp_monitor_reset(osp_monitor *mon)
     mon->n_rows = 0;
     mon->ring_pos = 0;
     for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = mon->run_len[i] = 0;
+    mon->win_mask = 0;
     memset(mon->cum_counts, 0, sizeof mon->cum_counts);
     memset(mon->ring, 0, sizeof mon->ring);
 }
@@ -498,45 +620,85 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     const int N = lay->n_sensors, W = cfg->window;
     const double inv_w = mon->inv_window;
     double c[2 * OSP_MAX_SENSORS], cw[2 * OSP_MAX_SENSORS];
+#if OSP_MONITOR_FLOAT
+    osp_mreal c_m[2 * OSP_MAX_SENSORS], cw_m[2 * OSP_MAX_SENSORS];
+#else
+    const osp_mreal *const c_m = c, *const cw_m = cw; /* the statistics' precision is the counts' */
+#endif
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
     test_result r, rw;
     int j, have_w, tested;
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
+#if OSP_MONITOR_SSE2
+    {
+        const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+        const __m128d lim = _mm_set1_pd(OSP_MAX_COUNT);
+        for (j = 0; j < N; j++) {
+            /* both |dx|, |dy| <= OSP_MAX_COUNT (an ordered compare: false for NaN) */
+            const int m = _mm_movemask_pd(_mm_cmple_pd(_mm_and_pd(_mm_loadu_pd(counts + 2 * j), abs_mask), lim));
+            key_valid |= (uint32_t)(m == 3) << j;
+        }
+    }
+#else
     for (j = 0; j < N; j++) {
-        int ok = fabs(counts[2 * j]) <= OSP_MAX_COUNT && fabs(counts[2 * j + 1]) <= OSP_MAX_COUNT; /* no NaN */
-        if (ok && squal != NULL && squal[j] < cfg->min_squal) ok = 0; /* NaN squal: not gated */
-        c[2 * j] = ok ? counts[2 * j] : 0.0;
-        c[2 * j + 1] = ok ? counts[2 * j + 1] : 0.0;
-        if (ok) key_valid |= (uint32_t)1 << j;
+        const double a = counts[2 * j], b = counts[2 * j + 1];
+        /* & not &&: no branch per reading (both compare false for NaN). */
+        const int ok = (fabs(a) <= OSP_MAX_COUNT) & (fabs(b) <= OSP_MAX_COUNT);
+        key_valid |= (uint32_t)ok << j;
+    }
+#endif
+    if (squal != NULL)
+        for (j = 0; j < N; j++)
+            if (squal[j] < cfg->min_squal) key_valid &= ~((uint32_t)1 << j); /* NaN squal: not gated */
+    if (key_valid == lay->full_mask) {
+        memcpy(c, counts, 2 * (size_t)N * sizeof c[0]);
+    } else {
+        for (j = 0; j < N; j++) {
+            const int ok = (key_valid >> j) & 1u;
+            c[2 * j] = ok ? counts[2 * j] : 0.0;
+            c[2 * j + 1] = ok ? counts[2 * j + 1] : 0.0;
+        }
     }
     /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
      * reference's cumsum); a sensor joins the window test once it read W rows in a row. */
     if (W > 0) {
-        double *old = mon->ring[mon->ring_pos];
+        double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
+        uint32_t grow, m;
         for (j = 0; j < 2 * N; j++) {
-            mon->cum_counts[j] += c[j];
-            cw[j] = mon->cum_counts[j] - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
-            old[j] = mon->cum_counts[j];
+            const double s = cum[j] + c[j];
+            cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
+            cum[j] = old[j] = s;
         }
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
-        for (j = 0; j < N; j++) {
-            const uint32_t bit = (uint32_t)1 << j;
-            mon->run_len[j] = (key_valid & bit) ? (mon->run_len[j] < W ? mon->run_len[j] + 1 : W) : 0;
-            if (mon->run_len[j] >= W) key_win |= bit;
-        }
+        /* run_len = reading ? min(run_len + 1, W) : 0, and win_mask = {run_len == W}, kept
+         * as masks: only the sensors without a full run (none, in a clean stretch) count. */
+        for (m = lay->full_mask & ~key_valid, j = 0; m; m >>= 1, j++)
+            if (m & 1u) mon->run_len[j] = 0;
+        mon->win_mask &= key_valid;
+        for (grow = key_valid & ~mon->win_mask, m = grow, j = 0; m; m >>= 1, j++)
+            if ((m & 1u) && ++mon->run_len[j] >= W) {
+                mon->run_len[j] = W;
+                mon->win_mask |= (uint32_t)1 << j;
+            }
+        key_win = mon->win_mask;
     }
+#if OSP_MONITOR_FLOAT
+    for (j = 0; j < 2 * N; j++) c_m[j] = (osp_mreal)c[j];
+    if (W > 0)
+        for (j = 0; j < 2 * N; j++) cw_m[j] = (osp_mreal)cw[j];
+#endif
     mon->n_rows++;
 
     if (!mon->exclusion || mon->suspended) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_test(mon, c, key_valid, 1.0, 1, &r);
+        run_row_test(mon, c, c_m, key_valid, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (key_win) {
-            run_test(mon, cw, key_win, inv_w, 0, &rw);
+            run_win_test(mon, cw_m, key_win, inv_w, T, &rw);
             fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
         }
         /* Nothing can be excluded: every failure stays unresolved (the window's too). */
@@ -561,9 +723,9 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_test(mon, c, key, 1.0, 1, &r);
+    run_row_test(mon, c, c_m, key, &r);
     have_w = key_win != 0;
-    if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
+    if (have_w) run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
     tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
@@ -595,7 +757,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_test(mon, c, key2, 1.0, 1, &r2);
+            run_row_test(mon, c, c_m, key2, &r2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= OSP_FLAG_UNRESOLVED;
                 break;
@@ -606,13 +768,13 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) run_test(mon, cw, key & key_win, inv_w, 0, &rw);
+            if (have_w) run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
         }
     }
     row_excluded = mon->excluded;
     /* Re-admission bookkeeping for the sensors excluded before this row: judged by their
      * prediction error from the sensors in use, in this row and over the window. */
-    for (j = 0; j < N; j++) {
+    for (j = 0; j < N && (row_excluded & ~newly) >> j; j++) {
         const uint32_t bit = (uint32_t)1 << j;
         if (!(row_excluded & bit) || (newly & bit)) continue;
         if ((key_valid & bit) && r.solved) {
@@ -690,6 +852,37 @@ size_t osp_run_monitored(osp_estimator *est, osp_monitor *mon, size_t n, const d
     osp_sample o;
     osp_decision d;
     if (!est->with_cov) cov_c_rad2 = sigma_euler_deg = NULL;
+    if (est->decimate <= 1) {
+        /* One output row per input row: osp_update_monitored's arithmetic with the outputs
+         * written in place (no osp_sample in between); est->with_euler as there. */
+        const int euler = est->with_euler;
+        const uint32_t full = est->layout->full_mask;
+        double q_s[4], e_s[3], p_s[3];
+        osp_solution sol;
+        for (w = 0; w < n; w++) {
+            const double *cr = counts + w * stride;
+            double *e = euler && euler_deg ? euler_deg + 3 * w : e_s;
+            double *sg = euler ? (sigma_euler_deg ? sigma_euler_deg + 3 * w : NULL) : NULL;
+            unsigned f;
+            monitor_step(mon, cr, squal ? squal + w * N : NULL, &d, &sol);
+            f = osp_internal_step(est, cr, d.used, &sol, euler && euler_deg != NULL, quat ? quat + 4 * w : q_s, e,
+                                  phi_rad ? phi_rad + 3 * w : p_s, cov_c_rad2 ? cov_c_rad2 + 9 * w : NULL, sg);
+            if (d.flags & OSP_FLAG_UNRESOLVED) osp_estimator_restart_coning(est);
+            f |= d.flags;
+            if (!euler) {
+                if (euler_deg) euler_deg[3 * w] = euler_deg[3 * w + 1] = euler_deg[3 * w + 2] = OSP_NAN;
+                if (sigma_euler_deg)
+                    sigma_euler_deg[3 * w] = sigma_euler_deg[3 * w + 1] = sigma_euler_deg[3 * w + 2] = OSP_NAN;
+            }
+            if (n_used) n_used[w] = osp_popcount32(d.used & full);
+            if (flags) flags[w] = (int64_t)f;
+            if (chi2) chi2[w] = d.chi2;
+            if (chi2_dof) chi2_dof[w] = d.dof;
+            if (excluded) excluded[w] = (int64_t)d.excluded;
+            unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+        }
+        return unsolved;
+    }
     for (w = 0; w < n; w++) {
         const unsigned f = osp_update_monitored(est, mon, counts + w * stride, squal ? squal + w * N : NULL, &o, &d);
         if (f & OSP_FLAG_PENDING) continue; /* decimating: one row per output interval */

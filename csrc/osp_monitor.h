@@ -139,6 +139,9 @@ typedef struct osp_monitor_pattern {
     uint64_t stamp;    /**< last use (cache replacement); 64 bits: never wraps */
     double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
     osp_mreal cov_m[3][3]; /**< P in the statistics' precision (the window's solve) */
+    /** sum_jk |P_jk| sqrt(D_j D_k), D the window weights' information diagonal of all
+     *  sensors: bounds the rounding of the window statistic's short form (double builds). */
+    double kappa;
 #if OSP_SP_FPU
     int64_t fixed_max_sum; /**< sum |counts| up to which B^T W c in fixed point keeps phi within 1e-9 rad */
 #endif
@@ -169,6 +172,8 @@ typedef struct osp_monitor {
     osp_mreal weight_win_m[OSP_MAX_SENSORS];
     int win_differs; /**< the window needs its own patterns (a sensor rounds, window > 0) */
     osp_mreal reading_m[OSP_MAX_SENSORS][2][3]; /**< the layout's B_i, in osp_mreal */
+    osp_mreal column_m[OSP_MAX_SENSORS][3][2];  /**< B_i's columns (B_i^T): the residuals' layout */
+    double win_info_diag[3]; /**< sum_i w_win_i |B_i e_k|^2 over all sensors (kappa's D) */
     osp_mreal weight_m[OSP_MAX_SENSORS];        /**< the layout's w_i, in osp_mreal */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
     /* state */
@@ -179,6 +184,7 @@ typedef struct osp_monitor {
     int suspended;              /**< exclusion suspended (cfg.mismatch_rows reached) */
     uint64_t n_rows;            /**< rows since init/reset */
     int run_len[OSP_MAX_SENSORS]; /**< consecutive rows with a reading, capped at window */
+    uint32_t win_mask;          /**< sensors with run_len == window (in the window test) */
     int ring_pos;
     double cum_counts[2 * OSP_MAX_SENSORS]; /**< running sum of the counts (0 for no reading) */
     /** cum_counts after each of the last `window` rows (the window sum is the difference;
