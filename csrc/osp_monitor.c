@@ -447,6 +447,26 @@ static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm,
     res->x2 = (double)residuals(mon, res, mon->weight_m);
 }
 
+/* The window test skipped while a carried bound shows it passes (osp_monitor.row_root):
+ * double builds only (in float the slack would swallow the margin, and on a
+ * single-precision FPU the double bookkeeping would cost more than it saves). */
+#define OSP_WIN_SKIP (!OSP_MONITOR_FLOAT)
+#define OSP_U 1.1102230246251565e-16 /* 2^-53, the unit roundoff of double */
+
+#if OSP_WIN_SKIP
+/* Slack, in units of Z = sqrt(W chi2) (the root of a weighted residual sum of squares), for
+ * every rounding the bound of the window statistic has to cover: the running sums' (each
+ * within u |cum| of the exact sum of the rows' counts), the row statistics' and the
+ * window test's own evaluation (within a few (N + kappa) u of sqrt(S) <= 2 max|cum| *
+ * sqrt(sum w_win), the Cauchy-Schwarz bound of run_win_test). 1024 u covers the gamma
+ * constants (at most 2N + 14 = 78) many times over; with cum_max = 1e6 counts the slack
+ * is ~1e-6, against a margin of ~10 between a window statistic and its threshold. */
+static double z_slack(const osp_monitor *mon, double kappa)
+{
+    return 1024.0 * OSP_U * (2.0 * mon->cum_max * mon->root_wsum * (1.0 + kappa) + 1.0);
+}
+#endif
+
 /* The window test of the sums cm (the plain sums: chi2 of sums / sqrt(W) is chi2 of the
  * sums / W, scale = 1/W). Only its comparison with the threshold matters (T: the
  * thresholds by dof), and in a double build that comes from
@@ -470,6 +490,9 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
     osp_mreal b0 = 0, b1 = 0, b2 = 0, S = 0, p0, p1, p2;
     int j;
     test_start(p, mask, cm, scale, res);
+#if OSP_WIN_SKIP
+    mon->win_bound = OSP_INF;
+#endif
     if (!p->solved) return;
     /* The window's increment only serves its statistic: solved in osp_mreal. */
     for (j = 0; j < N; j++) {
@@ -492,11 +515,15 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
     res->phi_m[2] = p2;
 #if !OSP_MONITOR_FLOAT
     if (res->dof >= 1) {
-        const double u = 1.1102230246251565e-16; /* 2^-53 */
+        const double u = OSP_U;
         const double x2 = (S - (p0 * b0 + p1 * b1 + p2 * b2)) * scale;
         const double bound = 2.0 * u * S * scale * ((N + 4) + p->kappa * (2 * N + 14)) + 4.0 * u * fabs(x2);
         if (fabs(x2 - T[res->dof]) > 2.0 * bound + 1e-9 * T[res->dof]) {
             res->x2 = x2;
+            /* The carried bound starts from Z of this window, the short form's error added. */
+            mon->bound_mask = mask;
+            mon->bound_kappa = p->kappa;
+            mon->win_bound = sqrt(fmax(x2 + bound, 0.0) / scale) * (1.0 + 4.0 * u) + z_slack(mon, p->kappa);
             return;
         }
     }
@@ -505,7 +532,53 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
     (void)T;
 #endif
     res->x2 = (double)residuals(mon, res, wm) * scale;
+#if OSP_WIN_SKIP
+    mon->win_bound = OSP_INF;
+    if (res->dof >= 1 && res->x2 >= 0.0) {
+        mon->bound_mask = mask;
+        mon->bound_kappa = p->kappa;
+        mon->win_bound = sqrt(res->x2 / scale) * (1.0 + 4.0 * OSP_U) + z_slack(mon, p->kappa);
+    }
+#endif
 }
+
+#if OSP_WIN_SKIP
+/* The window test of U without its arithmetic, if the bound carried from its last
+ * computation (plus the rows in and out, plus the slack) stays below its threshold: then it
+ * passes, and rw says so (x2 = -inf; not a statistic: no t_j, which nothing asks of a
+ * passing window without exclusions). Returns 0 (rw untouched) when it must be computed. */
+static int window_passes_unseen(osp_monitor *mon, uint32_t U, double root_in, double root_out, double scale,
+                                const double *T, test_result *rw)
+{
+    double s, zb;
+    int dof;
+    if (U != mon->bound_mask || !(mon->win_bound < OSP_INF) || mon->excluded != 0) return 0;
+    s = z_slack(mon, mon->bound_kappa);
+    zb = (mon->win_bound + root_in + root_out + s) * (1.0 + 4.0 * OSP_U);
+    dof = 2 * osp_popcount32(U) - 3; /* >= 1: the bound is set for such patterns only */
+    if (!((zb + s) * (zb + s) * (1.0 + 4.0 * OSP_U) <= mon->cfg.window * T[dof] * (1.0 - 1e-9))) return 0;
+    mon->win_bound = zb;
+    rw->pat = NULL;
+    rw->scale = scale;
+    rw->solved = 1;
+    rw->dof = dof;
+    rw->x2 = -OSP_INF;
+    rw->mask = U;
+    rw->t_done = 0;
+    rw->r_done = 0;
+    rw->c = NULL;
+    return 1;
+}
+
+/* This row's part of later window bounds: its counts' Z under any window pattern (a subset
+ * of its sensors, weights at most rho times the row's) is at most sqrt(rho chi2_row) of its
+ * test on all its readings; +inf if the row was not tested so (exclusions, unsolved). */
+static double row_root(const osp_monitor *mon, const test_result *r, uint32_t key, uint32_t key_valid)
+{
+    if (mon->excluded != 0 || key != key_valid || !r->solved || r->dof < 1 || !(r->x2 >= 0.0)) return OSP_INF;
+    return mon->root_rho * (sqrt(r->x2) * (1.0 + 4.0 * OSP_U) + z_slack(mon, r->pat->kappa));
+}
+#endif
 
 /* The row test's increment, for the estimator (its P stays valid: the row's pattern is
  * the one fetched last but the window's, and the cache keeps two). */
@@ -589,6 +662,15 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
     mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
+    {
+        double rho = 1.0, wsum = 0.0;
+        for (i = 0; i < N; i++) {
+            rho = fmax(rho, mon->var_count2[i] / mon->var_win_count2[i]);
+            wsum += 1.0 / mon->var_win_count2[i];
+        }
+        mon->root_rho = sqrt(rho) * (1.0 + 1e-12);
+        mon->root_wsum = sqrt(wsum) * (1.0 + 1e-12);
+    }
     pattern_setup(mon, lay->full_mask, 0, &mon->full);
     if (mon->win_differs) pattern_setup(mon, lay->full_mask, 1, &mon->full_win);
     for (j = 0; j < N; j++) (void)pattern_cinv(mon, &mon->full, j); /* the fault-onset row's */
@@ -606,6 +688,11 @@ void osp_monitor_reset(osp_monitor *mon)
     mon->ring_pos = 0;
     for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = mon->run_len[i] = 0;
     mon->win_mask = 0;
+    for (i = 0; i < OSP_MONITOR_MAX_WINDOW; i++) mon->row_root[i] = OSP_INF;
+    mon->win_bound = OSP_INF;
+    mon->bound_mask = 0;
+    mon->bound_kappa = 0.0;
+    mon->cum_max = 0.0;
     memset(mon->cum_counts, 0, sizeof mon->cum_counts);
     memset(mon->ring, 0, sizeof mon->ring);
 }
@@ -628,7 +715,12 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
     test_result r, rw;
-    int j, have_w, tested;
+    int j, have_w, tested, slot = 0;
+#if OSP_WIN_SKIP
+    double root_in = OSP_INF, root_out = OSP_INF;
+#else
+    (void)slot;
+#endif
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
 #if OSP_MONITOR_SSE2
@@ -666,11 +758,28 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     if (W > 0) {
         double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
         uint32_t grow, m;
+#if OSP_MONITOR_SSE2
+        __m128d big = _mm_set1_pd(mon->cum_max);
+        const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+        for (j = 0; j < 2 * N; j += 2) {
+            const __m128d sum = _mm_add_pd(_mm_loadu_pd(cum + j), _mm_loadu_pd(c + j));
+            _mm_storeu_pd(cw + j, _mm_sub_pd(sum, _mm_loadu_pd(old + j))); /* the 1 / sqrt(W): in the test's scale */
+            _mm_storeu_pd(cum + j, sum);
+            _mm_storeu_pd(old + j, sum);
+            big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
+        }
+        mon->cum_max = fmax(_mm_cvtsd_f64(big), _mm_cvtsd_f64(_mm_unpackhi_pd(big, big)));
+#else
+        double big = mon->cum_max;
         for (j = 0; j < 2 * N; j++) {
             const double s = cum[j] + c[j];
             cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
             cum[j] = old[j] = s;
+            if (fabs(s) > big) big = fabs(s);
         }
+        mon->cum_max = big;
+#endif
+        slot = mon->ring_pos;
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
         /* run_len = reading ? min(run_len + 1, W) : 0, and win_mask = {run_len == W}, kept
          * as masks: only the sensors without a full run (none, in a clean stretch) count. */
@@ -697,9 +806,21 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         run_row_test(mon, c, c_m, key_valid, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
-        if (key_win) {
-            run_win_test(mon, cw_m, key_win, inv_w, T, &rw);
-            fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
+        if (W > 0) {
+#if OSP_WIN_SKIP
+            root_in = row_root(mon, &r, key_valid, key_valid);
+            root_out = mon->row_root[slot];
+            mon->row_root[slot] = root_in;
+            if (key_win && !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw))
+#else
+            if (key_win)
+#endif
+                run_win_test(mon, cw_m, key_win, inv_w, T, &rw);
+            if (key_win) fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
+#if OSP_WIN_SKIP
+            else
+                mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
+#endif
         }
         /* Nothing can be excluded: every failure stays unresolved (the window's too). */
         if (fail_row || fail_win) flags |= OSP_FLAG_ALARM | OSP_FLAG_UNRESOLVED | (fail_row ? 0u : OSP_FLAG_SLOW);
@@ -725,7 +846,18 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     key = key_valid & ~mon->excluded;
     run_row_test(mon, c, c_m, key, &r);
     have_w = key_win != 0;
-    if (have_w) run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
+#if OSP_WIN_SKIP
+    if (W > 0) {
+        root_in = row_root(mon, &r, key, key_valid);
+        root_out = mon->row_root[slot];
+        mon->row_root[slot] = root_in;
+    }
+    if (!have_w) mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
+    if (have_w && !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw))
+#else
+    if (have_w)
+#endif
+        run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
     tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */

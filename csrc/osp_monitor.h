@@ -190,6 +190,18 @@ typedef struct osp_monitor {
     /** cum_counts after each of the last `window` rows (the window sum is the difference;
      *  exact for whole counts up to 2^53). */
     double ring[OSP_MONITOR_MAX_WINDOW][2 * OSP_MAX_SENSORS];
+    /** The window test without its arithmetic (double builds): Z = sqrt(W chi2) of the
+     *  window sums is a seminorm of them, and the sums change by one row in and one row out,
+     *  so Z <= Z_before + |row in| + |row out| (each row's part bounded by its own row
+     *  statistic, sqrt(rho chi2_row)). While that bound stays below the threshold the test
+     *  passes without being computed; rounding is covered by a slack (see monitor_step). */
+    double row_root[OSP_MONITOR_MAX_WINDOW]; /**< per ring slot: that row's bound, +inf if none */
+    double win_bound;     /**< bound of Z of the window pattern bound_mask, +inf: none */
+    uint32_t bound_mask;  /**< the window pattern of win_bound */
+    double bound_kappa;   /**< its pattern's kappa */
+    double cum_max;       /**< largest |cum_counts| so far (the rounding slack's scale) */
+    double root_rho;      /**< sqrt(max_i w_win_i / w_i) */
+    double root_wsum;     /**< sqrt(sum_i w_win_i) */
     uint64_t clock;
     osp_monitor_pattern full; /**< the pattern of all sensors */
     osp_monitor_pattern full_win; /**< ... for window sums (if win_differs) */
