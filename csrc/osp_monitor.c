@@ -19,6 +19,21 @@
 #define OSP_MONITOR_SSE2 0
 #endif
 
+/* Index of the lowest set bit of m != 0. */
+static int lowest_bit(uint32_t m)
+{
+#if defined(__GNUC__)
+    return __builtin_ctz(m);
+#else
+    int j = 0;
+    while (!(m & 1u)) {
+        m >>= 1;
+        j++;
+    }
+    return j;
+#endif
+}
+
 #if OSP_MONITOR_CACHE < 2
 #error "OSP_MONITOR_CACHE must be at least 2 (a row holds its row and window patterns)"
 #endif
@@ -415,12 +430,24 @@ static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm,
          * same operations in the same order: the same bits). */
         const double(*g)[2 * OSP_MAX_SENSORS] = (const double(*)[2 * OSP_MAX_SENSORS])lay->full.gain_rad_per_count;
         double f0 = 0.0, f1 = 0.0, f2 = 0.0;
+#if OSP_MONITOR_SSE2
+        for (j = 0; j < 2 * N; j += 2) {
+            /* {g_kj a, g_k(j+1) b} summed in that order: the scalar loop's bits */
+            const __m128d ab = _mm_loadu_pd(c + j);
+            const __m128d q0 = _mm_mul_pd(_mm_loadu_pd(g[0] + j), ab), q1 = _mm_mul_pd(_mm_loadu_pd(g[1] + j), ab),
+                          q2 = _mm_mul_pd(_mm_loadu_pd(g[2] + j), ab);
+            f0 += _mm_cvtsd_f64(_mm_add_sd(q0, _mm_unpackhi_pd(q0, q0)));
+            f1 += _mm_cvtsd_f64(_mm_add_sd(q1, _mm_unpackhi_pd(q1, q1)));
+            f2 += _mm_cvtsd_f64(_mm_add_sd(q2, _mm_unpackhi_pd(q2, q2)));
+        }
+#else
         for (j = 0; j < 2 * N; j += 2) {
             const double a = c[j], b = c[j + 1];
             f0 += g[0][j] * a + g[0][j + 1] * b;
             f1 += g[1][j] * a + g[1][j + 1] * b;
             f2 += g[2][j] * a + g[2][j + 1] * b;
         }
+#endif
         res->phi[0] = f0;
         res->phi[1] = f1;
         res->phi[2] = f2;
@@ -483,22 +510,21 @@ static double z_slack(const osp_monitor *mon, double kappa)
 static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, double scale, const double *T,
                          test_result *res)
 {
-    const int N = mon->layout->n_sensors;
     osp_monitor_pattern *p = get_pattern(mon, mask, 1);
     const osp_mreal *wm = p->win ? mon->weight_win_m : mon->weight_m;
     const osp_mreal(*P)[3] = (const osp_mreal(*)[3])p->cov_m;
     osp_mreal b0 = 0, b1 = 0, b2 = 0, S = 0, p0, p1, p2;
-    int j;
+    uint32_t m;
     test_start(p, mask, cm, scale, res);
 #if OSP_WIN_SKIP
     mon->win_bound = OSP_INF;
 #endif
     if (!p->solved) return;
     /* The window's increment only serves its statistic: solved in osp_mreal. */
-    for (j = 0; j < N; j++) {
+    for (m = mask; m; m &= m - 1u) {
+        const int j = lowest_bit(m);
         const osp_mreal(*B)[3] = (const osp_mreal(*)[3])mon->reading_m[j];
         const osp_mreal w = wm[j], a = cm[2 * j], b = cm[2 * j + 1];
-        if (!((mask >> j) & 1u)) continue;
         S += w * (a * a + b * b);
         b0 += w * (B[0][0] * a + B[1][0] * b);
         b1 += w * (B[0][1] * a + B[1][1] * b);
@@ -516,6 +542,7 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
 #if !OSP_MONITOR_FLOAT
     if (res->dof >= 1) {
         const double u = OSP_U;
+        const int N = mon->layout->n_sensors;
         const double x2 = (S - (p0 * b0 + p1 * b1 + p2 * b2)) * scale;
         const double bound = 2.0 * u * S * scale * ((N + 4) + p->kappa * (2 * N + 14)) + 4.0 * u * fabs(x2);
         if (fabs(x2 - T[res->dof]) > 2.0 * bound + 1e-9 * T[res->dof]) {
@@ -729,7 +756,9 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         const __m128d lim = _mm_set1_pd(OSP_MAX_COUNT);
         for (j = 0; j < N; j++) {
             /* both |dx|, |dy| <= OSP_MAX_COUNT (an ordered compare: false for NaN) */
-            const int m = _mm_movemask_pd(_mm_cmple_pd(_mm_and_pd(_mm_loadu_pd(counts + 2 * j), abs_mask), lim));
+            const __m128d v = _mm_loadu_pd(counts + 2 * j);
+            const int m = _mm_movemask_pd(_mm_cmple_pd(_mm_and_pd(v, abs_mask), lim));
+            _mm_storeu_pd(c + 2 * j, v); /* zeroed below if not a reading */
             key_valid |= (uint32_t)(m == 3) << j;
         }
     }
@@ -744,6 +773,11 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     if (squal != NULL)
         for (j = 0; j < N; j++)
             if (squal[j] < cfg->min_squal) key_valid &= ~((uint32_t)1 << j); /* NaN squal: not gated */
+#if OSP_MONITOR_SSE2
+    if (key_valid != lay->full_mask)
+        for (j = 0; j < N; j++)
+            if (!((key_valid >> j) & 1u)) c[2 * j] = c[2 * j + 1] = 0.0;
+#else
     if (key_valid == lay->full_mask) {
         memcpy(c, counts, 2 * (size_t)N * sizeof c[0]);
     } else {
@@ -753,6 +787,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             c[2 * j + 1] = ok ? counts[2 * j + 1] : 0.0;
         }
     }
+#endif
     /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
      * reference's cumsum); a sensor joins the window test once it read W rows in a row. */
     if (W > 0) {
@@ -783,14 +818,15 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
         /* run_len = reading ? min(run_len + 1, W) : 0, and win_mask = {run_len == W}, kept
          * as masks: only the sensors without a full run (none, in a clean stretch) count. */
-        for (m = lay->full_mask & ~key_valid, j = 0; m; m >>= 1, j++)
-            if (m & 1u) mon->run_len[j] = 0;
+        for (m = lay->full_mask & ~key_valid; m; m &= m - 1u) mon->run_len[lowest_bit(m)] = 0;
         mon->win_mask &= key_valid;
-        for (grow = key_valid & ~mon->win_mask, m = grow, j = 0; m; m >>= 1, j++)
-            if ((m & 1u) && ++mon->run_len[j] >= W) {
+        for (grow = key_valid & ~mon->win_mask, m = grow; m; m &= m - 1u) {
+            j = lowest_bit(m);
+            if (++mon->run_len[j] >= W) {
                 mon->run_len[j] = W;
                 mon->win_mask |= (uint32_t)1 << j;
             }
+        }
         key_win = mon->win_mask;
     }
 #if OSP_MONITOR_FLOAT
