@@ -34,6 +34,12 @@ static int lowest_bit(uint32_t m)
 #endif
 }
 
+/* The window test skipped while a carried bound shows it passes (osp_monitor.row_root):
+ * double builds only (in float the slack would swallow the margin, and on a
+ * single-precision FPU the double bookkeeping would cost more than it saves). */
+#define OSP_WIN_SKIP (!OSP_MONITOR_FLOAT)
+#define OSP_U 1.1102230246251565e-16 /* 2^-53, the unit roundoff of double */
+
 #if OSP_MONITOR_CACHE < 2
 #error "OSP_MONITOR_CACHE must be at least 2 (a row holds its row and window patterns)"
 #endif
@@ -236,7 +242,9 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_mo
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) {
                 pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
+#if !OSP_MONITOR_FLOAT /* the window statistic's rounding bound (double builds only) */
                 pat->kappa += fabs(pat->cov_rad2[j][k]) * sqrt(mon->win_info_diag[j] * mon->win_info_diag[k]);
+#endif
             }
 #if OSP_SP_FPU
         /* |d phi_j| <= sum_k |P_jk| 2^-31 max|(B^T W)_k| sum|c| */
@@ -473,12 +481,6 @@ static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm,
     /* The row's chi2 is an output (to 1e-9 of the reference's): from the residuals. */
     res->x2 = (double)residuals(mon, res, mon->weight_m);
 }
-
-/* The window test skipped while a carried bound shows it passes (osp_monitor.row_root):
- * double builds only (in float the slack would swallow the margin, and on a
- * single-precision FPU the double bookkeeping would cost more than it saves). */
-#define OSP_WIN_SKIP (!OSP_MONITOR_FLOAT)
-#define OSP_U 1.1102230246251565e-16 /* 2^-53, the unit roundoff of double */
 
 #if OSP_WIN_SKIP
 /* Slack, in units of Z = sqrt(W chi2) (the root of a weighted residual sum of squares), for
@@ -805,14 +807,20 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         }
         mon->cum_max = fmax(_mm_cvtsd_f64(big), _mm_cvtsd_f64(_mm_unpackhi_pd(big, big)));
 #else
+#if OSP_WIN_SKIP
         double big = mon->cum_max;
+#endif
         for (j = 0; j < 2 * N; j++) {
             const double s = cum[j] + c[j];
             cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
             cum[j] = old[j] = s;
+#if OSP_WIN_SKIP
             if (fabs(s) > big) big = fabs(s);
+#endif
         }
+#if OSP_WIN_SKIP
         mon->cum_max = big;
+#endif
 #endif
         slot = mon->ring_pos;
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
