@@ -285,7 +285,19 @@ typedef struct osp_estimator {
     int t_next;              /**< slot of t_recent the next time goes to */
     uint64_t n_timed;        /**< the sample number (1-based) of the latest time given */
     uint64_t gap_sample;     /**< sample number of the first jump in t since init/reset; 0: none */
+    /** NULL (default): the estimator chains the increments. Else each output sample's increment
+     *  quaternion and covariance term go here and the attitude and covariance stay as they
+     *  are: the blocked batch (osp_batch.h) chains them in order itself. */
+    struct osp_increment *record;
 } osp_estimator;
+
+/** An output sample's increment, for osp_estimator.record: the chain's step is then
+ *  q_n = dq (x) q_(n-1) (renormalised) and P_C,n = R(dq) P_C,n-1 R(dq)^T + q_rad2, if applied. */
+typedef struct osp_increment {
+    double dq[4];         /**< the increment's quaternion (the fold's product when decimating) */
+    double q_rad2[3][3];  /**< its covariance term Q_n (rounding cross terms included), rad^2 */
+    int applied;          /**< 0: the sample was not solved and the chain does not move */
+} osp_increment;
 
 /** Result of one sample. */
 typedef struct osp_sample {
