@@ -427,6 +427,29 @@ int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, 
 }
 #endif
 
+int osp_layout_set_calibration_cov(osp_layout *lay, const double *cov)
+{
+    const int m = 3 * lay->n_sensors;
+    int j, k, i;
+    if (cov == NULL) {
+        lay->cal_full = NULL;
+        return OSP_OK;
+    }
+    for (j = 0; j < m; j++)
+        for (k = 0; k < m; k++) {
+            const double a = cov[j * m + k], b = cov[k * m + j];
+            if (!isfinite(a) || fabs(a - b) > 1e-9 * (fabs(a) + fabs(b))) return OSP_EINVAL;
+        }
+    lay->cal_full = cov;
+    lay->any_cal = 0;
+    for (i = 0; i < lay->n_sensors; i++)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) lay->cal_cov[i][j][k] = cov[(3 * i + j) * m + 3 * i + k];
+    for (j = 0; j < m * m; j++)
+        if (cov[j] != 0.0) lay->any_cal = 1;
+    return OSP_OK;
+}
+
 int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 {
     double info[6] = {0, 0, 0, 0, 0, 0}, shifted[6], d[3], l[3], inv[3][3];
@@ -782,6 +805,16 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
     }
 }
 
+void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
+{
+    double T[3][3];
+    int j, k;
+    for (j = 0; j < 3; j++)
+        for (k = 0; k < 3; k++) T[j][k] = R[j][0] * P[0][k] + R[j][1] * P[1][k] + R[j][2] * P[2][k];
+    for (j = 0; j < 3; j++)
+        for (k = j; k < 3; k++) P[j][k] = P[k][j] = T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
+}
+
 void osp_chain_step(const double dq[4], double quat[4])
 {
     double q[4], n;
@@ -883,7 +916,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
         if (est->with_cov) {
             /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n - (A X + X^T A^T): the recursion of
              * solver.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k - cross) R_n^T. */
-            double R[3][3], T[3][3], AX[3][3];
+            double R[3][3], AX[3][3];
             int cross = 0;
             osp_quat_to_matrix(dq, R);
             if (lay->any_rounding && g == NULL) g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
@@ -936,18 +969,10 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                     for (k = j; k < 3; k++)
                         Q[j][k] = Q[k][j] = (P[j][k] + (cross ? -(AX[j][k] + AX[k][j]) : 0.0)) +
                                             (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
-                if (rec != NULL) {
+                if (rec != NULL)
                     memcpy(rec->q_rad2, Q, sizeof Q);
-                } else {
-                    for (j = 0; j < 3; j++)
-                        for (k = 0; k < 3; k++)
-                            T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
-                                      R[j][2] * est->cov_c_rad2[2][k];
-                    for (j = 0; j < 3; j++)
-                        for (k = j; k < 3; k++)
-                            est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                                T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
-                }
+                else
+                    osp_cov_step((const double(*)[3])R, est->cov_c_rad2, (const double(*)[3])Q);
             }
             if (lay->any_cal && !decim) {
                 /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */
@@ -1004,7 +1029,25 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     /* The reported covariance: the noise's and, with a calibration covariance, F S F^T. */
     for (j = 0; j < 3; j++)
         for (k = 0; k < 3; k++) Pout[j][k] = est->cov_c_rad2[j][k];
-    if (lay->any_cal && est->with_cov) {
+    if (lay->any_cal && est->with_cov && lay->cal_full != NULL) {
+        /* All of S, with the terms between sensors: Pout += F S F^T, F (3, 3N). */
+        const int m = 3 * lay->n_sensors;
+        double FS[3][3 * OSP_MAX_SENSORS];
+        int m2, a;
+        for (j = 0; j < 3; j++)
+            for (a = 0; a < m; a++) {
+                double fs = 0.0;
+                for (m2 = 0; m2 < m; m2++) fs += est->cal_f[j][m2] * lay->cal_full[m2 * m + a];
+                FS[j][a] = fs;
+            }
+        for (j = 0; j < 3; j++)
+            for (k = j; k < 3; k++) {
+                double acc = 0.0;
+                for (a = 0; a < m; a++) acc += FS[j][a] * est->cal_f[k][a];
+                Pout[j][k] += acc;
+                if (k != j) Pout[k][j] += acc;
+            }
+    } else if (lay->any_cal && est->with_cov) {
         for (i = 0; i < lay->n_sensors; i++) {
             const double(*S)[3] = lay->cal_cov[i];
             double FS[3][3];

@@ -37,6 +37,7 @@ typedef struct {
     int initialised;
     int busy; /* a batch runs without the GIL: refuse concurrent calls */
     int threads; /* threads of a batch: 1 is the plain sequential loop (osp_run*) */
+    double *cal_full; /* PyMem copy of the (3N, 3N) calibration covariance the layout refers to, or NULL */
 } EstimatorObject;
 
 /* ------------------------------------------------------------------ buffers */
@@ -94,6 +95,7 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
                              "misalignment_deg", "scale", "uncertainty", "rounding", "calibration_cov", NULL};
     PyObject *o[7], *ro = NULL, *cco = NULL;
     Py_buffer v[7];
+    double *full = NULL;
     int uncertainty = 1, k, i, st, n;
     osp_sensor sensors[OSP_MAX_SENSORS];
     const char *names[7] = {"position_mm", "x_axis", "y_axis", "counts_per_mm", "noise_mm", "misalignment_deg", "scale"};
@@ -146,11 +148,25 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
         PyBuffer_Release(&rv);
     }
     if (cco != NULL && cco != Py_None) {
-        /* calibration_cov: N 3x3 covariances of (misalignment_deg, kx, ky). */
+        /* calibration_cov: N 3x3 covariances of (misalignment_deg, kx, ky), or all of them
+         * (3N x 3N, with the terms between sensors). */
         Py_buffer cv;
-        if (get_f64(cco, &cv, (Py_ssize_t)n * 9, 0, "calibration_cov") < 0) return -1;
-        for (i = 0; i < n; i++) memcpy(sensors[i].calibration_cov, (const double *)cv.buf + 9 * i, 9 * sizeof(double));
-        PyBuffer_Release(&cv);
+        if (PyObject_GetBuffer(cco, &cv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
+        if (n > 1 && is_f64(&cv) && cv.len == (Py_ssize_t)n * n * 9 * 8) {
+            full = PyMem_Malloc((size_t)n * n * 9 * sizeof(double));
+            if (full == NULL) {
+                PyBuffer_Release(&cv);
+                PyErr_NoMemory();
+                return -1;
+            }
+            memcpy(full, cv.buf, (size_t)n * n * 9 * sizeof(double));
+            PyBuffer_Release(&cv);
+        } else {
+            PyBuffer_Release(&cv);
+            if (get_f64(cco, &cv, (Py_ssize_t)n * 9, 0, "calibration_cov") < 0) return -1;
+            for (i = 0; i < n; i++) memcpy(sensors[i].calibration_cov, (const double *)cv.buf + 9 * i, 9 * sizeof(double));
+            PyBuffer_Release(&cv);
+        }
     }
     /* __init__ may run again on a live object: until it succeeds, the object is unusable
      * (osp_layout_init clears the layout first, and the old monitor points at it). */
@@ -158,6 +174,9 @@ static int Estimator_init(EstimatorObject *self, PyObject *args, PyObject *kwds)
     PyMem_Free(self->mon);
     self->mon = NULL;
     st = osp_layout_init(&self->layout, n, sensors);
+    PyMem_Free(self->cal_full); /* the layout was cleared: nothing refers to the old copy */
+    self->cal_full = full;
+    if (st == OSP_OK && full != NULL && osp_layout_set_calibration_cov(&self->layout, full) != OSP_OK) st = OSP_EINVAL;
     if (st == OSP_EINVAL) {
         PyErr_SetString(PyExc_ValueError, "invalid layout (non-finite values, non-positive resolution or noise, "
                                           "or axes not orthogonal)");
@@ -183,6 +202,7 @@ static void Estimator_dealloc(EstimatorObject *self)
     PyTypeObject *tp = Py_TYPE((PyObject *)self);
     freefunc tp_free = (freefunc)PyType_GetSlot(tp, Py_tp_free);
     PyMem_Free(self->mon);
+    PyMem_Free(self->cal_full);
     tp_free((PyObject *)self);
     Py_DECREF(tp); /* heap type */
 }
@@ -330,8 +350,10 @@ typedef struct {
     int phase;
 #if OSP_THREADS
     pthread_mutex_t lock;
+    pthread_cond_t chained_cond;
 #endif
     size_t next;
+    size_t chained; /* phase 3: blocks whose chain is done (their outputs may start) */
 } batch_job;
 
 /* Input rows [*s, *e) of the round's block b. */
@@ -396,6 +418,8 @@ static void *worker(void *arg)
         size_t b;
         pthread_mutex_lock(&j->lock);
         b = j->next++;
+        /* Phase 3: a block's outputs wait for its chain (the in-order pass runs alongside). */
+        while (j->phase == 3 && b < j->n_blocks && j->chained <= b) pthread_cond_wait(&j->chained_cond, &j->lock);
         pthread_mutex_unlock(&j->lock);
         if (b >= j->n_blocks) break;
         block_work(j, b);
@@ -404,12 +428,18 @@ static void *worker(void *arg)
 }
 #endif
 
-/* Every block of the round's current phase, on up to `threads` threads (this one included). */
-static void run_phase(batch_job *j, int phase, int threads)
+static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved);
+
+/* Every block of the round's phase 1 (in parallel) or 3 (the in-order pass on this thread,
+ * each block's outputs on the other threads as soon as its chain is done, then on this one
+ * too), on up to `threads` threads (this one included). */
+static void run_phase(EstimatorObject *self, batch_job *j, int phase, int threads, double q[4], double P[9],
+                      size_t *unsolved)
 {
     size_t b;
     j->phase = phase;
     j->next = 0;
+    j->chained = 0;
 #if OSP_THREADS
     {
         pthread_t tid[64];
@@ -418,6 +448,15 @@ static void run_phase(batch_job *j, int phase, int threads)
         if ((size_t)threads > j->n_blocks) threads = (int)j->n_blocks;
         for (t = 1; t < threads; t++)
             if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
+        if (phase == 3) {
+            for (b = 0; b < j->n_blocks; b++) {
+                in_order(self, j, b, q, P, unsolved);
+                pthread_mutex_lock(&j->lock);
+                j->chained = b + 1;
+                pthread_cond_broadcast(&j->chained_cond);
+                pthread_mutex_unlock(&j->lock);
+            }
+        }
         worker(j);
         for (t = 0; t < started; t++) pthread_join(tid[t], NULL);
         return;
@@ -425,7 +464,24 @@ static void run_phase(batch_job *j, int phase, int threads)
 #else
     (void)threads;
 #endif
+    if (phase == 3)
+        for (b = 0; b < j->n_blocks; b++) in_order(self, j, b, q, P, unsolved);
     for (b = 0; b < j->n_blocks; b++) block_work(j, b);
+}
+
+/* The in-order pass over block b: the speculation checked (a block after one that ends with a
+ * sensor excluded, or whose coning history differs from the recomputed one, runs again from
+ * the true state), then the chain over its rows. */
+static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved)
+{
+    const int with_cov = self->est.with_cov;
+    if (b > 0 && ((j->mons != NULL && !osp_block_clean(&j->mons[b - 1])) ||
+                  !osp_block_same_history(&j->ests[b - 1], &j->specs[b])))
+        block_local(j, b, j->mons != NULL ? &j->mons[b - 1] : NULL, &j->ests[b - 1]); /* again, in order */
+    j->gap[b] = self->est.n_unsolved + *unsolved > 0;
+    osp_block_chain(j->n_out[b], q, with_cov ? P : NULL, j->quat + 4 * j->out0[b],
+                    with_cov ? j->cov + 9 * j->out0[b] : NULL);
+    *unsolved += j->unsolved[b];
 }
 
 /* The block layout of a batch of n rows (j->n, K, n_sub0 set); 0 if it has fewer than two blocks. */
@@ -456,7 +512,7 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
 {
     const int with_cov = self->est.with_cov;
     double q[4], P[9];
-    size_t unsolved = 0, b;
+    size_t unsolved = 0;
     int k;
     osp_monitor *carry = NULL; /* the true monitor at the next round's start */
     osp_estimator *carry_est;  /* the true estimator's history and pending interval there */
@@ -478,6 +534,7 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
     }
 #if OSP_THREADS
     pthread_mutex_init(&j->lock, NULL);
+    pthread_cond_init(&j->chained_cond, NULL);
 #endif
     memcpy(q, self->est.quat, sizeof q);
     memcpy(P, self->est.cov_c_rad2, sizeof P);
@@ -486,21 +543,13 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         j->n_blocks = left < round_blocks ? left : round_blocks;
         j->start_mon = carry;
         j->start_est = carry_est;
-        run_phase(j, 1, threads);
-        for (b = 0; b < j->n_blocks; b++) {
-            if (b > 0 && ((j->mons != NULL && !osp_block_clean(&j->mons[b - 1])) ||
-                          !osp_block_same_history(&j->ests[b - 1], &j->specs[b])))
-                block_local(j, b, j->mons != NULL ? &j->mons[b - 1] : NULL, &j->ests[b - 1]); /* again, in order */
-            j->gap[b] = self->est.n_unsolved + unsolved > 0;
-            osp_block_chain(j->n_out[b], q, with_cov ? P : NULL, j->quat + 4 * j->out0[b],
-                            with_cov ? j->cov + 9 * j->out0[b] : NULL);
-            unsolved += j->unsolved[b];
-        }
+        run_phase(self, j, 1, threads, q, P, &unsolved);
+        run_phase(self, j, 3, threads, q, P, &unsolved);
         if (carry != NULL) memcpy(carry, &j->mons[j->n_blocks - 1], sizeof *carry);
         memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
-        run_phase(j, 3, threads);
     }
 #if OSP_THREADS
+    pthread_cond_destroy(&j->chained_cond);
     pthread_mutex_destroy(&j->lock);
 #endif
     /* The state after the last row, as the sequential loop leaves it. */
