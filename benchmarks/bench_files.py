@@ -1,6 +1,6 @@
 """Files at scale: a 1-hour, 1 kHz, 8-sensor log (3.6 M rows), file to file, CSV and Parquet.
 
-    python benchmarks/bench_files.py [--hours H] [--rate-hz R] [--keep DIR] [--repeats K]
+    python benchmarks/bench_files.py [--hours H] [--rate-hz R] [--keep DIR] [--repeats K] [--profile]
 
 Simulates the log (whole counts, as a real sensor writes them), writes it as CSV and as
 Parquet, then times what a user's ``optosphere estimate LOG --layout L --out ATT`` does with
@@ -30,47 +30,108 @@ import bench_core  # noqa: E402
 import optosphere as osp  # noqa: E402
 from optosphere.cli import main as cli  # noqa: E402
 from optosphere.io import parquet  # noqa: E402
+from optosphere.io._tables import table_writer  # noqa: E402
+from optosphere.io.log import log_columns  # noqa: E402
 
 
 def best(fn, repeats):
     return bench_core.best_time(fn, repeats)
 
 
+def prepare(d: Path, hours: float, rate_hz: float, piece: int = 1 << 17) -> tuple[osp.Layout, float, float]:
+    """The 1-hour log as CSV and Parquet in ``d`` (kept there and reused by a later run with
+    ``--keep`` and the same size): simulated in pieces of ``piece`` rows, one after the other
+    in time, each with its own seed (the simulator's continuous motion needs ~8 KB a row while
+    it integrates, so a whole hour at once would need ~30 GB).  Returns the layout to estimate
+    it with and the seconds spent simulating and writing the CSV."""
+    stamp = d / "prepared.txt"
+    key = f"{hours!r} {rate_hz!r} {piece}"
+    if stamp.exists() and stamp.read_text() == key and (d / "layout.toml").exists():
+        return osp.Layout.from_toml(d / "layout.toml"), float("nan"), float("nan")
+    cols, decimals = log_columns(osp.Layout.octant().names, squal=False)
+    rows = int(round(hours * 3600 * rate_hz))
+    dt = 1.0 / rate_hz
+    t_sim = t_csv = 0.0
+    done, k, layout = 0, 0, None
+    writers = [table_writer(d / "log.csv", cols, decimals)]
+    if parquet.available():
+        writers.append(table_writer(d / "log.parquet", cols, decimals))
+    while done < rows:
+        m = min(piece, rows - done)
+        t0 = time.perf_counter()
+        sim = osp.simulate(osp.Layout.octant(), duration_s=m * dt, dt_s=dt, motion_kind="smooth", rounding=True,
+                           seed=1 + k)
+        m = min(m, len(sim.t))
+        block = np.hstack([((done + 1 + np.arange(m)) / rate_hz)[:, None], sim.log.counts[:m].reshape(m, -1)])
+        t1 = time.perf_counter()
+        writers[0].write(block)
+        t_csv += time.perf_counter() - t1
+        for w in writers[1:]:
+            w.write(block)
+        t_sim += t1 - t0
+        layout = sim.layout
+        done += m
+        k += 1
+    for w in writers:
+        w.close()
+    layout.to_toml(d / "layout.toml")
+    stamp.write_text(key)
+    return layout, t_sim, t_csv
+
+
+def stage_profile(argv) -> list[tuple[str, float]]:
+    """Seconds of ``optosphere estimate`` spent in its stages (cProfile's cumulative times of
+    the functions that read, estimate, format and write; work in other threads is not seen)."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.enable()
+    cli(argv)
+    prof.disable()
+    st = pstats.Stats(prof)
+    want = {"parse_table": "read: CSV parse (C)", "_to_log": "read: checks -> Log", "batch": "estimate (C batch)",
+            "format_table": "write: CSV format (C)", "rows": "write: Track.rows", "write_batch": "write: Parquet batch",
+            "_to_numpy": "read: Parquet -> NumPy", "_column": "write: Parquet columns"}
+    out = {}
+    for (file, _, fn), (_, _, _, ct, _) in st.stats.items():
+        # C functions show as "<built-in method optosphere.io._fastio.parse_table>" and the like.
+        name = fn.rsplit(".", 1)[-1].split(" ")[0].strip("<>'") if fn.startswith("<") else fn
+        if name in want and (file != "~" or "optosphere" in fn or "pyarrow" in fn or "Writer" in fn):
+            out[want[name]] = out.get(want[name], 0.0) + ct
+    return sorted(out.items())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--rate-hz", type=float, default=1000.0)
-    ap.add_argument("--keep", default=None, help="folder to keep the files in")
+    ap.add_argument("--keep", default=None, help="folder to keep the files in (and reuse the log from)")
     ap.add_argument("--repeats", type=int, default=2, help="best of this many runs (default 2)")
+    ap.add_argument("--profile", action="store_true", help="also the stages of file to file (one more run each)")
     a = ap.parse_args()
-    layout = osp.Layout.octant()
     print(f"{os.cpu_count()} CPUs; load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}; "
           f"best of {a.repeats}")
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(a.keep or tmp)
         d.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        sim = osp.simulate(layout, duration_s=3600 * a.hours, dt_s=1 / a.rate_hz, motion_kind="smooth",
-                           rounding=True, seed=1)
-        n = len(sim.t)
-        t1 = time.perf_counter()
-        sim.log.write_csv(d / "log.csv")
-        t2 = time.perf_counter()
-        layout = sim.layout  # whole counts: the designed layout with their rounding noise
-        layout.to_toml(d / "layout.toml")
+        layout, t_sim, t_csv = prepare(d, a.hours, a.rate_hz)
         have_pq = parquet.available()
-        if have_pq:
-            sim.log.write(d / "log.parquet")
         size = lambda p: (d / p).stat().st_size / 1e6  # noqa: E731
-        print(f"prepared {n:,} rows x {layout.n_sensors} sensors: simulate {t1 - t0:.2f} s, write CSV {t2 - t1:.2f} s "
-              f"({size('log.csv'):.0f} MB" + (f"; Parquet {size('log.parquet'):.0f} MB)" if have_pq else ")"))
+        t = time.perf_counter()
+        log = osp.read_log(d / "log.csv", layout)
+        t_read = time.perf_counter() - t
+        n = len(log)
+        print(f"prepared {n:,} rows x {layout.n_sensors} sensors: simulate {t_sim:.2f} s, write CSV {t_csv:.2f} s "
+              f"({size('log.csv'):.0f} MB" + (f"; Parquet {size('log.parquet'):.0f} MB)" if have_pq else ")")
+              + (" (reused)" if t_sim != t_sim else ""))
 
         # The plain C loop on these rows, this run.
         L = layout
         sens = np.hstack([L.position_mm, L.x_axis, L.y_axis, L.counts_per_mm[:, None], L.noise_mm[:, None],
                           L.misalignment_deg[:, None], L.scale, np.zeros((L.n_sensors, 1))])
         exe, _ = bench_core.build_c(Path(tmp))
-        data = np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), sim.log.counts.ravel()])
+        data = np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), log.counts.ravel()])
         r_c, _ = bench_core.run_c(exe, "estimate", data, Path(tmp), a.repeats)
         del data
         t_c = n / r_c
@@ -86,14 +147,14 @@ def main() -> None:
             goal = {"csv": 4.0, "parquet": 1.0}[fmt] * a.hours * a.rate_hz / 1000.0
             print(f"  {fmt:<8} {t:7.2f} s  {n / t / 1e6:6.2f} M rows/s  {t / t_c:5.1f} x the C loop's time   "
                   f"(goal <= {goal:.1f} s: {'met' if t <= goal else 'NOT met'})")
+            if a.profile:
+                for name, sec in stage_profile(argv):
+                    print(f"      {name:<26} {sec:6.2f} s (cProfile, cumulative)")
         if not have_pq:
             print('  parquet: pyarrow is not installed (pip install "optosphere[parquet]")')
 
         # The stages of the in-memory path, and the one-piece result.
-        stages = []
-        t = time.perf_counter()
-        log = osp.read_log(d / "log.csv", layout)
-        stages.append(("read CSV", time.perf_counter() - t))
+        stages = [("read CSV", t_read)]
         t = time.perf_counter()
         track = osp.estimate(log, layout)
         stages.append(("estimate", time.perf_counter() - t))

@@ -105,11 +105,14 @@ def test_iter_log_pieces_are_the_log(tmp_path, faulty, monkeypatch):
     faulty.log.write_csv(path)
     whole = osp.read_log(path, faulty.layout)
     monkeypatch.setattr(_csv, "CHUNK_BYTES", 4096)  # many text pieces, cut mid-line
-    pieces = list(iter_log(path, faulty.layout, chunk_rows=333))
-    assert len(pieces) > 10 and max(len(p) for p in pieces) <= 333
-    np.testing.assert_array_equal(np.concatenate([p.t for p in pieces]), whole.t)
-    np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), whole.counts)
-    np.testing.assert_array_equal(np.concatenate([p.squal for p in pieces]), whole.squal)
+    for rows in (97, 13):  # pieces spanning several text pieces, and text pieces cut into several
+        pieces = list(iter_log(path, faulty.layout, chunk_rows=rows))
+        # Text pieces of ~60 lines are joined and cut into pieces of exactly chunk_rows rows (the
+        # pieces of the same log as Parquet: the estimate in pieces does not depend on the format).
+        assert len(pieces) > 10 and {len(p) for p in pieces[:-1]} == {rows} and 0 < len(pieces[-1]) <= rows
+        np.testing.assert_array_equal(np.concatenate([p.t for p in pieces]), whole.t)
+        np.testing.assert_array_equal(np.concatenate([p.counts for p in pieces]), whole.counts)
+        np.testing.assert_array_equal(np.concatenate([p.squal for p in pieces]), whole.squal)
 
 
 def test_iter_log_errors_name_the_files_line(tmp_path, faulty, monkeypatch):

@@ -57,18 +57,61 @@ def iter_table(path, wanted, required: Sequence[str], chunk_rows: int = CHUNK_RO
                 raise InputError("has columns but no data rows", path=path)
 
         return names, gen_pq()
-    # CSV text: about chunk_rows lines of the header's width per piece (~12 bytes a cell).
+    # CSV text is parsed in pieces of its own size (whole lines of about CHUNK_BYTES): they are
+    # cut and joined into pieces of exactly chunk_rows rows, so that the pieces of a CSV log
+    # and of the same log as Parquet are the same (the estimate in pieces of a multiple of the
+    # C core's blocks is the one-piece result bit for bit).
     names, it = _iter_table(Path(path), wanted, required)
 
     def gen_csv():
         start = 0
+        held: list[tuple[np.ndarray, callable, int]] = []  # (data, line_of_row, offset into it)
+        have = 0
         for data, line_of_row in it:
-            # Pieces of the parser's own size are split further to keep memory bounded.
-            for s in range(0, len(data), chunk_rows):
-                yield data[s:s + chunk_rows], (lambda k, f=line_of_row, o=s: f(o + k)), start
-                start += min(chunk_rows, len(data) - s)
+            held.append((data, line_of_row, 0))
+            have += len(data)
+            while have >= chunk_rows:
+                piece, lines = _take(held, chunk_rows)
+                have -= chunk_rows
+                yield piece, lines, start
+                start += chunk_rows
+        if have:
+            piece, lines = _take(held, have)
+            yield piece, lines, start
 
     return names, gen_csv()
+
+
+def _take(held: list, m: int) -> tuple[np.ndarray, callable]:
+    """The first ``m`` rows of the parsed pieces ``held`` (removed from it), and their
+    ``line_of_row``."""
+    data, lines, off = held[0]
+    if len(data) - off >= m:  # within one parsed piece: a view
+        if len(data) - off == m:
+            held.pop(0)
+        else:
+            held[0] = (data, lines, off + m)
+        return data[off:off + m], (lambda k, f=lines, o=off: f(o + k))
+    parts, where = [], []
+    got = 0
+    while got < m:
+        data, lines, off = held[0]
+        take = min(m - got, len(data) - off)
+        parts.append(data[off:off + take])
+        where.append((got, lines, off))
+        got += take
+        if off + take == len(data):
+            held.pop(0)
+        else:
+            held[0] = (data, lines, off + take)
+
+    def line_of_row(k: int) -> int:
+        for first, f, o in reversed(where):
+            if k >= first:
+                return f(o + k - first)
+        raise IndexError(k)
+
+    return np.concatenate(parts), line_of_row
 
 
 def table_writer(path, columns: Sequence[str], decimals: Sequence[int], comments: Sequence[str] = ()):

@@ -106,6 +106,25 @@ class Log:
                 raise InputError(f"{len(names)} names for {c.shape[1]} sensors", path=self.source)
             object.__setattr__(self, "names", names)
 
+    @classmethod
+    def _checked(cls, t: np.ndarray, counts: np.ndarray, squal, names, source, motion_model) -> "Log":
+        """A log from a reader that has made the checks of ``__post_init__`` on ``t`` and the
+        counts' magnitude already (with the file's line numbers): only the pairing of
+        readings is done here, not the checks a second time (a 1-hour log is read ~10 %
+        faster)."""
+        log = object.__new__(cls)
+        c = counts.view()
+        nan = np.isnan(c)
+        half = nan[:, :, 0] != nan[:, :, 1]
+        if half.any():
+            c = c.copy()
+            c[half] = np.nan
+        c.setflags(write=False)
+        for k, v in (("t", np.ascontiguousarray(t, dtype=float)), ("counts", c), ("squal", squal),
+                     ("names", tuple(names)), ("source", source), ("motion_model", motion_model)):
+            object.__setattr__(log, k, v)
+        return log
+
     def __len__(self) -> int:
         return len(self.t)
 
@@ -344,7 +363,8 @@ def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str
         squal = np.full((len(d), len(names)), np.nan)
         for j, c in enumerate(squal_cols):
             squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
-    return Log(t, counts, squal, tuple(names), str(path), motion_model)
+    # t is finite and strictly increasing and every count within range (checked above).
+    return Log._checked(t, counts, squal, tuple(names), str(path), motion_model)
 
 
 def _in_seconds(path: Path, t: np.ndarray, line_of_row, time_unit: str) -> np.ndarray:

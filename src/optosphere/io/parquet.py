@@ -248,17 +248,26 @@ def _select(path, pf, wanted, required: Sequence[str]) -> list[str]:
     return names
 
 
-def _to_numpy(pa, table_or_batch, names: Sequence[str]) -> np.ndarray:
+def _to_numpy(pa, table_or_batch, names: Sequence[str], out: np.ndarray | None = None) -> np.ndarray:
+    """The columns ``names`` as one float64 array (n, k), null -> NaN (into ``out`` if given).
+
+    Each column's values are viewed in place (no Arrow copy or cast) and converted once, by
+    the assignment into the result."""
     n = table_or_batch.num_rows
-    out = np.empty((n, len(names)))
+    out = np.empty((n, len(names))) if out is None else out
     for j, c in enumerate(names):
         col = table_or_batch.column(c)
-        if isinstance(col, pa.ChunkedArray):
-            col = col.combine_chunks() if col.num_chunks != 1 else col.chunk(0)
-        if not pa.types.is_float64(col.type):
-            col = col.cast(pa.float64())
-        v = col.to_numpy(zero_copy_only=False)  # null -> NaN for float64
-        out[:, j] = v
+        chunks = col.chunks if isinstance(col, pa.ChunkedArray) else [col]
+        row = 0
+        for ch in chunks:
+            m = len(ch)
+            if ch.null_count == 0 and (pa.types.is_integer(ch.type) or pa.types.is_floating(ch.type)):
+                out[row:row + m, j] = ch.to_numpy(zero_copy_only=True)
+            elif pa.types.is_null(ch.type):
+                out[row:row + m, j] = np.nan
+            else:
+                out[row:row + m, j] = ch.cast(pa.float64()).to_numpy(zero_copy_only=False)  # null -> NaN
+            row += m
     return out
 
 
@@ -285,15 +294,40 @@ def read_table(path, wanted=None, required: Sequence[str] = ()) -> tuple[list[st
 
 def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int = ROW_GROUP_ROWS
                ) -> tuple[list[str], Iterator[np.ndarray]]:
-    """As :func:`read_table`, in pieces of at most ``chunk_rows`` rows: ``(names, iterator)``."""
+    """As :func:`read_table`, in pieces of exactly ``chunk_rows`` rows (the last one shorter):
+    ``(names, iterator)``.
+
+    Read row group by row group, each through a reader of its own: one reader over the whole
+    file (``iter_batches``) keeps every column chunk it has read until it is done, so its
+    memory grows with the file (measured: ~2x the compressed size of every row group read).
+    Memory stays bounded by the piece and one row group's batch, whatever the file's length."""
     pa, pf = _open(path)
     names = _select(path, pf, wanted, required)
+    k = len(names)
 
     def gen():
+        buf = np.empty((chunk_rows, k))
+        fill = 0
         try:
-            for batch in pf.iter_batches(batch_size=chunk_rows, columns=names):
-                yield _to_numpy(pa, batch, names)
+            for g in range(pf.metadata.num_row_groups):
+                for batch in pf.iter_batches(batch_size=chunk_rows, row_groups=[g], columns=names, use_threads=True):
+                    data = _to_numpy(pa, batch, names)
+                    start = 0
+                    while start < len(data):
+                        m = min(chunk_rows - fill, len(data) - start)
+                        if fill == 0 and m == chunk_rows:  # a whole piece as it comes
+                            yield data[start:start + m]
+                        else:
+                            buf[fill:fill + m] = data[start:start + m]
+                            fill += m
+                            if fill == chunk_rows:
+                                yield buf
+                                buf, fill = np.empty((chunk_rows, k)), 0
+                        start += m
+                    del data, batch
         except (OSError, pa.ArrowException) as exc:
             raise InputError(f"damaged Parquet data ({exc})", path=path) from None
+        if fill:
+            yield buf[:fill]
 
     return names, gen()
