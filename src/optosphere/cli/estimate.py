@@ -139,6 +139,7 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
     import time
 
     from ..estimation.stream import estimate_pieces
+    from ..io._overlap import WriteBehind, read_ahead
     from ..io.attitude import attitude_writer
     from ..io.log import iter_log, read_log
 
@@ -174,24 +175,40 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
                 digest.add(track)
                 held.append(track.rows() + (track.header_comments(),))
             return
+        # The C formatter writes the piece before while the C core estimates this one (and the
+        # next piece is read meanwhile: read_ahead in open_pieces), each in its own thread.
         writer = None
+
+        def write_one(track):
+            digest.add(track)
+            writer.write_parts(track.column_parts()[1])
+
+        behind = None
         try:
             for track in tracks:
-                cols, rows, decimals = track.rows()
                 if writer is None:
+                    cols, _, decimals = track.column_parts()
                     writer = attitude_writer(out_path, cols, decimals, comments=track.header_comments())
-                writer.write(rows)
-                digest.add(track)
+                    behind = WriteBehind(write_one)
+                behind.put(track)
+            if behind is not None:
+                behind.finish()
+                behind = None
             if writer is not None:
                 writer.close()
                 writer = None
         finally:
+            if behind is not None:
+                behind.cancel()
             if writer is not None:
                 writer.abort()
 
+    def open_pieces():
+        return read_ahead(pieces())
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        summary = estimate_pieces(pieces, layout, write, uncertainty=options["uncertainty"],
+        summary = estimate_pieces(open_pieces, layout, write, uncertainty=options["uncertainty"],
                                   monitor=options["monitor"], threads=options["threads"],
                                   motion_model=options.get("motion_model"), decimate=options.get("decimate", 1))
     if to_stdout and held:

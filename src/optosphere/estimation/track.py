@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..io.attitude import attitude_rows, write_attitude
+from ..io.attitude import attitude_rows, attitude_writer
 
 __all__ = ["Track", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED", "FLAG_UNMONITORED", "FLAG_SLOW",
            "FLAG_AFTER_GAP"]
@@ -154,9 +154,32 @@ class Track:
     def write(self, path: str | os.PathLike, progress=None) -> None:
         """Write the attitude file of docs/conventions.md §3 (extra columns: 1-sigma, sensors used, flags):
         CSV (``.gz`` compresses), or Parquet for a ``.parquet`` path."""
-        cols, data, decimals = self.extra_columns()
-        write_attitude(path, self.t, self.quat, self.euler_deg, cols, data, decimals, progress=progress,
-                       comments=self.header_comments())
+        cols, parts, decimals = self.column_parts()
+        n = len(self.t)
+        with attitude_writer(path, cols, decimals, comments=self.header_comments()) as w:
+            step = 262_144  # bounded temporaries (and progress) for a long track
+            for start in range(0, n, step):
+                w.write_parts([p[start:start + step] for p in parts])
+                if progress is not None:
+                    progress(min(n, start + step), n)
+
+    def column_parts(self) -> tuple[list[str], list[np.ndarray], list[int]]:
+        """The attitude file's rows as column blocks, as the table writers' ``write_parts``
+        takes them (no (n, k) table assembled): (extra column names, parts, extra decimals);
+        the parts give the eight columns of docs/conventions.md §3.3, then the extras."""
+        cols, parts, decimals = [], [self.t, self.quat, self.euler_deg], []
+        if self.sigma_euler_deg is not None:
+            cols += ["psi_z_sigma_deg", "psi_y_sigma_deg", "psi_x_sigma_deg", "sigma_deg"]
+            parts += [self.sigma_euler_deg, self.sigma_deg]
+            decimals += [12] * 4
+        cols += ["n_sensors", "flags"]
+        parts += [self.n_used, self.flags]
+        decimals += [0, 0]
+        if self.chi2 is not None:
+            cols += ["chi2", "chi2_dof", "excluded"]
+            parts += [self.chi2, self.chi2_dof, self.excluded]
+            decimals += [6, 0, 0]
+        return cols, parts, decimals
 
     write_csv = write  # the name the contract gives it (the suffix picks the format)
 

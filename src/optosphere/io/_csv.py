@@ -209,6 +209,23 @@ def _comment_lines(head: bytes) -> list[str]:
     return out
 
 
+#: Rows formatted at a time by :meth:`CsvTableWriter.write_parts` (a buffer of a few MB,
+#: reused: fresh memory for every block would cost page faults).
+_BLOCK_ROWS = 16384
+
+
+def _part(p: np.ndarray) -> np.ndarray:
+    """A column block as the C formatter reads it: 2-D, C-contiguous, float64 or int64."""
+    p = np.asarray(p)
+    if p.ndim == 1:
+        p = p[:, None]
+    if p.ndim != 2:
+        raise ValueError(f"a part must be (n,) or (n, k), got shape {p.shape}")
+    if p.dtype.kind in "iub" and p.dtype != np.float64:
+        return np.ascontiguousarray(p, dtype=np.int64)
+    return np.ascontiguousarray(p, dtype=np.float64)
+
+
 class CsvTableWriter(_PieceWriter):
     """Write a numeric CSV table in pieces, atomically (the file appears only when complete).
 
@@ -239,15 +256,44 @@ class CsvTableWriter(_PieceWriter):
                   if self.path.suffix == ".gz" else self.raw)
         self.f.write(_header(columns, comments))
         self.rows = 0
+        self._buf = None  # the C formatter's output buffer, reused for every block
 
     def write(self, data: np.ndarray, chunk_rows: int = 200_000) -> None:
         """Append rows ``data`` (n, k); NaN is written as an empty cell."""
         data = np.asarray(data, dtype=float)
         if data.ndim != 2 or data.shape[1] != self.k:
             raise ValueError(f"data has shape {data.shape} for {self.k} columns")
+        if _fastio is not None:
+            self.write_parts([data])
+            return
         for start in range(0, len(data), chunk_rows):
             self.f.write(_format_rows(data[start:start + chunk_rows], self.decimals))
         self.rows += len(data)
+
+    def write_parts(self, parts: Sequence[np.ndarray]) -> None:
+        """Append rows given as column blocks side by side: each part (n,) or (n, k_b), float
+        (NaN: an empty cell) or integer, the k_b adding up to the table's columns.  The C
+        formatter reads the parts as they are (no table is assembled) and fills a buffer that
+        is written as it is, a block of rows at a time."""
+        parts = [_part(p) for p in parts]
+        n = len(parts[0]) if parts else 0
+        widths = [p.shape[1] for p in parts]
+        if sum(widths) != self.k or any(len(p) != n for p in parts):
+            raise ValueError(f"parts of widths {widths} and lengths {[len(p) for p in parts]} for {self.k} columns")
+        if _fastio is None:
+            self.write(np.hstack(parts).astype(float))
+            return
+        kinds = [0 if p.dtype == np.float64 else 1 for p in parts]
+        block = _BLOCK_ROWS
+        if self._buf is None:
+            self._bound = _fastio.row_bound(tuple(self.decimals))
+            self._buf = bytearray(block * self._bound)
+        view = memoryview(self._buf)
+        dec = tuple(self.decimals)
+        for start in range(0, n, block):
+            m = _fastio.format_columns(parts, widths, kinds, dec, start, min(n, start + block), self._buf)
+            self.f.write(view[:m])
+        self.rows += n
 
     def close(self) -> None:
         """Finish the file and move it into place."""

@@ -150,9 +150,22 @@ static const char DIGITS2[201] =
 static const double POW10[19] = {1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9,
                                  1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18};
 
+/* Exactly eight digits of v < 10^8 at p (leading zeros kept). */
+static inline void put8(char *p, uint32_t v)
+{
+    const uint32_t hi = v / 10000u, lo = v % 10000u;
+    const uint32_t a = hi / 100u, b = hi % 100u, c = lo / 100u, d = lo % 100u;
+    memcpy(p, DIGITS2 + 2 * a, 2);
+    memcpy(p + 2, DIGITS2 + 2 * b, 2);
+    memcpy(p + 4, DIGITS2 + 2 * c, 2);
+    memcpy(p + 6, DIGITS2 + 2 * d, 2);
+}
+
 /* The digits of u at p; returns the end. */
 static char *put_uint(char *p, uint64_t u)
 {
+    if (u < 10) { *p++ = (char)('0' + u); return p; } /* the common small whole parts */
+    if (u < 100) { memcpy(p, DIGITS2 + 2 * u, 2); return p + 2; }
     char tmp[24];
     int n = 0;
     while (u >= 100) { /* two digits per division: the writer's hot loop */
@@ -187,6 +200,15 @@ static char *put_scaled(char *p, uint64_t u, int dec, int negative)
     return p;
 }
 
+/* The integer nearest x (ties to even, the default rounding mode) for 0 <= x < 2^52: adding
+ * 2^52 leaves no fraction bits, so the addition rounds.  libm's nearbyint is a function call
+ * on baseline x86-64 (no SSE4.1 round instruction), the writer's most frequent operation. */
+static inline double round_small(double x)
+{
+    const double two52 = 4503599627370496.0; /* (x + c) - c is no identity in IEEE: not folded */
+    return (x + two52) - two52;
+}
+
 /* 2^53: integers below it are exact doubles, so u / 10^dec (dec <= 18, 10^dec exact for
  * dec <= 22) is one correctly rounded division -- the same double strtod gives for the text
  * "u" with the point `dec` digits from the right.  That makes the round-trip test exact
@@ -199,7 +221,7 @@ static char *put_scaled(char *p, uint64_t u, int dec, int negative)
 static int reads_back(double a, int dec, uint64_t *u)
 {
     const double s = a * POW10[dec];
-    const double r = nearbyint(s);
+    const double r = s < 4503599627370496.0 ? round_small(s) : nearbyint(s);
     if (r / POW10[dec] == a) { *u = (uint64_t)r; return 1; }
     /* Below 2^52 s is within 1/4 of the exact product: far from a half, r was the nearest. */
     if (s < EXACT_INT / 2 && fabs(s - r) < 0.25) return 0;
@@ -253,7 +275,7 @@ static double round_scaled(double x, int dec)
 {
     const double a = x * POW10[dec];
     const double e = fma(x, POW10[dec], -a); /* x 10^dec = a + e exactly */
-    double r = nearbyint(a);
+    double r = round_small(a);
     const double d = a - r; /* exact: |d| <= 1/2 and a < 2^52 */
     const double hi = d - 0.5, lo = d + 0.5;
     if (hi > -e) r += 1.0;                                   /* above r + 1/2 */
@@ -304,14 +326,23 @@ static char *put_fixed(char *p, double v, int dec)
         *p++ = '.';
         char *end = p + dec;
         char *c = end;
-        while (c - p >= 2) {
-            const unsigned r = (unsigned)(f % 100);
-            f /= 100;
-            c -= 2;
-            c[0] = DIGITS2[2 * r];
-            c[1] = DIGITS2[2 * r + 1];
+        /* Eight digits at a time in 32-bit arithmetic (f < 10^18). */
+        while (c - p >= 8) {
+            put8(c - 8, (uint32_t)(f % 100000000u));
+            f /= 100000000u;
+            c -= 8;
         }
-        if (c > p) *--c = (char)('0' + f % 10);
+        {
+            uint32_t g = (uint32_t)f;
+            while (c - p >= 2) {
+                const unsigned r = g % 100;
+                g /= 100;
+                c -= 2;
+                c[0] = DIGITS2[2 * r];
+                c[1] = DIGITS2[2 * r + 1];
+            }
+            if (c > p) *--c = (char)('0' + g % 10);
+        }
         p = end;
     }
     return p;
@@ -372,7 +403,144 @@ done:
     return result;
 }
 
+/* Widest text put_fixed writes for `dec` decimals, with the separator after it. */
+static size_t cell_bound(int dec) { return dec < 0 ? 26 : (size_t)(23 + dec); }
+
+/* format_columns(parts: tuple of buffers, widths: tuple[int], kinds: tuple[int], decimals: tuple[int],
+ *                start: int, stop: int, out: writable buffer) -> int bytes
+ * Rows start..stop of a table given as column blocks side by side -- part b is a C-contiguous
+ * (n, widths[b]) array of float64 (kind 0) or int64 (kind 1) -- formatted as format_table
+ * does into `out` (which must hold (stop - start) times the row bound, row_bound() below).
+ * No table is assembled first (an attitude file's columns come from several arrays), and
+ * the caller writes `out` as it is (no bytes object, no copy). */
+#define MAX_PARTS 64
+static PyObject *format_columns(PyObject *self, PyObject *args)
+{
+    PyObject *parts_obj, *widths_obj, *kinds_obj, *dec_obj;
+    Py_ssize_t start, stop;
+    Py_buffer out;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOOOnnw*", &parts_obj, &widths_obj, &kinds_obj, &dec_obj, &start, &stop, &out))
+        return NULL;
+    PyObject *result = NULL;
+    Py_buffer bufs[MAX_PARTS];
+    int width[MAX_PARTS], kind[MAX_PARTS];
+    int *dec = NULL;
+    Py_ssize_t nparts = PySequence_Length(parts_obj), got = 0, ncols = 0;
+    if (nparts < 0) goto done;
+    if (nparts > MAX_PARTS || PySequence_Length(widths_obj) != nparts || PySequence_Length(kinds_obj) != nparts ||
+        start < 0 || stop < start) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "parts, widths and kinds do not match");
+        goto done;
+    }
+    for (Py_ssize_t b = 0; b < nparts; b++) {
+        PyObject *w = PySequence_GetItem(widths_obj, b), *k = PySequence_GetItem(kinds_obj, b);
+        width[b] = w ? (int)PyLong_AsLong(w) : -1;
+        kind[b] = k ? (int)PyLong_AsLong(k) : -1;
+        Py_XDECREF(w);
+        Py_XDECREF(k);
+        if (PyErr_Occurred()) goto done;
+        if (width[b] < 1 || (kind[b] != 0 && kind[b] != 1)) {
+            PyErr_SetString(PyExc_ValueError, "bad width or kind");
+            goto done;
+        }
+        ncols += width[b];
+    }
+    for (; got < nparts; got++) {
+        PyObject *o = PySequence_GetItem(parts_obj, got);
+        int ok = o ? PyObject_GetBuffer(o, &bufs[got], PyBUF_C_CONTIGUOUS) : -1;
+        Py_XDECREF(o);
+        if (ok < 0) goto done;
+        if ((size_t)bufs[got].len < (size_t)stop * (size_t)width[got] * 8u) {
+            got++;
+            PyErr_SetString(PyExc_ValueError, "a part has fewer rows than stop");
+            goto done;
+        }
+    }
+    if (PySequence_Length(dec_obj) != ncols) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "one decimals value per column");
+        goto done;
+    }
+    dec = (int *)PyMem_Malloc((size_t)(ncols > 0 ? ncols : 1) * sizeof(int));
+    if (!dec) { PyErr_NoMemory(); goto done; }
+    size_t row_bound = 1;
+    for (Py_ssize_t j = 0; j < ncols; j++) {
+        PyObject *o = PySequence_GetItem(dec_obj, j);
+        long d = o ? PyLong_AsLong(o) : -1;
+        Py_XDECREF(o);
+        if (d < -1 || d > 18) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "decimals must be -1..18");
+            goto done;
+        }
+        dec[j] = (int)d;
+        row_bound += cell_bound(dec[j]);
+    }
+    if ((size_t)out.len < (size_t)(stop - start) * row_bound) {
+        PyErr_SetString(PyExc_ValueError, "output buffer too small");
+        goto done;
+    }
+    {
+        char *const text = (char *)out.buf;
+        char *p = text;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t i = start; i < stop; i++) {
+            int j = 0;
+            for (Py_ssize_t b = 0; b < nparts; b++) {
+                const int w = width[b];
+                if (kind[b] == 0) {
+                    const double *x = (const double *)bufs[b].buf + (size_t)i * (size_t)w;
+                    for (int c = 0; c < w; c++, j++) {
+                        if (j) *p++ = ',';
+                        p = put_fixed(p, x[c], dec[j]);
+                    }
+                } else {
+                    const int64_t *x = (const int64_t *)bufs[b].buf + (size_t)i * (size_t)w;
+                    for (int c = 0; c < w; c++, j++) {
+                        if (j) *p++ = ',';
+                        if (dec[j] == 0) {
+                            const int64_t v = x[c];
+                            if (v < 0) *p++ = '-';
+                            p = put_uint(p, v < 0 ? (uint64_t)0 - (uint64_t)v : (uint64_t)v);
+                        } else {
+                            p = put_fixed(p, (double)x[c], dec[j]);
+                        }
+                    }
+                }
+            }
+            *p++ = '\n';
+        }
+        Py_END_ALLOW_THREADS
+        result = PyLong_FromSsize_t((Py_ssize_t)(p - text));
+    }
+done:
+    for (Py_ssize_t b = 0; b < got; b++) PyBuffer_Release(&bufs[b]);
+    PyMem_Free(dec);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* row_bound(decimals: tuple[int]) -> int: bytes format_columns may need per row. */
+static PyObject *row_bound(PyObject *self, PyObject *args)
+{
+    PyObject *dec_obj;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O", &dec_obj)) return NULL;
+    Py_ssize_t n = PySequence_Length(dec_obj);
+    if (n < 0) return NULL;
+    size_t bound = 1;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        PyObject *o = PySequence_GetItem(dec_obj, j);
+        long d = o ? PyLong_AsLong(o) : -1;
+        Py_XDECREF(o);
+        if (PyErr_Occurred()) return NULL;
+        bound += cell_bound((int)d);
+    }
+    return PyLong_FromSize_t(bound);
+}
+
 static PyMethodDef methods[] = {
+    {"format_columns", format_columns, METH_VARARGS, "Format column blocks as CSV rows into a buffer."},
+    {"row_bound", row_bound, METH_VARARGS, "Bytes per row format_columns may need."},
     {"parse_table", parse_table, METH_VARARGS, "Parse numeric CSV rows into a float64 buffer."},
     {"format_table", format_table, METH_VARARGS, "Format a float64 table as CSV rows."},
     {NULL, NULL, 0, NULL},

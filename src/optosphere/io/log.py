@@ -114,11 +114,12 @@ class Log:
         faster)."""
         log = object.__new__(cls)
         c = counts.view()
-        nan = np.isnan(c)
-        half = nan[:, :, 0] != nan[:, :, 1]
-        if half.any():
-            c = c.copy()
-            c[half] = np.nan
+        if len(c) and np.isnan(np.add.reduce(c, axis=None)):  # some reading missing: pair them
+            nan = np.isnan(c)
+            half = nan[:, :, 0] != nan[:, :, 1]
+            if half.any():
+                c = c.copy()
+                c[half] = np.nan
         c.setflags(write=False)
         for k, v in (("t", np.ascontiguousarray(t, dtype=float)), ("counts", c), ("squal", squal),
                      ("names", tuple(names)), ("source", source), ("motion_model", motion_model)):
@@ -352,8 +353,10 @@ def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str
     _check_finite_time(path, t, line_of_row)
     t = _in_seconds(path, t, line_of_row, time_unit)
     counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
-    huge = np.abs(counts) > MAX_COUNT
-    if huge.any():
+    # Two reductions that skip NaN (no temporaries as large as the counts), the exact scan
+    # only when they find a count out of range.
+    if len(d) and (np.fmax.reduce(counts, axis=None) > MAX_COUNT or np.fmin.reduce(counts, axis=None) < -MAX_COUNT):
+        huge = np.abs(counts) > MAX_COUNT
         k, i, a = np.argwhere(huge)[0]
         v = counts[k, i, a]
         what = "infinite count" if np.isinf(v) else f"count {v:.6g} is beyond any sensor's 32-bit register (|c| > 2^31)"

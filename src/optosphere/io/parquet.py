@@ -6,8 +6,9 @@ column each; "no value" (an empty CSV cell, NaN in the arrays) is a Parquet null
 Polars, DuckDB and Dask see a missing value.  Columns written with 0 decimals in the CSV
 (counts, squal, flags, sensor masks) are 32-bit integers when every value of the first rows
 written is whole (64-bit beyond 2^31), else float64.  Reading gives float64 with NaN for null,
-whatever the column type was.  Compression: LZ4 (the fastest codec to read here; measured
-~3x cheaper than snappy for logs of whole counts; every Parquet reader of the last years takes it).
+whatever the column type was.  Compression: LZ4 for integer columns (the fastest codec to read
+here; measured ~3x cheaper than snappy for logs of whole counts; every Parquet reader of the last
+years takes it), none for float columns (the digits of an attitude do not compress).
 
 Everything here is written atomically (a temporary file, renamed when complete), like the
 CSV files.  The CSV path never imports pyarrow.
@@ -82,6 +83,17 @@ def _column(pa, values: np.ndarray, integer: bool):
     return pa.array(v, mask=mask)
 
 
+def _column_of(pa, values: np.ndarray, integer: bool):
+    """One Arrow array of one column of a part: integer arrays as they are (int32 when they
+    fit), floats as :func:`_column` makes them."""
+    if values.dtype.kind in "iu":
+        v = np.ascontiguousarray(values)
+        if len(v) and (v.max() >= 2**31 or v.min() < -2**31):
+            return pa.array(v.astype(np.int64))
+        return pa.array(v.astype(np.int32)) if integer else pa.array(v.astype(np.float64))
+    return _column(pa, values, integer)
+
+
 def _batch(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]):
     data = np.asarray(data, dtype=np.float64)
     if data.ndim != 2 or data.shape[1] != len(columns):
@@ -122,20 +134,38 @@ class ParquetTableWriter(_PieceWriter):
 
     def write(self, data: np.ndarray) -> None:
         """Append rows ``data`` (n, k) float (NaN: null)."""
-        batch = _batch(self.pa, self.columns, data, self.integer)
+        self._write_batch(_batch(self.pa, self.columns, data, self.integer), len(data))
+
+    def write_parts(self, parts: Sequence[np.ndarray]) -> None:
+        """Append rows given as column blocks side by side (each (n,) or (n, k_b), float with
+        NaN as null, or integer), as :meth:`CsvTableWriter.write_parts`: one Arrow array per
+        column straight from its block, no table assembled."""
+        arrays = []
+        for p in parts:
+            p = np.asarray(p)
+            cols = [p] if p.ndim == 1 else [p[:, j] for j in range(p.shape[1])]
+            for v in cols:
+                arrays.append(_column_of(self.pa, v, self.integer[len(arrays)]))
+        if len(arrays) != len(self.columns):
+            raise ValueError(f"parts give {len(arrays)} columns for {len(self.columns)}")
+        n = len(arrays[0]) if arrays else 0
+        self._write_batch(self.pa.RecordBatch.from_arrays(arrays, names=self.columns), n)
+
+    def _write_batch(self, batch, n: int) -> None:
         if self.meta is not None:
             batch = batch.replace_schema_metadata(self.meta)
         if self.writer is None:
             self.schema = batch.schema
             # Floats do not compress by dictionary; LZ4 reads fastest (see the module docstring).
-            self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression=COMPRESSION, use_dictionary=False)
+            self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression=_codecs(self.pa, self.schema),
+                                                use_dictionary=False)
         elif batch.schema != self.schema:
             # A later piece's column has fractions where the first was whole (or the reverse).
             batch = self.pa.RecordBatch.from_arrays(
                 [self._cast(batch.column(j), self.schema.field(j).type) for j in range(len(self.columns))],
                 schema=self.schema)
         self.writer.write_batch(batch, row_group_size=ROW_GROUP_ROWS)
-        self.rows += len(data)
+        self.rows += n
 
     def _cast(self, arr, typ):
         if arr.type == typ:
@@ -164,6 +194,13 @@ class ParquetTableWriter(_PieceWriter):
                 self.writer.close()
         finally:
             _discard(self.tmp)
+
+
+def _codecs(pa, schema) -> dict:
+    """Compression per column: LZ4 for integers (counts, flags, masks: they shrink several
+    times), none for float64 (an attitude's digits do not compress: LZ4 gains ~8 % there and
+    costs the writer ~15 % of its time)."""
+    return {f.name: (COMPRESSION if pa.types.is_integer(f.type) else "none") for f in schema}
 
 
 def comments(path) -> list[str]:
@@ -248,26 +285,36 @@ def _select(path, pf, wanted, required: Sequence[str]) -> list[str]:
     return names
 
 
+#: Rows converted at a time into the (n, k) result: a block of every column stays in the
+#: cache while it is interleaved (column by column over the whole piece, each column's pass
+#: would stream the whole result through memory again: ~3x slower for 17 columns).
+_BLOCK_ROWS = 8192
+
+
 def _to_numpy(pa, table_or_batch, names: Sequence[str], out: np.ndarray | None = None) -> np.ndarray:
     """The columns ``names`` as one float64 array (n, k), null -> NaN (into ``out`` if given).
 
-    Each column's values are viewed in place (no Arrow copy or cast) and converted once, by
-    the assignment into the result."""
+    Each column's values are viewed in place (no Arrow copy or cast where it has no nulls)
+    and converted once, by the assignment into the result."""
     n = table_or_batch.num_rows
     out = np.empty((n, len(names))) if out is None else out
-    for j, c in enumerate(names):
+    cols = []
+    for c in names:
         col = table_or_batch.column(c)
         chunks = col.chunks if isinstance(col, pa.ChunkedArray) else [col]
-        row = 0
+        parts = []
         for ch in chunks:
-            m = len(ch)
             if ch.null_count == 0 and (pa.types.is_integer(ch.type) or pa.types.is_floating(ch.type)):
-                out[row:row + m, j] = ch.to_numpy(zero_copy_only=True)
+                parts.append(ch.to_numpy(zero_copy_only=True))
             elif pa.types.is_null(ch.type):
-                out[row:row + m, j] = np.nan
+                parts.append(np.full(len(ch), np.nan))
             else:
-                out[row:row + m, j] = ch.cast(pa.float64()).to_numpy(zero_copy_only=False)  # null -> NaN
-            row += m
+                parts.append(ch.cast(pa.float64()).to_numpy(zero_copy_only=False))  # null -> NaN
+        cols.append(parts[0] if len(parts) == 1 else np.concatenate(parts) if parts else np.zeros(0))
+    for r in range(0, n, _BLOCK_ROWS):
+        s = slice(r, min(n, r + _BLOCK_ROWS))
+        for j, v in enumerate(cols):
+            out[s, j] = v[s]
     return out
 
 
@@ -311,20 +358,17 @@ def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int 
         try:
             for g in range(pf.metadata.num_row_groups):
                 for batch in pf.iter_batches(batch_size=chunk_rows, row_groups=[g], columns=names, use_threads=True):
-                    data = _to_numpy(pa, batch, names)
-                    start = 0
-                    while start < len(data):
-                        m = min(chunk_rows - fill, len(data) - start)
-                        if fill == 0 and m == chunk_rows:  # a whole piece as it comes
-                            yield data[start:start + m]
-                        else:
-                            buf[fill:fill + m] = data[start:start + m]
-                            fill += m
-                            if fill == chunk_rows:
-                                yield buf
-                                buf, fill = np.empty((chunk_rows, k)), 0
+                    start, n = 0, batch.num_rows
+                    while start < n:
+                        m = min(chunk_rows - fill, n - start)
+                        # Converted straight into the piece (one pass over the values).
+                        _to_numpy(pa, batch.slice(start, m), names, out=buf[fill:fill + m])
+                        fill += m
                         start += m
-                    del data, batch
+                        if fill == chunk_rows:
+                            yield buf
+                            buf, fill = np.empty((chunk_rows, k)), 0
+                    del batch
         except (OSError, pa.ArrowException) as exc:
             raise InputError(f"damaged Parquet data ({exc})", path=path) from None
         if fill:

@@ -1,0 +1,143 @@
+"""Reading, computing and writing in pieces at the same time: one piece ahead, one behind.
+
+A log read in pieces spends its time in three places that can run at once on a machine
+with more than one core: parsing the next piece (the C parser, or pyarrow), estimating this
+one (the C core) and formatting and writing the one before (the C formatter, the file).
+All three release the GIL in their C parts, so two helper threads are enough: one reads a
+piece ahead (:func:`read_ahead`), one writes behind (:class:`WriteBehind`).  Order is kept,
+errors reach the caller where they would have been raised without the threads, and memory
+stays bounded (at most one piece waiting in each queue).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from typing import Callable, Iterable, Iterator, TypeVar
+
+__all__ = ["read_ahead", "WriteBehind"]
+
+T = TypeVar("T")
+
+_END = object()
+
+
+class _Failed:
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+def read_ahead(items: Iterable[T], depth: int = 1) -> Iterator[T]:
+    """``items`` in order, the next ``depth`` of them produced in a thread while the caller
+    works on the current one.
+
+    An exception of the producer is raised in the caller when it asks for that item (after
+    the items before it).  When the caller stops early (an error, ``close()``), the producer
+    is told to stop and its iterator is closed in its own thread (files it opened are closed).
+    """
+    q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+
+    def put(x) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(x, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce():
+        it = iter(items)
+        try:
+            for x in it:
+                if not put(x):
+                    break
+            else:
+                put(_END)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            put(_Failed(exc))
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                try:
+                    close()
+                except Exception:  # noqa: BLE001 - the caller's error matters more
+                    pass
+
+    th = threading.Thread(target=produce, name="optosphere-read-ahead", daemon=True)
+    th.start()
+    try:
+        while True:
+            x = q.get()
+            if x is _END:
+                return
+            if isinstance(x, _Failed):
+                raise x.exc
+            yield x
+    finally:
+        stop.set()
+        th.join()
+
+
+class WriteBehind:
+    """Call ``write(item)`` for each item :meth:`put` here, in order, in a thread.
+
+    :meth:`put` waits while ``depth`` items are queued (bounded memory) and raises the
+    writer's error, if it had one, at the next :meth:`put` or at :meth:`finish`, which waits
+    for every item to be written.  :meth:`cancel` drops what is queued and waits for the
+    thread to end (after an error of the caller's); neither opens, closes nor removes any
+    file: that stays with the caller (the atomic writers' publish or discard).
+    """
+
+    def __init__(self, write: Callable[[T], None], depth: int = 1):
+        self._write = write
+        self._q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+        self._error: BaseException | None = None
+        self._cancel = threading.Event()
+        self._th = threading.Thread(target=self._run, name="optosphere-write-behind", daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        while True:
+            x = self._q.get()
+            if x is _END:
+                return
+            if self._error is None and not self._cancel.is_set():
+                try:
+                    self._write(x)
+                except BaseException as exc:  # noqa: BLE001 - raised in the caller
+                    self._error = exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            exc, self._error = self._error, None
+            raise exc
+
+    def put(self, item: T) -> None:
+        self._raise()
+        while True:
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                if not self._th.is_alive():  # pragma: no cover - the thread never ends early
+                    raise RuntimeError("the writer thread ended") from None
+                self._raise()
+
+    def finish(self) -> None:
+        """Wait until everything put is written; raise the writer's error if it had one."""
+        self._q.put(_END)
+        self._th.join()
+        self._raise()
+
+    def cancel(self) -> None:
+        """Stop writing (drop what is queued) and wait for the thread."""
+        self._cancel.set()
+        while True:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                break
+        self._q.put(_END)
+        self._th.join()

@@ -1,0 +1,99 @@
+"""Reading ahead and writing behind (io/_overlap.py): order kept, errors where they belong,
+nothing published after a failure in a later piece."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+import optosphere as osp
+from optosphere.cli import main
+from optosphere.errors import InputError
+from optosphere.io._overlap import WriteBehind, read_ahead
+
+
+def test_read_ahead_keeps_order_and_raises_where_the_producer_failed():
+    def produce():
+        yield from range(5)
+        raise InputError("bad piece", path="x.csv", row=7)
+
+    got = []
+    with pytest.raises(InputError, match="line 7"):
+        for x in read_ahead(produce()):
+            got.append(x)
+    assert got == [0, 1, 2, 3, 4]  # every item before the error, in order
+
+
+def test_read_ahead_stopped_early_closes_the_producer():
+    closed = threading.Event()
+
+    def produce():
+        try:
+            for i in range(1000):
+                yield i
+        finally:
+            closed.set()  # the file a reader opened would be closed here
+
+    it = read_ahead(produce())
+    assert [next(it) for _ in range(3)] == [0, 1, 2]
+    it.close()
+    assert closed.wait(5)
+
+
+def test_write_behind_writes_in_order_and_reports_the_writers_error():
+    seen = []
+    w = WriteBehind(seen.append)
+    for i in range(20):
+        w.put(i)
+    w.finish()
+    assert seen == list(range(20))
+
+    def fail(x):
+        if x == 3:
+            raise OSError(28, "No space left on device")
+        seen.append(x)
+
+    seen.clear()
+    w = WriteBehind(fail)
+    with pytest.raises(OSError, match="No space"):
+        for i in range(50):
+            w.put(i)
+        w.finish()
+    w.cancel()
+    assert seen == [0, 1, 2]  # nothing after the failure is written
+
+
+def test_estimate_failing_in_a_later_piece_keeps_the_old_attitude_file(tmp_path):
+    """The attitude file is published only when every piece was read, estimated and written:
+    a bad row in the last piece (read ahead in a thread) leaves the old file and no
+    temporary behind, and the error names the file's line."""
+    sim = osp.simulate(osp.Layout.octant(), duration_s=3.0, dt_s=0.005, rounding=True, seed=3)
+    log_p, lay_p, out = tmp_path / "log.csv", tmp_path / "layout.toml", tmp_path / "att.csv"
+    sim.log.write_csv(log_p)
+    sim.layout.to_toml(lay_p)
+    out.write_text("t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg\n")  # an older attitude file
+    lines = log_p.read_text().splitlines()
+    lines[550] = lines[550].replace(",", ",x", 1)  # line 551, in the fifth piece of 128 rows
+    log_p.write_text("\n".join(lines) + "\n")
+    status = main(["estimate", str(log_p), "--layout", str(lay_p), "-o", str(out), "--chunk-rows", "128",
+                   "--quiet", "--force"])
+    assert status == 2
+    assert out.read_text() == "t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["att.csv", "layout.toml", "log.csv"]
+
+
+def test_estimate_file_to_file_is_the_one_piece_result(tmp_path):
+    """Read ahead, estimated, written behind in pieces: the bytes of Track.write of one
+    estimate() of the whole log, CSV and (with pyarrow) Parquet."""
+    sim = osp.simulate(osp.Layout.octant(), duration_s=4.0, dt_s=0.002, rounding=True, seed=4)
+    log_p, lay_p = tmp_path / "log.csv", tmp_path / "layout.toml"
+    sim.log.write_csv(log_p)
+    sim.layout.to_toml(lay_p)
+    log = osp.read_log(log_p, sim.layout)
+    osp.estimate(log, sim.layout).write(tmp_path / "whole.csv")
+    assert main(["estimate", str(log_p), "--layout", str(lay_p), "-o", str(tmp_path / "att.csv"),
+                 "--chunk-rows", "256", "--quiet"]) == 0
+    assert (tmp_path / "att.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
+    assert np.isfinite(log.t).all()
