@@ -427,6 +427,29 @@ int osp_btwc_fixed(const osp_layout *lay, const double counts[], uint32_t mask, 
 }
 #endif
 
+int osp_layout_set_calibration_cov(osp_layout *lay, const double *cov)
+{
+    const int m = 3 * lay->n_sensors;
+    int j, k, i;
+    if (cov == NULL) {
+        lay->cal_full = NULL;
+        return OSP_OK;
+    }
+    for (j = 0; j < m; j++)
+        for (k = 0; k < m; k++) {
+            const double a = cov[j * m + k], b = cov[k * m + j];
+            if (!isfinite(a) || fabs(a - b) > 1e-9 * (fabs(a) + fabs(b))) return OSP_EINVAL;
+        }
+    lay->cal_full = cov;
+    lay->any_cal = 0;
+    for (i = 0; i < lay->n_sensors; i++)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) lay->cal_cov[i][j][k] = cov[(3 * i + j) * m + 3 * i + k];
+    for (j = 0; j < m * m; j++)
+        if (cov[j] != 0.0) lay->any_cal = 1;
+    return OSP_OK;
+}
+
 int osp_layout_cov(const osp_layout *lay, uint32_t mask, double cov_rad2[3][3])
 {
     double info[6] = {0, 0, 0, 0, 0, 0}, shifted[6], d[3], l[3], inv[3][3];
@@ -526,6 +549,45 @@ void osp_estimator_init(osp_estimator *est, const osp_layout *lay, int with_cov)
     est->motion = OSP_MOTION_CONTINUOUS; /* physical motion (docs/motion.md) */
     est->decimate = 1;
     est->n_sub_used = lay->n_sensors;
+    est->gap_factor = OSP_GAP_FACTOR;
+}
+
+int osp_estimator_time(osp_estimator *est, double t_s)
+{
+    double d[OSP_GAP_WINDOW], last, dmin, ref, v;
+    int k = 0, j, m, gap = 0;
+    const int cap = OSP_GAP_WINDOW + 1;
+    if (!isfinite(t_s)) return OSP_EINVAL;
+    last = est->n_recent > 0 ? est->t_recent[(est->t_next + cap - 1) % cap] : 0.0;
+    if (est->n_recent > 0 && !(t_s > last)) return OSP_EINVAL;
+    if (est->n_timed < est->n_samples) est->n_timed = est->n_samples;
+    est->n_timed++;
+    /* The intervals before this one, oldest first: between the stored times. */
+    for (j = est->n_recent - 1; j >= 1; j--) {
+        const int a = (est->t_next + cap - 1 - j) % cap, b = (est->t_next + cap - j) % cap;
+        d[k++] = est->t_recent[b] - est->t_recent[a];
+    }
+    if (k >= OSP_GAP_MIN_INTERVALS && est->gap_factor > 0.0) {
+        const double dt = t_s - last;
+        dmin = d[0];
+        for (j = 1; j < k; j++)
+            if (d[j] < dmin) dmin = d[j];
+        /* The median is at least the smallest interval: only beyond that is the sort needed. */
+        if (dt > est->gap_factor * dmin) {
+            for (j = 1; j < k; j++) { /* insertion sort of at most OSP_GAP_WINDOW values */
+                v = d[j];
+                for (m = j - 1; m >= 0 && d[m] > v; m--) d[m + 1] = d[m];
+                d[m + 1] = v;
+            }
+            ref = (k % 2) ? d[k / 2] : (d[k / 2 - 1] + d[k / 2]) / 2.0; /* as numpy.median */
+            gap = dt > est->gap_factor * ref;
+        }
+    }
+    est->t_recent[est->t_next] = t_s;
+    est->t_next = (est->t_next + 1) % cap;
+    if (est->n_recent < cap) est->n_recent++;
+    if (gap && est->gap_sample == 0) est->gap_sample = est->n_timed;
+    return gap;
 }
 
 /* Forget the coning history and any pending output interval. */
@@ -654,6 +716,8 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
         for (k = 0; k < 3; k++) est->cov_c_rad2[j][k] = cov_c_rad2 != NULL ? cov_c_rad2[j][k] : 0.0;
     est->n_samples = 0;
     est->n_unsolved = 0;
+    est->n_recent = est->t_next = 0; /* a new start: the time-gap rule restarts too */
+    est->n_timed = est->gap_sample = 0;
     est->prev_solved = 2; /* a new start, as init: the sensors' remainders are zero */
     memset(est->cal_f, 0, sizeof est->cal_f);
     fold_clear(est);
@@ -740,6 +804,23 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
     }
 }
 
+void osp_chain_step(const double dq[4], double quat[4])
+{
+    double q[4], n;
+    int j;
+    osp_quat_multiply(dq, quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
+    n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    if (fabs(n - 1.0) < 1e-6) {
+        /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
+         * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
+        const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
+        for (j = 0; j < 4; j++) quat[j] = q[j] * inv;
+    } else {
+        n = sqrt(n);
+        for (j = 0; j < 4; j++) quat[j] = q[j] / n;
+    }
+}
+
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
 static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
@@ -748,13 +829,14 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     const osp_layout *lay = est->layout;
     const double(*P)[3];
     unsigned flags = 0;
-    double q[4], Pout[3][3];
+    double Pout[3][3];
     int i, j, k, solved, apply;
     const osp_gain *g = NULL;
     /* Under decimation the output interval's covariance is the sum of its samples' (the fold):
      * the rounding cross term between intervals and the calibration share are not propagated
      * there (docs/motion.md); estimation/_engine_numpy.py makes the same choice. */
     const int coning = est->motion != OSP_MOTION_FIXED_AXIS || est->decimate > 1, decim = est->decimate > 1;
+    osp_increment *const rec = est->record;
 
     mask &= lay->full_mask;
     if (sol != NULL) {
@@ -806,22 +888,19 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
             P = (const double(*)[3])est->fold_cov_rad2;
         }
     }
+    if (rec != NULL) rec->applied = 0;
     if (apply) {
-        double dq[4], n;
+        double dq[4];
         if (decim)
             memcpy(dq, est->fold_quat, sizeof dq); /* the composed samples of the interval */
         else
             osp_quat_from_rotvec(phi, dq); /* eq. 8 */
-        osp_quat_multiply(dq, est->quat, q); /* q_n = q(phi_n) (x) q_(n-1), docs/conventions.md §1 */
-        n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
-        if (fabs(n - 1.0) < 1e-6) {
-            /* The chain stays unit to rounding: 1/sqrt(1 + d) = 1 - d/2 + 3d^2/8, remainder
-             * 5|d|^3/16 < 1e-18, instead of a sqrt and four divisions. */
-            const double d = n - 1.0, inv = 1.0 - d * (0.5 - 0.375 * d);
-            for (j = 0; j < 4; j++) est->quat[j] = q[j] * inv;
+        if (rec != NULL) {
+            /* The blocked batch chains the increments itself (osp_block_chain). */
+            memcpy(rec->dq, dq, sizeof dq);
+            rec->applied = 1;
         } else {
-            n = sqrt(n);
-            for (j = 0; j < 4; j++) est->quat[j] = q[j] / n;
+            osp_chain_step(dq, est->quat);
         }
         if (est->with_cov) {
             /* P_C,n = Exp(phi) P_C,n-1 Exp(phi)^T + P_n - (A X + X^T A^T): the recursion of
@@ -869,15 +948,29 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                                                          : R[j][0] * X[0][k] + R[j][1] * X[1][k] + R[j][2] * X[2][k];
                 cross = 1;
             }
-            for (j = 0; j < 3; j++)
-                for (k = 0; k < 3; k++)
-                    T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
-                              R[j][2] * est->cov_c_rad2[2][k];
-            for (j = 0; j < 3; j++)
-                for (k = j; k < 3; k++)
-                    est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
-                        T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + P[j][k] +
-                        (cross ? -(AX[j][k] + AX[k][j]) : 0.0) + (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+            {
+                /* Q_n = P_n - (A X + X^T A^T) (+ the shared rounding of equal readings): the
+                 * increment's own term, summed before it is added to the propagated P_C, so that
+                 * the blocked batch, which propagates the Q_n in order itself (osp_block_chain),
+                 * gets these bits. */
+                double Q[3][3];
+                for (j = 0; j < 3; j++)
+                    for (k = j; k < 3; k++)
+                        Q[j][k] = Q[k][j] = (P[j][k] + (cross ? -(AX[j][k] + AX[k][j]) : 0.0)) +
+                                            (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+                if (rec != NULL) {
+                    memcpy(rec->q_rad2, Q, sizeof Q);
+                } else {
+                    for (j = 0; j < 3; j++)
+                        for (k = 0; k < 3; k++)
+                            T[j][k] = R[j][0] * est->cov_c_rad2[0][k] + R[j][1] * est->cov_c_rad2[1][k] +
+                                      R[j][2] * est->cov_c_rad2[2][k];
+                    for (j = 0; j < 3; j++)
+                        for (k = j; k < 3; k++)
+                            est->cov_c_rad2[j][k] = est->cov_c_rad2[k][j] =
+                                T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
+                }
+            }
             if (lay->any_cal && !decim) {
                 /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */
                 const int np3 = 3 * lay->n_sensors;
@@ -925,14 +1018,33 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     /* An interval with an unsolved sample keeps what was measured of it in the chain, but its
      * increment is not known. */
     if (flags & OSP_FLAG_UNSOLVED) phi[0] = phi[1] = phi[2] = OSP_NAN;
-    if (est->n_unsolved > 0) flags |= OSP_FLAG_AFTER_GAP;
+    if (est->n_unsolved > 0 || (est->gap_sample != 0 && est->n_samples + 1 >= est->gap_sample))
+        flags |= OSP_FLAG_AFTER_GAP; /* after an unsolved sample or a jump in t (osp_estimator_time) */
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
 
     /* The reported covariance: the noise's and, with a calibration covariance, F S F^T. */
     for (j = 0; j < 3; j++)
         for (k = 0; k < 3; k++) Pout[j][k] = est->cov_c_rad2[j][k];
-    if (lay->any_cal && est->with_cov) {
+    if (lay->any_cal && est->with_cov && lay->cal_full != NULL) {
+        /* All of S, with the terms between sensors: Pout += F S F^T, F (3, 3N). */
+        const int m = 3 * lay->n_sensors;
+        double FS[3][3 * OSP_MAX_SENSORS];
+        int m2, a;
+        for (j = 0; j < 3; j++)
+            for (a = 0; a < m; a++) {
+                double fs = 0.0;
+                for (m2 = 0; m2 < m; m2++) fs += est->cal_f[j][m2] * lay->cal_full[m2 * m + a];
+                FS[j][a] = fs;
+            }
+        for (j = 0; j < 3; j++)
+            for (k = j; k < 3; k++) {
+                double acc = 0.0;
+                for (a = 0; a < m; a++) acc += FS[j][a] * est->cal_f[k][a];
+                Pout[j][k] += acc;
+                if (k != j) Pout[k][j] += acc;
+            }
+    } else if (lay->any_cal && est->with_cov) {
         for (i = 0; i < lay->n_sensors; i++) {
             const double(*S)[3] = lay->cal_cov[i];
             double FS[3][3];

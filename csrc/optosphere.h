@@ -99,6 +99,16 @@ extern "C" {
  *  every sample after the first unsolved one (as `FLAG_AFTER_GAP` in Python). */
 #define OSP_FLAG_AFTER_GAP 32u
 
+/** The time-gap rule (osp_estimator_time(); docs/conventions.md §3.2 "Time gaps"; Python
+ *  optosphere.io.log.time_gaps): a sample whose interval t_n - t_(n-1) exceeds gap_factor
+ *  (default OSP_GAP_FACTOR) times the median of the up to OSP_GAP_WINDOW intervals before it
+ *  (at least OSP_GAP_MIN_INTERVALS of them) ends a jump in t: samples were lost, the
+ *  rotation in between is unknown, and it and every later sample carry OSP_FLAG_AFTER_GAP.
+ *  The rule looks only backwards, so a log, its pieces and a stream get the same flags. */
+#define OSP_GAP_FACTOR 5.0
+#define OSP_GAP_WINDOW 16
+#define OSP_GAP_MIN_INTERVALS 4
+
 /** Largest plausible |count| of one reading: 2^31, the range of a 32-bit delta register.
  *  A larger value (or NaN, inf) is not a reading: the sensor is treated as giving none,
  *  so one corrupted value can neither overflow the arithmetic nor spoil the monitor's
@@ -210,6 +220,10 @@ typedef struct osp_layout {
     double cal_de[OSP_MAX_SENSORS][3][2][2];
     double sens_mm_per_rad[OSP_MAX_SENSORS][2][3];
     int any_cal; /**< some sensor has a calibration covariance */
+    /** The calibration's covariance with the terms between sensors, (3N, 3N) row-major in
+     *  sensor order (osp_layout_set_calibration_cov; refers to, does not copy, the caller's
+     *  array), or NULL: the per-sensor blocks cal_cov are all. */
+    const double *cal_full;
     /** w_i B_i^T B_i, upper triangle {xx, xy, xz, yy, yz, zz}, rad^-2. */
     double info_rad2inv[OSP_MAX_SENSORS][6];
     /** Largest eigenvalue of the full layout's information, rad^-2 (the scale of the
@@ -266,7 +280,28 @@ typedef struct osp_estimator {
     double fold_cov_rad2[3][3]; /**< sum of the pending samples' increment covariances */
     unsigned fold_flags;     /**< flags of the pending samples (UNSOLVED if one was) */
     int fold_valid;          /**< 1 if a pending sample was solved */
+    /* The time-gap rule (osp_estimator_time; OSP_GAP_FACTOR). */
+    /** A jump in t is an interval beyond gap_factor times the median of the previous ones;
+     *  OSP_GAP_FACTOR after init; set it after init to change it (<= 0 or NaN: no rule). */
+    double gap_factor;
+    double t_recent[OSP_GAP_WINDOW + 1]; /**< the latest times given, a ring (t_next is the next slot) */
+    int n_recent;            /**< times in t_recent, 0..OSP_GAP_WINDOW + 1 */
+    int t_next;              /**< slot of t_recent the next time goes to */
+    uint64_t n_timed;        /**< the sample number (1-based) of the latest time given */
+    uint64_t gap_sample;     /**< sample number of the first jump in t since init/reset; 0: none */
+    /** NULL (default): the estimator chains the increments. Else each output sample's increment
+     *  quaternion and covariance term go here and the attitude and covariance stay as they
+     *  are: the blocked batch (osp_batch.h) chains them in order itself. */
+    struct osp_increment *record;
 } osp_estimator;
+
+/** An output sample's increment, for osp_estimator.record: the chain's step is then
+ *  q_n = dq (x) q_(n-1) (renormalised) and P_C,n = R(dq) P_C,n-1 R(dq)^T + q_rad2, if applied. */
+typedef struct osp_increment {
+    double dq[4];         /**< the increment's quaternion (the fold's product when decimating) */
+    double q_rad2[3][3];  /**< its covariance term Q_n (rounding cross terms included), rad^2 */
+    int applied;          /**< 0: the sample was not solved and the chain does not move */
+} osp_increment;
 
 /** Result of one sample. */
 typedef struct osp_sample {
@@ -314,6 +349,19 @@ void osp_quat_to_euler_zyx_deg(const double q[4], double euler_deg[3]);
  *         cannot observe the three rotation axes.
  */
 int osp_layout_init(osp_layout *lay, int n_sensors, const osp_sensor sensors[]);
+
+/**
+ * Give the layout the calibration's whole covariance of every sensor's (misalignment_deg,
+ * scale[0], scale[1]), (3N, 3N) row-major in sensor order, deg^2, deg, 1 (Python:
+ * Layout.calibration_cov_full): a self-calibration's parameters are correlated between
+ * sensors through the increments they share, and the attitude covariance's calibration share
+ * F S F^T (osp_sensor.calibration_cov) then uses all of S. The layout refers to `cov` (it must
+ * outlive the layout); its diagonal blocks replace the sensors' calibration_cov. Call after
+ * osp_layout_init and before the estimators start. NULL: back to the per-sensor blocks (as
+ * they are now).
+ * @return OSP_OK, or OSP_EINVAL (not finite or not symmetric) with the layout unchanged
+ */
+int osp_layout_set_calibration_cov(osp_layout *lay, const double *cov);
 
 /**
  * Gain of any pattern of sensors (paper eq. 7): `L = (B^T W B)^-1 B^T W` over the
@@ -367,6 +415,23 @@ int osp_estimator_reset(osp_estimator *est, const double quat[4], const double c
  * @return OSP_OK or OSP_EINVAL (nothing changed)
  */
 int osp_estimator_set_motion(osp_estimator *est, int motion, int decimate);
+
+/**
+ * The time of a sample, for the time-gap rule (OSP_GAP_FACTOR): call it once per sample, in
+ * order, before or after the sample's osp_update* call. The time goes to the sample after
+ * the later of the last one timed and the last one processed (so samples processed without
+ * a time are skipped, and a program may give the times of a block of samples before
+ * processing them). A jump in t marks that sample and every later one OSP_FLAG_AFTER_GAP
+ * (until osp_estimator_reset), as Python's time_gaps does. It does not restart the coning
+ * history: a changed interval needs osp_estimator_restart_coning() before that sample (as
+ * Python's coning.restarts, which a jump always is).
+ *
+ * @param t_s  the sample's time, s (any unit works: the rule compares intervals), finite,
+ *             larger than the previous one
+ * @return 1 if the interval ending at t_s is a jump in t, 0 if not, OSP_EINVAL (time not
+ *         finite or not increasing: not registered, nothing changed)
+ */
+int osp_estimator_time(osp_estimator *est, double t_s);
 
 /** Forget the previous increments of the coning correction: call it when the next sample
  *  does not follow the last one at the same interval (a dropped sample, a time gap) or when

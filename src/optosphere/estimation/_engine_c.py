@@ -28,7 +28,7 @@ from ..geometry.layout import Layout
 from ..io.log import Log
 from . import coning
 from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
-from .track import Track
+from .track import FLAG_AFTER_GAP, Track
 
 _core = _native.core
 
@@ -87,8 +87,7 @@ class Estimator(_Base):
     threads : int or None
         Cores :meth:`batch` uses (None: all this process may run on; 1, the default: the
         sequential loop of the firmware library).  See the attribute ``threads``.
-        Under ``"continuous"`` the sequential loop runs whatever ``threads`` says (the
-        coning correction needs each sample's predecessors).
+        Any motion model and decimation; the result is the sequential loop's bit for bit.
 
     Notes
     -----
@@ -119,7 +118,8 @@ class Estimator(_Base):
         super().__init__(
             f(layout.position_mm), f(layout.x_axis), f(layout.y_axis), f(layout.counts_per_mm),
             f(layout.noise_mm), f(layout.misalignment_deg), f(layout.scale), bool(uncertainty),
-            f(layout.rounding), None if layout.calibration_cov is None else f(layout.calibration_cov),
+            f(layout.rounding), None if layout.calibration_cov is None else f(
+                layout.calibration_cov if layout.calibration_cov_full is None else layout.calibration_cov_full),
         )
         self.layout = layout
         if int(decimate) != decimate or decimate < 1:
@@ -129,8 +129,7 @@ class Estimator(_Base):
         self.motion_model = motion_model
         #: Threads of :meth:`batch` (None: all cores). 1 (default): the firmware's sequential
         #: loop, bit for bit the same as repeated :meth:`update`; more: blocks of rows in parallel
-        #: (``csrc/osp_batch.h``), the same increments, monitor decisions and flags, the attitude
-        #: to rounding (~1e-13), the same bits for any number of threads > 1.
+        #: (``csrc/osp_batch.h``), with the same result bit for bit.
         self.threads = resolve_threads(threads)
         self.monitor_config = None
         self.exclusion = False
@@ -161,6 +160,18 @@ class Estimator(_Base):
         f = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
         super().reset(f(quat), f(cov_c))
 
+    def time(self, t_s: float) -> bool:
+        """The time of the next sample, s, for the time-gap rule of the C core
+        (``osp_estimator_time``, docs/conventions.md §3.2 *Time gaps*): call it before
+        :meth:`update` of that sample.  Returns True if the interval ending at ``t_s`` is a
+        jump in ``t`` (beyond ``gap_factor`` times the median of the up to 16 intervals before
+        it); that sample and every later one then carry ``FLAG_AFTER_GAP`` until :meth:`reset`.
+        :meth:`batch` with ``t`` does this for every row.  ValueError if ``t_s`` is not finite
+        or not after the previous time."""
+        gap = np.zeros(1, dtype=np.int64)
+        self._times(np.array([t_s], dtype=np.float64), gap)
+        return bool(gap[0])
+
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
               squal: ArrayLike | None = None, restart: ArrayLike | None = None) -> Track:
         """Process many samples, continuing from the current state.
@@ -170,8 +181,10 @@ class Estimator(_Base):
         counts : array_like, shape (n, N, 2)
             Counts per interval, NaN where a sensor gave no reading.
         t : array_like, shape (n,), optional
-            Times for the returned track, s; default: the sample numbers since the
-            estimator started (1, 2, ...).
+            Times of the samples, s, strictly increasing (also across calls); default: the
+            sample numbers since the estimator started (1, 2, ...).  Given, they also feed
+            the C core's time-gap rule (:meth:`time`): from a jump in ``t`` on, every row
+            carries ``FLAG_AFTER_GAP``, as :func:`optosphere.estimate` flags it.
         euler : bool
             Compute Euler angles (``euler_deg``; NaN-filled if False).
         squal : array_like, shape (n, N), optional
@@ -190,10 +203,6 @@ class Estimator(_Base):
             ``chi2_dof`` and ``excluded`` (n,) too.  Decimating, one row per completed
             output interval (at the time of its last sample).
         """
-        if restart is not None:
-            cut = np.flatnonzero(np.asarray(restart, bool).reshape(-1)[1:]) + 1
-            if cut.size:
-                return self._batch_segments(counts, t, euler, squal, cut)
         c = np.ascontiguousarray(counts, dtype=np.float64)
         N = self.n_sensors
         if c.ndim != 3 or c.shape[1:] != (N, 2):
@@ -201,6 +210,11 @@ class Estimator(_Base):
         n_in = len(c)
         start = self.n_samples
         k = self.decimate
+        if t is not None:
+            t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+            if len(t) != n_in:
+                raise ValueError(f"t has {len(t)} values for {n_in} rows")
+            self._times(t, np.zeros(n_in, dtype=np.int64))
         ends = np.flatnonzero((self.pending + np.arange(1, n_in + 1)) % k == 0)  # rows completing an output
         n = len(ends)
         quat = np.empty((n, 4))
@@ -210,7 +224,14 @@ class Estimator(_Base):
         sig = np.empty((n, 3)) if self.uncertainty else None
         n_used = np.empty(n, dtype=np.int64)
         flags = np.empty(n, dtype=np.int64)
-        mon = ()
+        rs = None
+        if restart is not None:
+            rs = np.ascontiguousarray(restart, dtype=bool).reshape(-1)
+            if len(rs) != n_in:
+                raise ValueError(f"restart has {len(rs)} values for {n_in} rows")
+            if not rs.any():
+                rs = None
+        mon = (None, None, None, None)
         if self.monitoring:
             sq = None
             if squal is not None and self.monitor_config.min_squal is not None:
@@ -218,38 +239,19 @@ class Estimator(_Base):
                 if sq.shape != (n_in, N):
                     raise ValueError(f"squal must have shape ({n_in}, {N}), got {sq.shape}")
             mon = (sq, np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
-        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon)
+        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon, rs)
         if not euler and not self.uncertainty:
             eul.fill(np.nan)
         if t is None:
             t = np.arange(start + 1, start + n_in + 1, dtype=np.float64)
-        else:
-            t = np.asarray(t, dtype=np.float64).reshape(-1)
-            if len(t) != n_in:
-                raise ValueError(f"t has {len(t)} values for {n_in} rows")
+        if self.gap_sample:
+            # The C step flags the samples from the jump on; the threaded blocks (own estimators)
+            # are flagged here by the same sample numbers.
+            flags |= np.where(start + ends + 1 >= self.gap_sample, FLAG_AFTER_GAP, 0)
         t = t[ends]
-        if mon:
+        if self.monitoring:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
-
-
-    def _batch_segments(self, counts, t, euler, squal, cut) -> Track:
-        """:meth:`batch` in pieces, the coning history restarted before each row of ``cut``."""
-        c = np.asarray(counts, dtype=np.float64)
-        n = len(c)
-        if t is None:
-            t = np.arange(self.n_samples + 1, self.n_samples + n + 1, dtype=np.float64)
-        t = np.asarray(t, dtype=np.float64).reshape(-1)
-        if len(t) != n:
-            raise ValueError(f"t has {len(t)} values for {n} rows")
-        sq = None if squal is None else np.asarray(squal, dtype=np.float64)
-        bounds = [0, *cut.tolist(), n]
-        parts = []
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            if a > 0:
-                self.restart_coning()
-            parts.append(self.batch(c[a:b], t[a:b], euler=euler, squal=None if sq is None else sq[a:b]))
-        return Track.concatenate(parts)
 
 
 def resolve_threads(threads: int | None) -> int:
