@@ -1,23 +1,29 @@
 """A log larger than memory: ``optosphere estimate`` on a 10-hour 8 kHz 8-sensor log in bounded memory.
 
     python benchmarks/bench_bigfile.py --dir BIG [--hours 10] [--rate-hz 8000] [--format parquet] [--check]
+    python benchmarks/bench_bigfile.py --dir BIG --hours 0.25,0.5,1 --rate-hz 8000    # peak vs length
 
-Writes the log piece by piece (simulated pieces of whole counts, one after the other in
-time; never the whole log in memory), runs ``optosphere estimate`` on it in a child process
-and reports the child's peak resident memory (the goal: <= 1 GB) and its time beside the
-plain C loop's rate of this machine.  ``--check`` runs it again with pieces four times as
-large and compares the two attitude files row by row: equal bit for bit, as the one-piece
-result is (tests/test_stream_parquet.py and bench_files.py compare with one piece in memory,
-which a log of this size does not fit).
+Writes the log piece by piece (never the whole log in memory), runs ``optosphere estimate``
+on it in a child process and reports the child's peak resident memory (the goal: <= 1 GB)
+and its time; several ``--hours`` give the peak for each length (it must not grow with
+the log).  ``--check`` runs it again with pieces four times as large and compares the two
+attitude files: their bytes (the Parquet writer's row groups do not depend on the pieces),
+hashed one after the other, so that only one attitude file is on disk at a time; as the
+one-piece result in memory is (tests/test_stream_parquet.py and bench_files.py compare
+with that, which a log of this size does not fit).
 
-A 10-hour 8 kHz log is 288 M rows: ~20 GB as Parquet, ~45 GB for the attitude with every
-column, plus ~2x for --check; ``--no-uncertainty`` (fewer columns) and ``--hours`` make it
-smaller.  Not a test.
+The log: pieces of 2^16 rows of the simulator's whole counts (smooth continuous motion,
+rounding) from a pool of 8 seeds, one after the other, times continuing: the simulator's
+continuous motion needs ~8 KB a row while it integrates, so 288 M rows of it would take
+hours; the estimator's work per row is the same.  A 10-hour 8 kHz log is 288 M rows: ~6 GB
+as Parquet, ~30 GB for the attitude with every column (``--no-uncertainty``: fewer
+columns); ``--hours`` makes it smaller.  Not a test.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import resource
 import shutil
@@ -29,29 +35,50 @@ from pathlib import Path
 import numpy as np
 
 import optosphere as osp
-from optosphere.io._tables import CHUNK_ROWS, iter_table, table_writer
+from optosphere.io._tables import CHUNK_ROWS, table_writer
 from optosphere.io.log import log_columns
 
 
-def write_log(path: Path, layout: osp.Layout, rows: int, rate_hz: float, piece: int = 1 << 20) -> osp.Layout:
-    """The log in pieces: each simulated with its own seed, times continuing; returns the
+def write_log(path: Path, layout: osp.Layout, rows: int, rate_hz: float, piece: int = 1 << 16,
+              pool: int = 8) -> osp.Layout:
+    """The log in pieces from a pool of simulated pieces, times continuing; returns the
     layout to estimate it with (the design with the whole counts' rounding noise)."""
     cols, decimals = log_columns(layout.names, squal=False)
     dt = 1.0 / rate_hz
-    done = 0
+    cache = path.parent / f"pool-{rate_hz:g}hz-{piece}x{pool}.npy"  # simulated once per folder
+    if cache.exists():
+        blocks = list(np.load(cache))
+    else:
+        blocks = []
+        for k in range(pool):
+            sim = osp.simulate(layout, duration_s=piece * dt, dt_s=dt, motion_kind="smooth", rounding=True,
+                               seed=100 + k)
+            blocks.append(sim.log.counts.reshape(len(sim.t), -1)[:piece])
+        np.save(cache, np.stack(blocks))
+    sim = osp.simulate(layout, duration_s=16 * dt, dt_s=dt, rounding=True, seed=1)  # its layout
+    done, k = 0, 0
     with table_writer(path, cols, decimals) as w:
-        k = 0
         while done < rows:
-            m = min(piece, rows - done)
-            sim = osp.simulate(layout, duration_s=m * dt, dt_s=dt, motion_kind="smooth", rounding=True, seed=100 + k)
-            m = min(m, len(sim.t))
-            t = (done + 1 + np.arange(m)) * dt
-            w.write(np.hstack([t[:, None], sim.log.counts[:m].reshape(m, -1)]))
+            c = blocks[k % pool]
+            m = min(len(c), rows - done)
+            t = (done + 1 + np.arange(m)) / rate_hz
+            w.write(np.hstack([t[:, None], c[:m]]))
             done += m
             k += 1
-            print(f"\r  writing the log: {100 * done / rows:5.1f} %", end="", flush=True)
+            if k % 64 == 0 or done == rows:
+                print(f"\r  writing the log: {100 * done / rows:5.1f} %", end="", flush=True)
     print()
     return sim.layout
+
+
+def file_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(16 << 20)
+            if not b:
+                return h.hexdigest()
+            h.update(b)
 
 
 def run_estimate(log: Path, layout: Path, out: Path, extra: list[str]) -> tuple[float, float]:
@@ -79,7 +106,7 @@ def run_estimate(log: Path, layout: Path, out: Path, extra: list[str]) -> tuple[
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dir", required=True, help="folder for the log and attitude files (needs the disk space)")
-    ap.add_argument("--hours", type=float, default=10.0)
+    ap.add_argument("--hours", default="10", help="log length, h; several comma-separated: one run each")
     ap.add_argument("--rate-hz", type=float, default=8000.0)
     ap.add_argument("--format", choices=("parquet", "csv"), default="parquet")
     ap.add_argument("--no-uncertainty", action="store_true")
@@ -89,41 +116,33 @@ def main() -> None:
     d = Path(a.dir)
     d.mkdir(parents=True, exist_ok=True)
     layout = osp.Layout.octant()
-    rows = int(round(a.hours * 3600 * a.rate_hz))
-    log = d / f"big-{a.hours:g}h-{a.rate_hz:g}hz.{a.format}"
-    lay = d / "layout.toml"
-    print(f"{rows:,} rows ({a.hours:g} h at {a.rate_hz:g} Hz) x {layout.n_sensors} sensors; {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.1f}")
-    if not log.exists():
-        t0 = time.perf_counter()
-        write_log(log, layout, rows, a.rate_hz).to_toml(lay)
-        print(f"  log written in {time.perf_counter() - t0:.0f} s: {log.stat().st_size / 1e9:.1f} GB")
+    print(f"{layout.n_sensors} sensors at {a.rate_hz:g} Hz; {os.cpu_count()} CPUs, load average "
+          f"{' '.join(f'{v:.1f}' for v in os.getloadavg())}; pieces of {CHUNK_ROWS} rows")
     extra = ["--no-uncertainty"] if a.no_uncertainty else []
-    out = d / f"attitude.{a.format}"
-    t, peak = run_estimate(log, lay, out, extra)
-    print(f"  estimate file to file: {t:.0f} s ({rows / t / 1e6:.2f} M rows/s), peak memory {peak:.0f} MB "
-          f"(goal <= 1024 MB: {'met' if peak <= 1024 else 'NOT met'}); attitude {out.stat().st_size / 1e9:.1f} GB")
-    if a.check:
-        out2 = d / f"attitude-4x.{a.format}"
-        t2, peak2 = run_estimate(log, lay, out2, extra + ["--chunk-rows", str(4 * CHUNK_ROWS)])
-        _, p1 = iter_table(out, None, [])
-        _, p2 = iter_table(out2, None, [])
-        same, n = True, 0
-        buf = np.empty((0, 0))
-        for x in p1:
-            x = x[0]
-            while len(buf) < len(x):
-                y = next(p2)[0]
-                buf = y if buf.size == 0 else np.vstack([buf, y])
-            same &= np.array_equal(x, buf[:len(x)], equal_nan=True)
-            buf = buf[len(x):]
-            n += len(x)
-        print(f"  again with 4x pieces: {t2:.0f} s, peak {peak2:.0f} MB; the {n:,} rows are "
-              f"{'identical' if same else 'DIFFERENT'}")
-        out2.unlink()
-    out.unlink()
-    if not a.keep:
-        log.unlink()
+    for hours in [float(h) for h in a.hours.split(",")]:
+        rows = int(round(hours * 3600 * a.rate_hz))
+        log = d / f"big-{hours:g}h-{a.rate_hz:g}hz.{a.format}"
+        lay = d / "layout.toml"
+        print(f"{rows:,} rows ({hours:g} h)")
+        if not log.exists() or not lay.exists():
+            t0 = time.perf_counter()
+            write_log(log, layout, rows, a.rate_hz).to_toml(lay)
+            print(f"  log written in {time.perf_counter() - t0:.0f} s: {log.stat().st_size / 1e9:.2f} GB")
+        out = d / f"attitude.{a.format}"
+        t, peak = run_estimate(log, lay, out, extra)
+        print(f"  estimate file to file: {t:.1f} s ({rows / t / 1e6:.2f} M rows/s), peak memory {peak:.0f} MB "
+              f"(goal <= 1024 MB: {'met' if peak <= 1024 else 'NOT met'}); attitude {out.stat().st_size / 1e9:.2f} GB; "
+              f"load {os.getloadavg()[0]:.1f}", flush=True)
+        if a.check:
+            h1 = file_hash(out)
+            out.unlink()
+            t2, peak2 = run_estimate(log, lay, out, extra + ["--chunk-rows", str(4 * CHUNK_ROWS)])
+            same = file_hash(out) == h1
+            print(f"  again with 4x pieces: {t2:.1f} s, peak {peak2:.0f} MB; the attitude files are "
+                  f"{'identical (the same bytes)' if same else 'DIFFERENT'}")
+        out.unlink()
+        if not a.keep:
+            log.unlink()
 
 
 if __name__ == "__main__":

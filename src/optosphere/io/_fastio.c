@@ -19,6 +19,9 @@
 
 static int is_blank(char c) { return c == ' ' || c == '\t'; }
 
+static const double PARSE_POW10[19] = {1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9,
+                                       1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18};
+
 /* Parse one field [p, end) into *out.  Empty or nan -> NaN.  Returns 0 on success. */
 static int parse_field(const char *p, const char *end, double *out)
 {
@@ -117,9 +120,38 @@ static PyObject *parse_table(PyObject *self, PyObject *args)
             const char *f = p;
             double *dst = o + row * nuse;
             for (;;) {
+                if (col >= ncols) { bad = 1; break; }
+                if (slot[col] >= 0) {
+                    /* Inline fast path: a plain integer of at most 18 digits ended by ',' or
+                     * the line end (what loggers write for counts); anything else -- a
+                     * decimal point, blanks, CR, an empty cell -- goes to parse_field. */
+                    const char *q = f;
+                    int neg = 0;
+                    if (q < eol && (*q == '-' || *q == '+')) { neg = (*q == '-'); q++; }
+                    const char *d0 = q;
+                    int64_t v = 0;
+                    while (q < eol && (unsigned)(*q - '0') < 10u && q - d0 < 18) { v = v * 10 + (*q - '0'); q++; }
+                    int frac = 0;
+                    if (q < eol && *q == '.' && q > d0) {
+                        /* A decimal (t): its digits as an integer m < 2^53 over 10^frac, frac
+                         * <= 18: both exact doubles, so the one division rounds correctly --
+                         * the double strtod gives (Clinger's fast path). */
+                        const char *e0 = ++q;
+                        while (q < eol && (unsigned)(*q - '0') < 10u && (q - d0) - 1 < 18) { v = v * 10 + (*q - '0'); q++; }
+                        frac = (int)(q - e0);
+                        if (frac == 0 || v > 9007199254740992LL) q = d0; /* "5." or too many digits: the slow path */
+                    }
+                    if (q > d0 && (q == eol || *q == ',')) {
+                        dst[slot[col]] = frac ? (neg ? -(double)v : (double)v) / PARSE_POW10[frac]
+                                              : (double)(neg ? -v : v);
+                        col++;
+                        if (q == eol) break;
+                        f = q + 1;
+                        continue;
+                    }
+                }
                 const char *comma = memchr(f, ',', (size_t)(eol - f));
                 const char *fe = comma ? comma : eol;
-                if (col >= ncols) { bad = 1; break; }
                 if (slot[col] >= 0 && parse_field(f, fe, dst + slot[col]) != 0) { bad = 1; break; }
                 col++;
                 if (!comma) break;
