@@ -290,3 +290,22 @@ def test_attitude_files_with_unsolved_rows_read_back(tmp_path):
     p = write(tmp_path, "t,qw,qx,qy,qz\n0.1,1,0,0,0\n0.2,,0,0,0\n", name="half.csv")
     with pytest.raises(osp.InputError, match=r"line 3, column qw.*1 of its 4 cells empty"):
         osp.read_attitude(p)
+
+
+def test_decimal_text_reads_as_the_double_python_reads(tmp_path):
+    """The C parser's inline decimal path (digits over a power of ten) gives, bit for bit, the
+    correctly rounded double (Python's float, strtod): short and long decimals, signs, the
+    edges of its exact range (2^53, 18 digits) and the forms it hands to strtod."""
+    rng = np.random.default_rng(7)
+    cells = [repr(float(x)) for x in rng.uniform(-1e4, 1e4, 400)]
+    cells += [f"{x:.{k}f}" for x, k in zip(rng.uniform(0, 4000, 400), rng.integers(0, 13, 400))]
+    cells += [repr(float(x)) for x in rng.random(300) * 10.0 ** rng.integers(-5, 17, 300)]
+    cells += ["0.30000000000000004", "1700000000.000123", "-0.0", "0.0", "9007199254740993.0",
+              "9007199254740992.5", "123456789012345678.5", "0.123456789012345678", ".5", "5.", "+1.25",
+              "1e5", "0.1e1", "-7", "000.0100"] * 3
+    cells = cells[: len(cells) // 5 * 5]
+    rows = [cells[i:i + 5] for i in range(0, len(cells), 5)]
+    p = write(tmp_path, "a,b,c,d,e\n" + "\n".join(",".join(r) for r in rows) + "\n")
+    back = files._read_table(p, None, []).data
+    want = np.array([[float(c) for c in r] for r in rows])
+    assert np.array_equal(back.view(np.int64), want.view(np.int64))  # the same bits, -0.0 included
