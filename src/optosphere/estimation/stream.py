@@ -86,7 +86,8 @@ class StreamSummary:
             self.unresolved += int(np.count_nonzero(track.flags & FLAG_UNRESOLVED))
             self.excluded_any |= int(np.bitwise_or.reduce(track.excluded)) if len(track) else 0
         if track.cov_c is not None and len(track):
-            self.last_sigma_deg = float(track.sigma_deg[-1])
+            # The last row's only (Track.sigma_deg would take the trace of every row).
+            self.last_sigma_deg = float(np.degrees(np.sqrt(np.trace(track.cov_c[-1]))))
 
 
 def _config(monitor) -> MonitorConfig | None:
