@@ -172,13 +172,18 @@ def main() -> None:
         print("\nin memory, one piece (read_log, estimate, Track.write):")
         for name, s in stages:
             print(f"  {name:<14} {s:7.2f} s  {n / s / 1e6:6.2f} M rows/s  {s / t_c:5.1f} x the C loop's time")
+        import filecmp
+
+        same_csv = filecmp.cmp(d / "attitude.csv", d / "attitude-whole.csv", shallow=False)
+        print(f"\nCSV file to file in pieces = Track.write of one piece in memory: "
+              f"{'identical bytes' if same_csv else 'DIFFERENT'}")
         if have_pq:
             import pyarrow.parquet as pq
 
             a_file = pq.read_table(d / "attitude.parquet")
             a_whole = pq.read_table(d / "attitude-whole.parquet")
             same = a_file.equals(a_whole)
-            print(f"\nfile to file in pieces = one piece in memory: {'identical' if same else 'DIFFERENT'} "
+            print(f"Parquet file to file in pieces = one piece in memory: {'identical' if same else 'DIFFERENT'} "
                   f"({a_file.num_rows:,} rows x {a_file.num_columns} columns)")
         if os.getloadavg()[0] > 1.5 * (os.cpu_count() or 1):
             print(f"note: load average {os.getloadavg()[0]:.1f}: the machine is shared, figures are not representative")
