@@ -76,6 +76,10 @@ def main(argv=None) -> int:
           f"{r_c_cov / r_c:4.2f} x")
     print(f"  {'plain C loop with monitor + 1-sigma (osp_run_monitored)':<66}{r_c_mon / 1e6:8.3f}   "
           f"{r_c_mon / r_c:4.2f} x")
+    # Untimed first: the monitor's first call imports scipy.stats for its thresholds (~0.3-3 s)
+    # and the first large outputs are fresh pages; the first timed figure (the default's) paid
+    # both, which made threads=2 look slower than threads=1.
+    osp.estimate(log.slice(0, 50_000), layout)
     rates = {}
     tracks = {}
     for mon in (True, False):
