@@ -332,11 +332,22 @@ def read_table(path, wanted=None, required: Sequence[str] = ()) -> tuple[list[st
     """
     pa, pf = _open(path)
     names = _select(path, pf, wanted, required)
+    # Row group by row group straight into the result: no Arrow table of the whole file
+    # beside it (half the memory, and the values are converted while they are in the cache).
+    out = np.empty((pf.metadata.num_rows, len(names)))
+    row = 0
     try:
-        table = pf.read(columns=names)
+        for g in range(pf.metadata.num_row_groups):
+            part = pf.read_row_group(g, columns=names, use_threads=True)
+            m = part.num_rows
+            if row + m > len(out):
+                raise InputError("damaged Parquet data (more rows than its metadata says)", path=path)
+            _to_numpy(pa, part, names, out=out[row:row + m])
+            row += m
+            del part
     except (OSError, pa.ArrowException) as exc:
         raise InputError(f"damaged Parquet data ({exc})", path=path) from None
-    return names, _to_numpy(pa, table, names)
+    return names, out[:row]
 
 
 def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int = ROW_GROUP_ROWS
