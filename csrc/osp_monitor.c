@@ -34,10 +34,9 @@ static int lowest_bit(uint32_t m)
 #endif
 }
 
-/* The window test skipped while a carried bound shows it passes (osp_monitor.row_root):
- * double builds only (in float the slack would swallow the margin, and on a
- * single-precision FPU the double bookkeeping would cost more than it saves). */
-#define OSP_WIN_SKIP (!OSP_MONITOR_FLOAT)
+/* OSP_MONITOR_FAST_WINDOW (osp_monitor.h): the window statistic's short form and the
+ * window test skipped while a carried bound shows it passes (osp_monitor.row_root). */
+#define OSP_WIN_SKIP OSP_MONITOR_FAST_WINDOW
 #define OSP_U 1.1102230246251565e-16 /* 2^-53, the unit roundoff of double */
 
 #if OSP_MONITOR_CACHE < 2
@@ -242,7 +241,7 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_mo
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) {
                 pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
-#if !OSP_MONITOR_FLOAT /* the window statistic's rounding bound (double builds only) */
+#if OSP_WIN_SKIP /* the window statistic's rounding bound */
                 pat->kappa += fabs(pat->cov_rad2[j][k]) * sqrt(mon->win_info_diag[j] * mon->win_info_diag[k]);
 #endif
             }
@@ -541,7 +540,7 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
     res->phi_m[0] = p0;
     res->phi_m[1] = p1;
     res->phi_m[2] = p2;
-#if !OSP_MONITOR_FLOAT
+#if OSP_WIN_SKIP
     if (res->dof >= 1) {
         const double u = OSP_U;
         const int N = mon->layout->n_sensors;

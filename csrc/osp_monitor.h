@@ -88,6 +88,21 @@ typedef float osp_mreal;
 typedef double osp_mreal;
 #endif
 
+/**
+ * The window test's fast path (1, the default of double builds): its statistic as
+ * (S - b^T P b) / W with a rounding bound (the residuals only near the threshold), and the
+ * test skipped in rows where a bound carried from its last computation shows it passes.
+ * Every decision is that of computing the residuals in every row (0, the float builds'
+ * default, where the bounds would be too loose to pay): tests/test_c_core.py builds both
+ * and compares them row by row.
+ */
+#ifndef OSP_MONITOR_FAST_WINDOW
+#define OSP_MONITOR_FAST_WINDOW (!OSP_MONITOR_FLOAT)
+#endif
+#if OSP_MONITOR_FAST_WINDOW && OSP_MONITOR_FLOAT
+#error "OSP_MONITOR_FAST_WINDOW needs double statistics (OSP_MONITOR_FLOAT 0)"
+#endif
+
 /** Patterns (sets of used sensors) whose test matrices are kept, besides the full one.
  *  Each costs (12 + 3 N) doubles; a fault needs about 2 + 2 * max_excluded. */
 #ifndef OSP_MONITOR_CACHE

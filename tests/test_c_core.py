@@ -87,6 +87,27 @@ def test_c_unit_tests_under_asan_ubsan(tmp_path, unit):
     assert "runtime error" not in res.stderr, res.stderr
 
 
+def test_fast_window_test_decides_as_the_residuals_every_row(tmp_path):
+    """OSP_MONITOR_FAST_WINDOW (the window statistic's short form with its rounding bound,
+    and the test skipped while a bound carried by the triangle inequality passes) against
+    the residuals computed in every row: every row's flags, sensors, dof, chi2 and attitude
+    the same, in scenarios where the window test alarms and excludes (tests/c/monitor_trace.c:
+    missing readings, a slow bias, 40000-count readings, whole counts with rounding)."""
+    cc = _compiler()
+    out = {}
+    for fast in (0, 1):
+        exe = tmp_path / f"trace{fast}"
+        _build(cc, [ROOT / "tests" / "c" / "monitor_trace.c", *CORE_SOURCES], exe,
+               STRICT + ["-O2", f"-DOSP_MONITOR_FAST_WINDOW={fast}"])
+        res = _run(exe)
+        assert res.returncode == 0, res.stderr
+        out[fast] = res.stdout.splitlines()
+    assert out[1] == out[0]
+    m = re.fullmatch(r"window_alarms (\d+) rows (\d+)", out[1][-1])
+    assert m and int(m.group(1)) >= 5 and int(m.group(2)) == 16000, out[1][-1]  # the window test does alarm
+    assert sum(line.split()[3] != "0" for line in out[1][:-1]) > 100  # and exclusions follow
+
+
 def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
     """No globals: threads with their own structs, all at once, under ThreadSanitizer.
 

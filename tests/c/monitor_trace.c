@@ -1,0 +1,74 @@
+/*
+ * The monitor's decisions row by row, printed, for tests/test_c_core.py to compare between
+ * builds: OSP_MONITOR_FAST_WINDOW=1 (the window statistic's short form, the window test
+ * skipped while its carried bound passes) must decide exactly as =0 (the residuals in every
+ * row). Scenarios that exercise the window test: scattered missing readings (the window
+ * pattern changes every few rows), a slow bias only the window sees, a spike, a stuck
+ * sensor, readings of 40000 counts (the short form's rounding grows with them), and whole
+ * counts of rounding sensors (the window's own weights). Prints one line per row and, last,
+ * "window_alarms N rows N".
+ */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "osp_monitor.h"
+
+#include "check.h"
+
+static osp_layout lay;
+static osp_monitor mon;
+static osp_estimator est;
+static long window_alarms, rows;
+
+static void run(int rounding, double scale_counts, int window, int n)
+{
+    osp_sensor s[8];
+    osp_monitor_config cfg;
+    double carry[16] = {0};
+    int r, j;
+    octant(s, 100.0);
+    for (j = 0; j < 8; j++) s[j].rounding = rounding;
+    if (osp_layout_init(&lay, 8, s) != OSP_OK || osp_monitor_config_init(&cfg, 1e-3, 1e-2) != OSP_OK) return;
+    cfg.window = window;
+    cfg.hold_off = 20;
+    cfg.readmit_after = 10;
+    if (osp_monitor_init(&mon, &lay, &cfg) != OSP_OK) return;
+    osp_estimator_init(&est, &lay, 1);
+    for (r = 0; r < n; r++) {
+        double phi[3], c[16];
+        osp_sample out;
+        osp_decision d;
+        phi[0] = scale_counts * (0.004 + 0.002 * sin(0.01 * r));
+        phi[1] = scale_counts * 0.003 * cos(0.013 * r);
+        phi[2] = scale_counts * 0.001;
+        osp_layout_predict(&lay, phi, c);
+        for (j = 0; j < 16; j++) c[j] += 0.35 * 1.7 * urand(); /* ~0.35 counts rms */
+        if (r > n / 5 && r < n / 3) c[4] += 0.25;          /* s2's slow bias: the window's */
+        if (r == n / 2) c[9] += 40.0;                       /* a spike on s4 */
+        if (r > 2 * n / 3 && r < 3 * n / 4) c[12] = c[13] = 0.0; /* s6 stuck at zero */
+        if (rounding)
+            for (j = 0; j < 16; j++) { /* whole counts, the remainder carried */
+                const double v = c[j] + carry[j], k = floor(v + 0.5);
+                carry[j] = v - k;
+                c[j] = k;
+            }
+        for (j = 0; j < 8; j++)
+            if (urand() > 0.98) c[2 * j] = c[2 * j + 1] = NAN; /* 1 % missing */
+        osp_update_monitored(&est, &mon, c, NULL, &out, &d);
+        if (d.flags & OSP_FLAG_SLOW) window_alarms++;
+        rows++;
+        printf("%d %u %lx %lx %d %.17g %.17g\n", r, out.flags, (unsigned long)d.used, (unsigned long)d.excluded, d.dof,
+               d.chi2, out.quat[0]);
+    }
+}
+
+int main(void)
+{
+    run(0, 1.0, 50, 6000);
+    run(0, 100.0, 50, 3000); /* ~40000 counts per reading */
+    run(1, 1.0, 50, 4000);
+    run(0, 1.0, 7, 3000);
+    printf("window_alarms %ld rows %ld\n", window_alarms, rows);
+    return failures + checks; /* check.h's counters: unused here */
+}
