@@ -79,3 +79,17 @@ def test_named_continuous_motions(kind):
     assert 0.5 < rate.max() < 1000.0  # deg/s: something moves, nothing absurd
     again = osp.simulate(duration_s=3.0, dt_s=0.005, motion_kind=kind, cone_hz=2.0, cone_deg=1.0, noise=False, seed=2)
     np.testing.assert_array_equal(sim.log.counts, again.log.counts)
+
+
+@pytest.mark.parametrize("kind", ["smooth", "vibration", "manoeuvre"])
+def test_long_runs_are_evaluated_in_chunks_with_the_same_values(kind, monkeypatch):
+    # A continuous motion's truth is evaluated a chunk of rows at a time (a 1-hour 1 kHz run
+    # in one go needed ~28 GB of temporaries); chunks of 7 rows give the one-chunk values.
+    from optosphere.simulation import simulator
+    args = dict(duration_s=1.0, dt_s=0.005, motion_kind=kind, cone_hz=2.0, cone_deg=1.0, seed=4)
+    whole = osp.simulate(**args)
+    monkeypatch.setattr(simulator, "_TRUTH_ROWS", 7)
+    chunked = osp.simulate(**args)
+    for name in ("dtheta_c", "phi_c", "quat"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(whole, name))
+    np.testing.assert_array_equal(chunked.log.counts, whole.log.counts)

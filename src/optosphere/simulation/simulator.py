@@ -134,6 +134,28 @@ def readings_counts(layout: Layout, phi_c: np.ndarray) -> np.ndarray:
 _BLAS_ROWS = 2048
 
 
+#: Intervals of a continuous motion evaluated at once in :func:`simulate`: the quadrature and
+#: a vibration's spectral sums need ~8 KB of temporaries a row, so a 1-hour 1 kHz run in one
+#: go needed ~28 GB; in chunks of 16 384 rows ~130 MB, with the same values (each row's truth is
+#: computed from its own times only).
+_TRUTH_ROWS = 16384
+
+
+def _continuous_truth(mot: Motion, n: int, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integrated rate, true rotation vector (rad in C) and truth quaternion of ``n``
+    intervals of ``dt_s``, each (n, 3), (n, 3), (n, 4), evaluated in chunks of rows."""
+    dtheta = np.empty((n, 3))
+    phi = np.empty((n, 3))
+    quat = np.empty((n, 4))
+    for a in range(0, n, _TRUTH_ROWS):
+        b = min(n, a + _TRUTH_ROWS)
+        edges = dt_s * np.arange(a, b + 1)
+        dtheta[a:b] = mot.dtheta_c(edges[:-1], edges[1:])
+        phi[a:b] = mot.phi_c(edges[:-1], edges[1:])
+        quat[a:b] = quat_canonical(mot.quat(edges[1:]))
+    return dtheta, phi, quat
+
+
 @dataclass(frozen=True, eq=False)
 class Simulation:
     """A simulated run: the log the sensors wrote and the truth behind it.
@@ -256,9 +278,7 @@ def simulate(
     if isinstance(motion_kind, Motion) or motion_kind not in FIXED_AXIS_MOTIONS:
         mot = motion_kind if isinstance(motion_kind, Motion) else continuous_motion(
             motion_kind, duration_s, rng, rate_dps=rate_dps, cone_hz=cone_hz, cone_deg=cone_deg)
-        edges = dt_s * np.arange(n + 1)
-        dtheta = mot.dtheta_c(edges[:-1], edges[1:])
-        phi = mot.phi_c(edges[:-1], edges[1:])
+        dtheta, phi, quat_true = _continuous_truth(mot, n, dt_s)
     else:
         dtheta = phi = motion(motion_kind, n, dt_s, rng, max_step_deg=max_step_deg, rate_dps=rate_dps)
     counts = readings_counts(truth, dtheta)
@@ -269,7 +289,7 @@ def simulate(
     if rnd.any():
         total = np.round(np.cumsum(counts[:, rnd], axis=0))
         counts[:, rnd] = np.diff(total, axis=0, prepend=0.0)
-    quat = quat_chain(quat_from_rotvec(phi)) if mot is None else quat_canonical(mot.quat(t))
+    quat = quat_chain(quat_from_rotvec(phi)) if mot is None else quat_true
     faults = tuple(faults)
     squal = hit = None
     if faults:
