@@ -132,3 +132,27 @@ def test_streaming_estimator_flags_a_time_jump_as_the_batch(threads):
                                   whole.flags & FLAG_AFTER_GAP)
     one.reset()
     assert one.gap_sample == 0
+
+
+def test_gap_and_restart_rules_across_the_slices_of_a_long_log():
+    """time_gaps and coning.restarts work through a long log in slices of 65536 rows: a jump
+    or an interval change at a slice's edge is found as anywhere else, and nothing else is."""
+    from optosphere.estimation.coning import restarts
+    from optosphere.io.log import time_gaps
+
+    n = 140_000
+    dt = np.full(n - 1, 1e-3)  # dt[j]: the interval ending at row j + 1
+    jumps = np.array([65534, 65535, 65536, 100, 131071, 131072])  # rows ending a jump
+    dt[jumps - 1] = 0.02  # 20 intervals: beyond the gap factor, and a restart there
+    t = 5.0 + np.concatenate([[0.0], np.cumsum(dt)])
+    gap = time_gaps(t)
+    # A jump right after another (65535 after 65534) has a window median of 1 ms still.
+    assert np.array_equal(np.flatnonzero(gap), np.sort(jumps))
+    # The coning history restarts where the interval changes: into a jump and back to 1 ms.
+    long = np.zeros(n, bool)
+    long[jumps] = True
+    want = 1 + np.flatnonzero(long[1:] != long[:-1])
+    assert np.array_equal(np.flatnonzero(restarts(t)), want)
+    # In pieces (the times before a piece given), the same rows.
+    k = 65530
+    assert np.array_equal(np.flatnonzero(time_gaps(t[k:], before=t[:k])) + k, np.sort(jumps[jumps >= k]))

@@ -216,8 +216,10 @@ class Estimator(_Base):
                 raise ValueError(f"t has {len(t)} values for {n_in} rows")
             if _time_rule:  # (osp.estimate applies the same rule to the whole log at once, vectorised)
                 self._times(t, np.zeros(n_in, dtype=np.int64))
-        ends = np.flatnonzero((self.pending + np.arange(1, n_in + 1)) % k == 0)  # rows completing an output
-        n = len(ends)
+        # Rows completing an output: those with (pending + row + 1) % k == 0, every k-th from e0
+        # (a slice, not an index array: 2 M rows cost ~40 ms in index arithmetic and a gather).
+        e0 = (-self.pending - 1) % k
+        n = max(0, (n_in - e0 + k - 1) // k)
         quat = np.empty((n, 4))
         eul = np.empty((n, 3))
         phi = np.empty((n, 3))
@@ -248,8 +250,9 @@ class Estimator(_Base):
         if self.gap_sample:
             # The C step flags the samples from the jump on; the threaded blocks (own estimators)
             # are flagged here by the same sample numbers.
+            ends = np.arange(e0, n_in, k)
             flags |= np.where(start + ends + 1 >= self.gap_sample, FLAG_AFTER_GAP, 0)
-        t = t[ends]
+        t = t[e0::k].copy()  # the track's own times, not a view of the caller's
         if self.monitoring:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)

@@ -75,9 +75,16 @@ def restarts(t: np.ndarray) -> np.ndarray:
     """
     t = np.asarray(t, float)
     out = np.zeros(len(t), bool)
-    if len(t) > 2:
-        dt = np.diff(t)
-        out[2:] = np.abs(dt[1:] / dt[:-1] - 1.0) > INTERVAL_TOLERANCE
+    # In slices of rows (each overlapping the previous by the two rows its first ratio
+    # needs): a whole long log's temporaries are fresh pages to fault in, a slice's stay in cache.
+    step = 1 << 16
+    for a in range(0, len(t) - 2, step):
+        b = min(len(t), a + step + 2)
+        dt = np.diff(t[a:b])
+        r = dt[1:] / dt[:-1]
+        r -= 1.0
+        np.abs(r, out=r)
+        np.greater(r, INTERVAL_TOLERANCE, out=out[a + 2:b])
     return out
 
 

@@ -593,8 +593,11 @@ def warn_unresolved(flags: np.ndarray, config: MonitorConfig, exclusion: bool, s
     """Warn when many rows stay unresolved: the faults outnumber what exclusion can fix, or
     the layout's noise or calibration is wrong.  (A layout that cannot isolate was warned
     about already: it flags every alarm unresolved.)"""
-    warn_unresolved_count(int(np.count_nonzero(flags & FLAG_UNRESOLVED)), len(flags), config, exclusion,
-                          stacklevel=stacklevel + 1)
+    # In slices: `flags & FLAG_UNRESOLVED` of a whole long log is a fresh array the size of
+    # flags (16 MB for 2 M rows, its pages faulted in for one count); a slice's stays in cache.
+    step = 1 << 16
+    n_unresolved = sum(int(np.count_nonzero(flags[i:i + step] & FLAG_UNRESOLVED)) for i in range(0, len(flags), step))
+    warn_unresolved_count(n_unresolved, len(flags), config, exclusion, stacklevel=stacklevel + 1)
 
 
 def warn_unresolved_count(n_unresolved: int, n: int, config: MonitorConfig, exclusion: bool,

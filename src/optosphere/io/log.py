@@ -200,21 +200,26 @@ def time_gaps(t: np.ndarray, before: np.ndarray | None = None, factor: float = G
     """
     t = np.asarray(t, float)
     head = np.asarray(before, float)[-(GAP_WINDOW + 1):] if before is not None else np.zeros(0)
-    tt = np.concatenate([head, t])
+    tt = np.concatenate([head, t]) if len(head) else t  # no copy of a whole log's times
     gap = np.zeros(len(t), bool)
-    d = np.diff(tt)  # d[j]: the interval ending at tt[j + 1]
-    if len(d) < 5:
+    nd = len(tt) - 1  # intervals; d(j) = tt[j + 1] - tt[j], the interval ending at tt[j + 1]
+    if nd < 5:
         return gap
+    d = lambda j: tt[j + 1] - tt[j]  # noqa: E731  (np.diff's arithmetic, at the rows asked)
     # The median of the window is at least the smallest interval of all: only intervals
     # beyond factor times that can be gaps, and only they need their window's median.
-    cand = np.flatnonzero(d > factor * d.min())
+    # In slices of intervals: a whole long log's temporaries are fresh pages to fault in.
+    step = 1 << 16
+    d_min = min(float(np.diff(tt[a:a + step + 1]).min()) for a in range(0, nd, step))
+    cand = np.concatenate([a + np.flatnonzero(np.diff(tt[a:a + step + 1]) > factor * d_min)
+                           for a in range(0, nd, step)])
     cand = cand[(cand + 1 >= len(head)) & (cand >= 4)]
     if len(cand):
         lo = np.maximum(cand - GAP_WINDOW, 0)
         idx = lo[:, None] + np.arange(GAP_WINDOW)[None, :]
-        win = np.where(idx < cand[:, None], d[np.minimum(idx, len(d) - 1)], np.nan)
+        win = np.where(idx < cand[:, None], d(np.minimum(idx, nd - 1)), np.nan)
         ref = np.nanmedian(win, axis=1)
-        hit = cand[d[cand] > factor * ref]
+        hit = cand[d(cand) > factor * ref]
         gap[hit + 1 - len(head)] = True
     return gap
 
