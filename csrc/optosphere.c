@@ -807,12 +807,28 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
 
 void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
 {
-    double T[3][3];
-    int j, k;
-    for (j = 0; j < 3; j++)
-        for (k = 0; k < 3; k++) T[j][k] = R[j][0] * P[0][k] + R[j][1] * P[1][k] + R[j][2] * P[2][k];
-    for (j = 0; j < 3; j++)
-        for (k = j; k < 3; k++) P[j][k] = P[k][j] = T[j][0] * R[k][0] + T[j][1] * R[k][1] + T[j][2] * R[k][2] + Q[j][k];
+    /* T = R P, then P = T R^T + Q (its upper triangle, mirrored), each sum left to right:
+     * ((a0 b0 + a1 b1) + a2 b2) (+ Q). Every input read into a local first: the stores to P
+     * may not then reload R and Q (they could alias P as far as the compiler knows), and the
+     * straight line lets it schedule the 81 operations (the loops compiled to ~290
+     * instructions a call). The same operations in the same order: the same bits. */
+    const double r00 = R[0][0], r01 = R[0][1], r02 = R[0][2], r10 = R[1][0], r11 = R[1][1], r12 = R[1][2],
+                 r20 = R[2][0], r21 = R[2][1], r22 = R[2][2];
+    const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
+                 p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
+    const double q00 = Q[0][0], q01 = Q[0][1], q02 = Q[0][2], q11 = Q[1][1], q12 = Q[1][2], q22 = Q[2][2];
+    const double t00 = r00 * p00 + r01 * p10 + r02 * p20, t01 = r00 * p01 + r01 * p11 + r02 * p21,
+                 t02 = r00 * p02 + r01 * p12 + r02 * p22;
+    const double t10 = r10 * p00 + r11 * p10 + r12 * p20, t11 = r10 * p01 + r11 * p11 + r12 * p21,
+                 t12 = r10 * p02 + r11 * p12 + r12 * p22;
+    const double t20 = r20 * p00 + r21 * p10 + r22 * p20, t21 = r20 * p01 + r21 * p11 + r22 * p21,
+                 t22 = r20 * p02 + r21 * p12 + r22 * p22;
+    P[0][0] = t00 * r00 + t01 * r01 + t02 * r02 + q00;
+    P[0][1] = P[1][0] = t00 * r10 + t01 * r11 + t02 * r12 + q01;
+    P[0][2] = P[2][0] = t00 * r20 + t01 * r21 + t02 * r22 + q02;
+    P[1][1] = t10 * r10 + t11 * r11 + t12 * r12 + q11;
+    P[1][2] = P[2][1] = t10 * r20 + t11 * r21 + t12 * r22 + q12;
+    P[2][2] = t20 * r20 + t21 * r21 + t22 * r22 + q22;
 }
 
 void osp_chain_step(const double dq[4], double quat[4])
