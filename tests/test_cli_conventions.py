@@ -224,3 +224,21 @@ def test_a_parquet_output_is_told_by_its_columns(run_dir, tmp_path, capsys):
     assert run(args + ["-o", tmp_path / "att.parquet"], capsys)[0] == 0  # attitude over attitude
     status, _, err = run(args + ["-o", tmp_path / "log.parquet"], capsys)  # a log: needs --force
     assert status == 2 and "is a sensor log" in err
+
+
+def test_a_durable_write_syncs_the_file_and_then_its_folder(tmp_path, monkeypatch):
+    # A recording's summary must survive a power cut: the rename alone can reach the disk
+    # before the data it names.  The file's data is synced before the rename, the folder after.
+    import optosphere.io._csv as csvio
+    calls = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(csvio.os, "fsync", lambda fd: (calls.append(("fsync", os.path.isdir(f"/proc/self/fd/{fd}"))),
+                                                        real_fsync(fd)))
+    monkeypatch.setattr(csvio.os, "replace", lambda a, b: (calls.append(("replace", None)), real_replace(a, b)))
+    path = tmp_path / "summary.json"
+    csvio.atomic_write_text(path, "{}\n", durable=True)
+    assert path.read_text() == "{}\n"
+    assert calls == [("fsync", False), ("replace", None), ("fsync", True)]
+    calls.clear()
+    csvio.atomic_write_text(path, "{}\n")  # an ordinary output: no disk round trips
+    assert calls == [("replace", None)]

@@ -44,9 +44,15 @@ except ImportError:  # pragma: no cover - a source checkout without a build
 # ---------------------------------------------------------------------- writing
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (temporary file, then rename)."""
-    _atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+def atomic_write_text(path: str | os.PathLike, text: str, *, durable: bool = False) -> None:
+    """Write ``text`` to ``path`` whole or not at all (temporary file, then rename).
+
+    ``durable``: also sync the file's data and then the folder's entry to disk, so that
+    after a power cut the path holds the old text or the new one, not an empty file (a
+    rename can reach the disk before the data it names).  Costs a disk round trip: for small
+    files that must survive the machine, such as a recording's summary.
+    """
+    _atomic_write(path, lambda f: f.write(text.encode("utf-8")), durable=durable)
 
 
 def _cannot_write(exc: OSError, path) -> OSError:
@@ -68,6 +74,17 @@ def _publish(tmp: str, path: Path) -> None:
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, path)
+
+
+def _sync_folder(folder: Path) -> None:
+    """fsync a folder so a rename in it is on disk (POSIX; Windows has no folder handles)."""
+    if os.name != "posix":
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _discard(tmp: str) -> None:
@@ -99,7 +116,7 @@ class _PieceWriter:
         return False
 
 
-def _atomic_write(path, fill) -> None:
+def _atomic_write(path, fill, *, durable: bool = False) -> None:
     """Write through ``fill(binary_file)`` to ``path`` whole or not at all; ``-`` is stdout.
 
     Errors name ``path`` (the file the user asked for), never the temporary file.
@@ -120,7 +137,12 @@ def _atomic_write(path, fill) -> None:
                     fill(gz)
             else:
                 fill(raw)
+            if durable:
+                raw.flush()
+                os.fsync(raw.fileno())
         _publish(tmp, path)
+        if durable:
+            _sync_folder(path.parent)
     except BaseException as exc:
         _discard(tmp)
         if isinstance(exc, OSError) and not isinstance(exc, InputError):

@@ -278,7 +278,9 @@ class Processor:
         }
 
     def write_summary(self, host_time: float | None = None) -> None:
-        atomic_write_text(self.files.dir / SUMMARY_NAME, json.dumps(self.summary(host_time), indent=1) + "\n")
+        # Durable: the summary is what tells a user after a power cut how much was recorded.
+        atomic_write_text(self.files.dir / SUMMARY_NAME, json.dumps(self.summary(host_time), indent=1) + "\n",
+                          durable=True)
 
 
 # ---------------------------------------------------------------------- the live port
