@@ -91,7 +91,7 @@ def stage_profile(argv) -> list[tuple[str, float]]:
     prof.disable()
     st = pstats.Stats(prof)
     want = {"parse_table": "read: CSV parse (C)", "_to_log": "read: checks -> Log", "batch": "estimate (C batch)",
-            "format_table": "write: CSV format (C)", "rows": "write: Track.rows", "write_batch": "write: Parquet batch",
+            "format_columns": "write: CSV format (C)", "rows": "write: Track.rows", "write_batch": "write: Parquet batch",
             "_to_numpy": "read: Parquet -> NumPy", "_column": "write: Parquet columns"}
     out = {}
     for (file, _, fn), (_, _, _, ct, _) in st.stats.items():

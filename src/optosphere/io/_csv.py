@@ -154,7 +154,13 @@ def _format_rows(data: np.ndarray, decimals: Sequence[int]) -> bytes:
     """CSV rows of ``data`` (n, k); NaN as an empty cell.  C when built, else printf."""
     if _fastio is not None:
         block = np.ascontiguousarray(data, dtype=np.float64)
-        return _fastio.format_table(block, block.shape[0], block.shape[1], tuple(int(d) for d in decimals))
+        if block.shape[1] == 0:
+            return b"\n" * block.shape[0]
+        dec = tuple(int(d) for d in decimals)
+        out = bytearray(block.shape[0] * _fastio.row_bound(dec))
+        m = _fastio.format_columns((block,), (block.shape[1],), (0,), dec, 0, block.shape[0], out)
+        del out[m:]
+        return bytes(out)
     # repr is Python's shortest text that reads back to the same double.
     cell = [repr if d == EXACT else f"%.{d}f".__mod__ for d in decimals]
     text = "\n".join([",".join([f(x) for f, x in zip(cell, r)]) for r in data.tolist()])

@@ -380,69 +380,43 @@ static char *put_fixed(char *p, double v, int dec)
     return p;
 }
 
-/* format_table(data: buffer of doubles, nrows, ncols, decimals: tuple[int]) -> bytes
- * One line per row, fields joined by ',', each with its column's number of decimals
- * (0: integer, -1: the shortest text that reads back to the same double).  NaN is written as an empty cell. */
-static PyObject *format_table(PyObject *self, PyObject *args)
+/* Widest text put_fixed writes for `dec` decimals, with the separator after it. */
+static size_t cell_bound(int dec) { return dec < 0 ? 26 : (size_t)(23 + dec); }
+
+/* The columns' decimals (0: integer, -1: the shortest text that reads back to the same
+ * double) from a sequence of ncols ints, into a PyMem_Malloc'ed array the caller frees;
+ * *row_bound gets the bytes a row may need.  NULL with a Python error when one is bad. */
+static int *read_decimals(PyObject *dec_obj, Py_ssize_t ncols, size_t *row_bound)
 {
-    Py_buffer data;
-    Py_ssize_t nrows, ncols;
-    PyObject *dec_obj;
-    (void)self;
-    if (!PyArg_ParseTuple(args, "y*nnO", &data, &nrows, &ncols, &dec_obj)) return NULL;
-    PyObject *result = NULL;
-    int *dec = NULL;
-    if ((size_t)data.len < (size_t)nrows * (size_t)ncols * sizeof(double) ||
-        PySequence_Length(dec_obj) != ncols) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "shape mismatch");
-        goto done;
+    if (PySequence_Length(dec_obj) != ncols) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "one decimals value per column");
+        return NULL;
     }
-    dec = (int *)PyMem_Malloc((size_t)(ncols > 0 ? ncols : 1) * sizeof(int));
-    if (!dec) { PyErr_NoMemory(); goto done; }
-    size_t width = 1;
+    int *dec = (int *)PyMem_Malloc((size_t)(ncols > 0 ? ncols : 1) * sizeof(int));
+    if (!dec) { PyErr_NoMemory(); return NULL; }
+    size_t bound = 1;
     for (Py_ssize_t j = 0; j < ncols; j++) {
         PyObject *o = PySequence_GetItem(dec_obj, j);
         long d = o ? PyLong_AsLong(o) : -1;
         Py_XDECREF(o);
         if (d < -1 || d > 18) {
             if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "decimals must be -1..18");
-            goto done;
+            PyMem_Free(dec);
+            return NULL;
         }
         dec[j] = (int)d;
-        width += 45; /* sign, 19 digits, point, 18 decimals, comma; "%.17g" needs at most 25 */
+        bound += cell_bound(dec[j]);
     }
-    {
-        size_t cap = (size_t)nrows * width + 1;
-        char *text = (char *)PyMem_Malloc(cap), *p = text;
-        if (!text) { PyErr_NoMemory(); goto done; }
-        const double *x = (const double *)data.buf;
-        Py_BEGIN_ALLOW_THREADS
-        for (Py_ssize_t i = 0; i < nrows; i++) {
-            for (Py_ssize_t j = 0; j < ncols; j++) {
-                if (j) *p++ = ',';
-                p = put_fixed(p, x[i * ncols + j], dec[j]);
-            }
-            *p++ = '\n';
-        }
-        Py_END_ALLOW_THREADS
-        /* One copy into the bytes object: the stable ABI has no in-place resize. */
-        result = PyBytes_FromStringAndSize(text, (Py_ssize_t)(p - text));
-        PyMem_Free(text);
-    }
-done:
-    PyMem_Free(dec);
-    PyBuffer_Release(&data);
-    return result;
+    *row_bound = bound;
+    return dec;
 }
-
-/* Widest text put_fixed writes for `dec` decimals, with the separator after it. */
-static size_t cell_bound(int dec) { return dec < 0 ? 26 : (size_t)(23 + dec); }
 
 /* format_columns(parts: tuple of buffers, widths: tuple[int], kinds: tuple[int], decimals: tuple[int],
  *                start: int, stop: int, out: writable buffer) -> int bytes
  * Rows start..stop of a table given as column blocks side by side -- part b is a C-contiguous
- * (n, widths[b]) array of float64 (kind 0) or int64 (kind 1) -- formatted as format_table
- * does into `out` (which must hold (stop - start) times the row bound, row_bound() below).
+ * (n, widths[b]) array of float64 (kind 0) or int64 (kind 1) -- as CSV lines into `out`
+ * (which must hold (stop - start) times the row bound, row_bound() below): one line per row,
+ * fields joined by ',', each with its column's decimals (read_decimals); NaN is an empty cell.
  * No table is assembled first (an attitude file's columns come from several arrays), and
  * the caller writes `out` as it is (no bytes object, no copy). */
 #define MAX_PARTS 64
@@ -489,24 +463,9 @@ static PyObject *format_columns(PyObject *self, PyObject *args)
             goto done;
         }
     }
-    if (PySequence_Length(dec_obj) != ncols) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "one decimals value per column");
-        goto done;
-    }
-    dec = (int *)PyMem_Malloc((size_t)(ncols > 0 ? ncols : 1) * sizeof(int));
-    if (!dec) { PyErr_NoMemory(); goto done; }
-    size_t row_bound = 1;
-    for (Py_ssize_t j = 0; j < ncols; j++) {
-        PyObject *o = PySequence_GetItem(dec_obj, j);
-        long d = o ? PyLong_AsLong(o) : -1;
-        Py_XDECREF(o);
-        if (d < -1 || d > 18) {
-            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "decimals must be -1..18");
-            goto done;
-        }
-        dec[j] = (int)d;
-        row_bound += cell_bound(dec[j]);
-    }
+    size_t row_bound = 0;
+    dec = read_decimals(dec_obj, ncols, &row_bound);
+    if (!dec) goto done;
     if ((size_t)out.len < (size_t)(stop - start) * row_bound) {
         PyErr_SetString(PyExc_ValueError, "output buffer too small");
         goto done;
@@ -559,14 +518,10 @@ static PyObject *row_bound(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "O", &dec_obj)) return NULL;
     Py_ssize_t n = PySequence_Length(dec_obj);
     if (n < 0) return NULL;
-    size_t bound = 1;
-    for (Py_ssize_t j = 0; j < n; j++) {
-        PyObject *o = PySequence_GetItem(dec_obj, j);
-        long d = o ? PyLong_AsLong(o) : -1;
-        Py_XDECREF(o);
-        if (PyErr_Occurred()) return NULL;
-        bound += cell_bound((int)d);
-    }
+    size_t bound = 0;
+    int *dec = read_decimals(dec_obj, n, &bound);
+    if (!dec) return NULL;
+    PyMem_Free(dec);
     return PyLong_FromSize_t(bound);
 }
 
@@ -574,7 +529,6 @@ static PyMethodDef methods[] = {
     {"format_columns", format_columns, METH_VARARGS, "Format column blocks as CSV rows into a buffer."},
     {"row_bound", row_bound, METH_VARARGS, "Bytes per row format_columns may need."},
     {"parse_table", parse_table, METH_VARARGS, "Parse numeric CSV rows into a float64 buffer."},
-    {"format_table", format_table, METH_VARARGS, "Format a float64 table as CSV rows."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -68,15 +68,7 @@ def read_attitude_columns(path: str | os.PathLike, optional=SIGMA_COLUMNS + ("fl
     table = read_table(path, pick, need)
     t, q = table.data[:, 0], table.data[:, 1:5]
     _check_finite_time(path, t, table.line_of_row)
-    norm = np.linalg.norm(q, axis=1)
-    bad = ~(np.abs(norm - 1.0) <= 1e-6) & ~np.isnan(norm)
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise InputError(f"quaternion is not unit length (|q| = {norm[k]:.9g})", path=path,
-                         row=table.line_of_row(k), field="qw")
-    q = q / norm[:, None]
-    q = np.where(q[:, :1] < 0, -q, q)
-    return t, q, {c: table.data[:, 5 + j] for j, c in enumerate(found)}
+    return t, _unit_quaternions(path, q, table.line_of_row), {c: table.data[:, 5 + j] for j, c in enumerate(found)}
 
 
 def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -100,12 +92,17 @@ def read_attitude(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(f"quaternion has {int(blank[k].sum())} of its 4 cells empty: give all four, or none for "
                          "an unsolved row", path=path, row=table.line_of_row(k),
                          field=("qw", "qx", "qy", "qz")[int(np.argmax(blank[k]))])
+    return t, _unit_quaternions(path, q, table.line_of_row)
+
+
+def _unit_quaternions(path: Path, q: np.ndarray, line_of_row) -> np.ndarray:
+    """``q`` (n, 4) renormalised with ``w >= 0``; a row off unit length by more than 1e-6 is
+    refused naming its line.  Unsolved (NaN) rows stay NaN."""
     norm = np.linalg.norm(q, axis=1)
-    bad = ~(np.abs(norm - 1.0) <= 1e-6) & ~blank.all(axis=1)
+    bad = ~(np.abs(norm - 1.0) <= 1e-6) & ~np.isnan(norm)
     if bad.any():
         k = int(np.argmax(bad))
         raise InputError(f"quaternion is not unit length (|q| = {norm[k]:.9g})", path=path,
-                         row=table.line_of_row(k), field="qw")
+                         row=line_of_row(k), field="qw")
     q = q / norm[:, None]
-    q = np.where(q[:, :1] < 0, -q, q)
-    return t, q
+    return np.where(q[:, :1] < 0, -q, q)

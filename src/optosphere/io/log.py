@@ -36,6 +36,21 @@ TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6}
 MAX_PLAUSIBLE_DT_S = 0.5
 
 
+
+def _paired(c: np.ndarray) -> np.ndarray:
+    """Counts (n, N, 2) made read-only, a reading with one axis missing missing as a whole: a
+    reading is a pair, one axis missing means the sensor gave no valid reading.  Copied only
+    when a half reading is found; one NaN-propagating sum first spares the masks when none is
+    missing."""
+    if len(c) and np.isnan(np.add.reduce(c, axis=None)):
+        nan = np.isnan(c)
+        half = nan[:, :, 0] != nan[:, :, 1]
+        if half.any():
+            c = c.copy()
+            c[half] = np.nan
+    c.setflags(write=False)
+    return c
+
 @dataclass(frozen=True, eq=False)
 class Log:
     """Raw sensor counts, one row per sample interval.
@@ -86,13 +101,7 @@ class Log:
             k = int(np.argwhere(huge)[0][0])
             raise InputError(f"counts beyond any sensor's 32-bit register (|c| > 2^31) or infinite at row {k}",
                              path=self.source)
-        # A reading is a pair: one axis missing means the sensor gave no valid reading.
-        nan = np.isnan(c)
-        half = nan[:, :, 0] != nan[:, :, 1]
-        if half.any():
-            c = c.copy()
-            c[half] = np.nan
-        c.setflags(write=False)
+        c = _paired(c)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "counts", c)
         if self.squal is not None:
@@ -113,14 +122,7 @@ class Log:
         readings is done here, not the checks a second time (a 1-hour log is read ~10 %
         faster)."""
         log = object.__new__(cls)
-        c = counts.view()
-        if len(c) and np.isnan(np.add.reduce(c, axis=None)):  # some reading missing: pair them
-            nan = np.isnan(c)
-            half = nan[:, :, 0] != nan[:, :, 1]
-            if half.any():
-                c = c.copy()
-                c[half] = np.nan
-        c.setflags(write=False)
+        c = _paired(counts.view())
         for k, v in (("t", np.ascontiguousarray(t, dtype=float)), ("counts", c), ("squal", squal),
                      ("names", tuple(names)), ("source", source), ("motion_model", motion_model)):
             object.__setattr__(log, k, v)
