@@ -125,7 +125,12 @@ class Track:
         """1-sigma of the total attitude error angle, ``sqrt(trace P_C)``, degrees (n,)."""
         if self.cov_c is None:
             return None
-        return np.degrees(np.sqrt(np.trace(self.cov_c, axis1=1, axis2=2)))
+        c = self.cov_c
+        # The trace's sum in its order, in place (np.trace of (n, 3, 3) costs ~3x: ~60 ms of
+        # a 1-hour attitude file's writing).
+        s = c[:, 0, 0] + c[:, 1, 1]
+        s += c[:, 2, 2]
+        return np.degrees(np.sqrt(s, out=s), out=s)
 
     @property
     def gaps(self) -> np.ndarray:

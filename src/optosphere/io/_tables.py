@@ -27,24 +27,41 @@ def _parquet_line(k: int) -> int:
     return k + 2
 
 
-def read_table(path, wanted, required: Sequence[str]) -> _Table:
-    """The columns ``wanted`` (names, a callable picking them from the header, or None for all)."""
+def split_views(data: np.ndarray, split: Sequence[int | None]) -> parquet.Pieces:
+    """An (n, k) table as :class:`~.parquet.Pieces` of column groups (views: nothing is
+    known about their values)."""
+    widths = parquet._groups(split, data.shape[1])
+    edges = np.cumsum([0] + widths)
+    return parquet.Pieces([data[:, a:b] for a, b in zip(edges[:-1], edges[1:])], [False] * len(widths),
+                          [False] * len(widths))
+
+
+def read_table(path, wanted, required: Sequence[str], split: Sequence[int | None] | None = None) -> _Table:
+    """The columns ``wanted`` (names, a callable picking them from the header, or None for all).
+
+    ``split``: widths of column groups (one None: the rest); the table's ``data`` is then
+    :class:`~.parquet.Pieces` (from Parquet, each group a contiguous array of its own)."""
     if is_parquet(path):
-        names, data = parquet.read_table(path, wanted, required)
+        names, data = parquet.read_table(path, wanted, required, split)
         if len(data) == 0:
             from ..errors import InputError
 
             raise InputError("has columns but no data rows", path=path)
         return _Table(names, data, _parquet_line, parquet.comments(path))
-    return _read_table(Path(path), wanted, required)
+    table = _read_table(Path(path), wanted, required)
+    if split is not None:
+        table.data = split_views(table.data, split)
+    return table
 
 
-def iter_table(path, wanted, required: Sequence[str], chunk_rows: int = CHUNK_ROWS
+def iter_table(path, wanted, required: Sequence[str], chunk_rows: int = CHUNK_ROWS,
+               split: Sequence[int | None] | None = None
                ) -> tuple[list[str], Iterator[tuple[np.ndarray, callable, int]]]:
     """As :func:`read_table` in pieces: ``(names, iterator of (data, line_of_row, first_row))``,
-    ``first_row`` the index of the piece's first row in the whole table."""
+    ``first_row`` the index of the piece's first row in the whole table; with ``split``,
+    ``data`` is :class:`~.parquet.Pieces`."""
     if is_parquet(path):
-        names, it = parquet.iter_table(path, wanted, required, chunk_rows)
+        names, it = parquet.iter_table(path, wanted, required, chunk_rows, split)
 
         def gen_pq():
             start = 0
@@ -73,11 +90,11 @@ def iter_table(path, wanted, required: Sequence[str], chunk_rows: int = CHUNK_RO
             while have >= chunk_rows:
                 piece, lines = _take(held, chunk_rows)
                 have -= chunk_rows
-                yield piece, lines, start
+                yield (piece if split is None else split_views(piece, split)), lines, start
                 start += chunk_rows
         if have:
             piece, lines = _take(held, have)
-            yield piece, lines, start
+            yield (piece if split is None else split_views(piece, split)), lines, start
 
     return names, gen_csv()
 

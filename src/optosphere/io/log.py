@@ -116,13 +116,18 @@ class Log:
             object.__setattr__(self, "names", names)
 
     @classmethod
-    def _checked(cls, t: np.ndarray, counts: np.ndarray, squal, names, source, motion_model) -> "Log":
+    def _checked(cls, t: np.ndarray, counts: np.ndarray, squal, names, source, motion_model,
+                 full: bool = False) -> "Log":
         """A log from a reader that has made the checks of ``__post_init__`` on ``t`` and the
         counts' magnitude already (with the file's line numbers): only the pairing of
-        readings is done here, not the checks a second time (a 1-hour log is read ~10 %
-        faster)."""
+        readings is done here (not when ``full``: the reader knows no count is missing), not
+        the checks a second time (a 1-hour log is read ~10 % faster)."""
         log = object.__new__(cls)
-        c = _paired(counts.view())
+        c = counts.view()
+        if full:
+            c.setflags(write=False)
+        else:
+            c = _paired(c)
         for k, v in (("t", np.ascontiguousarray(t, dtype=float)), ("counts", c), ("squal", squal),
                      ("names", tuple(names)), ("source", source), ("motion_model", motion_model)):
             object.__setattr__(log, k, v)
@@ -267,7 +272,7 @@ def read_log(path: str | os.PathLike, layout, *, time_unit: str = "s") -> Log:
     path = Path(path)  # "-": standard input
     pick, need, squal_cols = _picker(path, layout)
     with _explained(path, layout):
-        table = read_table(path, pick, need)
+        table = read_table(path, pick, need, split=_split(layout))
     return _to_log(path, layout, table.data, table.line_of_row, squal_cols, time_unit,
                    _motion_model(path, table.comments))
 
@@ -287,7 +292,7 @@ def iter_log(path: str | os.PathLike, layout, chunk_rows: int = CHUNK_ROWS, *, t
     path = Path(path)
     pick, need, squal_cols = _picker(path, layout)
     with _explained(path, layout):
-        _, pieces = iter_table(path, pick, need, chunk_rows)
+        _, pieces = iter_table(path, pick, need, chunk_rows, split=_split(layout))
 
     def gen():
         last_t = None
@@ -353,16 +358,27 @@ def _motion_model(path: Path, comments=None) -> str | None:
     return None
 
 
-def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str], time_unit: str = "s",
+def _split(layout) -> tuple:
+    """The column groups of a log as read: ``t``, the counts ``<name>_dx, <name>_dy`` of every
+    sensor (in the layout's order), the squal columns found (the rest)."""
+    return (1, 2 * layout.n_sensors, None)
+
+
+def _to_log(path: Path, layout, d, line_of_row, squal_cols: list[str], time_unit: str = "s",
             motion_model=None) -> Log:
+    """The log of one table (or piece of one) read with :func:`_split`'s groups ``d``
+    (:class:`~.parquet.Pieces`), checked with the file's line numbers."""
     names = list(layout.names)
-    t = d[:, 0]
-    _check_finite_time(path, t, line_of_row)
-    t = _in_seconds(path, t, line_of_row, time_unit)
-    counts = d[:, 1 : 1 + 2 * len(names)].reshape(len(d), len(names), 2)
-    # Two reductions that skip NaN (no temporaries as large as the counts), the exact scan
-    # only when they find a count out of range.
-    if len(d) and (np.fmax.reduce(counts, axis=None) > MAX_COUNT or np.fmin.reduce(counts, axis=None) < -MAX_COUNT):
+    n = len(d)
+    t_col, flat, sq = d.parts
+    t = t_col[:, 0]
+    t = _checked_time(path, t, line_of_row, time_unit)
+    counts = flat.reshape(n, len(names), 2)  # a view (contiguous when read from Parquet)
+    # Integer columns of 32 bits (Parquet) hold whole counts within range: nothing to check.
+    # Otherwise two reductions that skip NaN (no temporaries as large as the counts), the
+    # exact scan only when they find a count out of range.
+    if n and not d.whole[1] and (np.fmax.reduce(counts, axis=None) > MAX_COUNT
+                                 or np.fmin.reduce(counts, axis=None) < -MAX_COUNT):
         huge = np.abs(counts) > MAX_COUNT
         k, i, a = np.argwhere(huge)[0]
         v = counts[k, i, a]
@@ -370,11 +386,25 @@ def _to_log(path: Path, layout, d: np.ndarray, line_of_row, squal_cols: list[str
         raise InputError(what, path=path, row=line_of_row(int(k)), field=f"{names[i]}_{'dxdy'[2*a:2*a+2]}")
     squal = None
     if squal_cols:
-        squal = np.full((len(d), len(names)), np.nan)
+        squal = np.full((n, len(names)), np.nan)
         for j, c in enumerate(squal_cols):
-            squal[:, names.index(c[: -len("_squal")])] = d[:, 1 + 2 * len(names) + j]
+            squal[:, names.index(c[: -len("_squal")])] = sq[:, j]
     # t is finite and strictly increasing and every count within range (checked above).
-    return Log._checked(t, counts, squal, tuple(names), str(path), motion_model)
+    return Log._checked(t, counts, squal, tuple(names), str(path), motion_model, full=d.full[1])
+
+
+def _checked_time(path: Path, t: np.ndarray, line_of_row, time_unit: str) -> np.ndarray:
+    """``t`` checked (finite, strictly increasing) and in seconds (:func:`_in_seconds`).
+
+    The usual case in three passes over ``t``: its first value finite and every interval
+    positive and below :data:`MAX_PLAUSIBLE_DT_S` mean every value finite, strictly increasing
+    and a median interval below the limit; anything else takes the checks that name the row."""
+    if time_unit == "s" and len(t) > 1 and np.isfinite(t[0]):
+        d = np.diff(t)
+        if d.min() > 0 and d.max() < MAX_PLAUSIBLE_DT_S:  # False for NaN
+            return t
+    _check_finite_time(path, t, line_of_row)
+    return _in_seconds(path, t, line_of_row, time_unit)
 
 
 def _in_seconds(path: Path, t: np.ndarray, line_of_row, time_unit: str) -> np.ndarray:

@@ -27,7 +27,7 @@ from ..errors import InputError
 from ._csv import _discard, _PieceWriter, _publish
 
 __all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "write_columns", "read_table",
-           "iter_table", "ParquetTableWriter", "column_types"]
+           "iter_table", "ParquetTableWriter", "column_types", "Pieces"]
 
 #: File name endings taken as Parquet (anything else is CSV).
 SUFFIXES = (".parquet", ".pq")
@@ -66,12 +66,18 @@ def require(path=None):
     return pa, pq
 
 
-def _column(pa, values: np.ndarray, integer: bool):
+def _column(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
     """One Arrow array of float64 values; NaN -> null; whole values -> int32 (int64 beyond
-    its range) if ``integer``."""
+    its range) if ``integer``.  ``maybe_nan=False``: the caller knows there is no NaN."""
     v = np.ascontiguousarray(values, dtype=np.float64)
-    nan = np.isnan(v)
-    mask = nan if nan.any() else None
+    # A NaN makes the sum NaN (so does inf - inf: then the exact test below says).  One
+    # reduction instead of a mask as large as the column where there is no NaN, as in
+    # nearly every column of an attitude.
+    if maybe_nan and len(v) and np.isnan(np.add.reduce(v)):
+        nan = np.isnan(v)
+        mask = nan if nan.any() else None
+    else:
+        nan = mask = None
     if integer:
         w = np.where(nan, 0.0, v) if mask is not None else v
         if np.array_equal(w, np.round(w)):
@@ -83,15 +89,17 @@ def _column(pa, values: np.ndarray, integer: bool):
     return pa.array(v, mask=mask)
 
 
-def _column_of(pa, values: np.ndarray, integer: bool):
+def _column_of(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
     """One Arrow array of one column of a part: integer arrays as they are (int32 when they
     fit), floats as :func:`_column` makes them."""
     if values.dtype.kind in "iu":
         v = np.ascontiguousarray(values)
         if len(v) and (v.max() >= 2**31 or v.min() < -2**31):
             return pa.array(v.astype(np.int64))
-        return pa.array(v.astype(np.int32)) if integer else pa.array(v.astype(np.float64))
-    return _column(pa, values, integer)
+        if integer:
+            return pa.array(v if v.dtype == np.int32 else v.astype(np.int32))
+        return pa.array(v.astype(np.float64))
+    return _column(pa, values, integer, maybe_nan)
 
 
 def _batch(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]):
@@ -129,6 +137,7 @@ class ParquetTableWriter(_PieceWriter):
         fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
         os.close(fd)
         self.writer = None
+        self.sink = None
         self.schema = None
         self.rows = 0
 
@@ -144,8 +153,11 @@ class ParquetTableWriter(_PieceWriter):
         for p in parts:
             p = np.asarray(p)
             cols = [p] if p.ndim == 1 else [p[:, j] for j in range(p.shape[1])]
+            # Whether the block may hold a NaN: one pass over it as it lies in memory (a NaN
+            # makes the sum NaN); if so, each column is looked at.
+            maybe = not (p.dtype.kind == "f" and len(p) and not np.isnan(np.add.reduce(p, axis=None)))
             for v in cols:
-                arrays.append(_column_of(self.pa, v, self.integer[len(arrays)]))
+                arrays.append(_column_of(self.pa, v, self.integer[len(arrays)], maybe))
         if len(arrays) != len(self.columns):
             raise ValueError(f"parts give {len(arrays)} columns for {len(self.columns)}")
         n = len(arrays[0]) if arrays else 0
@@ -155,10 +167,7 @@ class ParquetTableWriter(_PieceWriter):
         if self.meta is not None:
             batch = batch.replace_schema_metadata(self.meta)
         if self.writer is None:
-            self.schema = batch.schema
-            # Floats do not compress by dictionary; LZ4 reads fastest (see the module docstring).
-            self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression=_codecs(self.pa, self.schema),
-                                                use_dictionary=False)
+            self._open(batch.schema)
         elif batch.schema != self.schema:
             # A later piece's column has fractions where the first was whole (or the reverse).
             batch = self.pa.RecordBatch.from_arrays(
@@ -166,6 +175,14 @@ class ParquetTableWriter(_PieceWriter):
                 schema=self.schema)
         self.writer.write_batch(batch, row_group_size=ROW_GROUP_ROWS)
         self.rows += n
+
+    def _open(self, schema) -> None:
+        self.schema = schema
+        # The temporary file is opened as it is, not truncated: ext4 writes a file truncated
+        # on opening out to disk when it is closed (auto_da_alloc: ~0.15 s for a 1-hour
+        # attitude, in the thread that closes it), and mkstemp made it empty already.
+        self.sink = self.pa.OSFile(self.tmp, "ab")
+        self.writer = self.pq.ParquetWriter(self.sink, schema, **_write_options(self.pa, schema))
 
     def _cast(self, arr, typ):
         if arr.type == typ:
@@ -182,9 +199,9 @@ class ParquetTableWriter(_PieceWriter):
     def close(self) -> None:
         """Finish the file and move it into place."""
         if self.writer is None:  # no rows: still a valid file with the columns
-            self.schema = self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta)
-            self.writer = self.pq.ParquetWriter(self.tmp, self.schema, compression=COMPRESSION)
+            self._open(self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta))
         self.writer.close()
+        self.sink.close()
         _publish(self.tmp, self.path)
 
     def abort(self) -> None:
@@ -192,6 +209,7 @@ class ParquetTableWriter(_PieceWriter):
         try:
             if self.writer is not None:
                 self.writer.close()
+                self.sink.close()
         finally:
             _discard(self.tmp)
 
@@ -201,6 +219,22 @@ def _codecs(pa, schema) -> dict:
     times), none for float64 (an attitude's digits do not compress: LZ4 gains ~8 % there and
     costs the writer ~15 % of its time)."""
     return {f.name: (COMPRESSION if pa.types.is_integer(f.type) else "none") for f in schema}
+
+
+#: Bytes of a data page (pyarrow's default is 1 MiB): pages that stay in the cache while the
+#: writer copies them from the encoder into the page and out; ~10 % less writer time.
+DATA_PAGE_BYTES = 256 * 1024
+
+
+def _write_options(pa, schema) -> dict:
+    """The ParquetWriter options of every table written here: the codecs of :func:`_codecs`,
+    no dictionary (floats do not repeat; counts and flags shrink by LZ4 as much), and
+    statistics (min/max per row group) of the first column only, ``t`` in logs and
+    attitude files: what a reader's filter on time uses to skip row groups; those of every
+    other column cost ~10 % of the writer's time and serve no query of these tables."""
+    return {"compression": _codecs(pa, schema), "use_dictionary": False,
+            "write_statistics": [schema.names[0]] if len(schema.names) else False,
+            "data_page_size": DATA_PAGE_BYTES}
 
 
 def comments(path) -> list[str]:
@@ -285,20 +319,26 @@ def _select(path, pf, wanted, required: Sequence[str]) -> list[str]:
     return names
 
 
-#: Rows converted at a time into the (n, k) result: a block of every column stays in the
-#: cache while it is interleaved (column by column over the whole piece, each column's pass
-#: would stream the whole result through memory again: ~3x slower for 17 columns).
+#: Rows converted at a time into the result: a block of every column stays in the cache while
+#: it is interleaved (column by column over the whole piece, each column's pass would stream
+#: the whole result through memory again: ~3x slower for 17 columns).
 _BLOCK_ROWS = 8192
 
 
-def _to_numpy(pa, table_or_batch, names: Sequence[str], out: np.ndarray | None = None) -> np.ndarray:
-    """The columns ``names`` as one float64 array (n, k), null -> NaN (into ``out`` if given).
+def _whole32(pa, typ) -> bool:
+    """True for an Arrow integer type whose every value is a whole number within +-2^31 (the
+    range of a count, docs/conventions.md §3.2): signed up to 32 bits, unsigned up to 16."""
+    return ((pa.types.is_signed_integer(typ) and typ.bit_width <= 32)
+            or (pa.types.is_unsigned_integer(typ) and typ.bit_width <= 16))
 
-    Each column's values are viewed in place (no Arrow copy or cast where it has no nulls)
-    and converted once, by the assignment into the result."""
+
+def _fill(pa, table_or_batch, names: Sequence[str], targets: Sequence[np.ndarray]) -> tuple[list[bool], list[bool]]:
+    """Convert the columns ``names`` into ``targets`` (1-D float64 arrays of the batch's rows,
+    views allowed), null -> NaN.  Returns per column ``(whole, full)``: every value is a whole
+    number within +-2^31 (an integer type of 32 bits or fewer), and the column has no null:
+    what the log reader need not check again."""
     n = table_or_batch.num_rows
-    out = np.empty((n, len(names))) if out is None else out
-    cols = []
+    cols, whole, full = [], [], []
     for c in names:
         col = table_or_batch.column(c)
         chunks = col.chunks if isinstance(col, pa.ChunkedArray) else [col]
@@ -311,11 +351,65 @@ def _to_numpy(pa, table_or_batch, names: Sequence[str], out: np.ndarray | None =
             else:
                 parts.append(ch.cast(pa.float64()).to_numpy(zero_copy_only=False))  # null -> NaN
         cols.append(parts[0] if len(parts) == 1 else np.concatenate(parts) if parts else np.zeros(0))
+        whole.append(all(_whole32(pa, ch.type) for ch in chunks))
+        full.append(all(ch.null_count == 0 for ch in chunks))
     for r in range(0, n, _BLOCK_ROWS):
         s = slice(r, min(n, r + _BLOCK_ROWS))
-        for j, v in enumerate(cols):
-            out[s, j] = v[s]
+        for v, dst in zip(cols, targets):
+            dst[s] = v[s]
+    return whole, full
+
+
+class Pieces:
+    """Column groups of a table, each its own C-contiguous float64 array (what a reader of a
+    log wants: ``t`` (n,), counts (n, 2N), squal (n, q), with no copy to make them
+    contiguous later).
+
+    Attributes
+    ----------
+    parts : tuple of ndarray
+        One (n, w_g) array per group of ``widths``.
+    whole : tuple of bool
+        Per group: every value is a whole number within +-2^31 (integer columns of 32 bits or
+        fewer), so it is finite and within a count's range.
+    full : tuple of bool
+        Per group: no null (NaN) in it.
+    """
+
+    __slots__ = ("parts", "whole", "full")
+
+    def __init__(self, parts, whole, full):
+        self.parts, self.whole, self.full = tuple(parts), tuple(whole), tuple(full)
+
+    def __len__(self) -> int:
+        return len(self.parts[0]) if self.parts else 0
+
+
+def _groups(widths: Sequence[int | None], k: int) -> list[int]:
+    """``widths`` with a None (the rest of the columns) resolved, checked to cover ``k``."""
+    fixed = sum(w for w in widths if w is not None)
+    out = [k - fixed if w is None else w for w in widths]
+    if sum(out) != k or min(out, default=0) < 0:
+        raise ValueError(f"groups {widths} do not cover {k} columns")
     return out
+
+
+def _empty_parts(n: int, widths: Sequence[int]) -> list[np.ndarray]:
+    return [np.empty((n, w)) for w in widths]
+
+
+def _fill_parts(pa, batch, names, parts: Sequence[np.ndarray], rows: slice):
+    targets = [p[rows, j] for p in parts for j in range(p.shape[1])]
+    return _fill(pa, batch, names, targets)
+
+
+def _merge(acc, widths, whole, full):
+    """Fold one batch's per-column flags into per-group flags ``acc`` [(whole, full), ...]."""
+    j = 0
+    for g, w in enumerate(widths):
+        acc[g][0] &= all(whole[j:j + w])
+        acc[g][1] &= all(full[j:j + w])
+        j += w
 
 
 def column_types(path) -> list[bool]:
@@ -324,65 +418,93 @@ def column_types(path) -> list[bool]:
     return [pa.types.is_integer(f.type) for f in pf.schema_arrow]
 
 
-def read_table(path, wanted=None, required: Sequence[str] = ()) -> tuple[list[str], np.ndarray]:
+def read_table(path, wanted=None, required: Sequence[str] = (), split: Sequence[int | None] | None = None):
     """Read numeric columns of a Parquet file: ``(names, data (n, k) float64)``, null -> NaN.
 
     ``wanted``: the columns, a callable that picks them from the file's column names, or
-    None for all.  ``required`` columns missing raise InputError.
+    None for all.  ``required`` columns missing raise InputError.  ``split``: widths of column
+    groups (one None: the rest), then ``data`` is :class:`Pieces` (one contiguous array per
+    group) instead of one (n, k) array.
     """
     pa, pf = _open(path)
     names = _select(path, pf, wanted, required)
     # Row group by row group straight into the result: no Arrow table of the whole file
     # beside it (half the memory, and the values are converted while they are in the cache).
-    out = np.empty((pf.metadata.num_rows, len(names)))
+    total = pf.metadata.num_rows
+    widths = _groups(split, len(names)) if split is not None else None
+    if widths is None:
+        out = np.empty((total, len(names)))
+        parts = [out]
+    else:
+        parts = _empty_parts(total, widths)
+        flags = [[True, True] for _ in widths]
     row = 0
     try:
         for g in range(pf.metadata.num_row_groups):
-            part = pf.read_row_group(g, columns=names, use_threads=True)
+            # One thread: pyarrow's pool of threads decodes the columns of a row group in
+            # parallel, but costs ~1.5x the CPU (measured on 2 cores) that the estimate
+            # running beside it (estimate's pieces, other processes) would have used.
+            part = pf.read_row_group(g, columns=names, use_threads=False)
             m = part.num_rows
-            if row + m > len(out):
+            if row + m > total:
                 raise InputError("damaged Parquet data (more rows than its metadata says)", path=path)
-            _to_numpy(pa, part, names, out=out[row:row + m])
+            whole, full = _fill_parts(pa, part, names, parts, slice(row, row + m))
+            if widths is not None:
+                _merge(flags, widths, whole, full)
             row += m
             del part
     except (OSError, pa.ArrowException) as exc:
         raise InputError(f"damaged Parquet data ({exc})", path=path) from None
-    return names, out[:row]
+    if widths is None:
+        return names, out[:row]
+    return names, Pieces([p[:row] for p in parts], [f[0] for f in flags], [f[1] for f in flags])
 
 
-def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int = ROW_GROUP_ROWS
-               ) -> tuple[list[str], Iterator[np.ndarray]]:
+def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int = ROW_GROUP_ROWS,
+               split: Sequence[int | None] | None = None) -> tuple[list[str], Iterator]:
     """As :func:`read_table`, in pieces of exactly ``chunk_rows`` rows (the last one shorter):
-    ``(names, iterator)``.
+    ``(names, iterator)`` of (n, k) arrays, or with ``split`` of :class:`Pieces`.
 
     Read row group by row group, each through a reader of its own: one reader over the whole
     file (``iter_batches``) keeps every column chunk it has read until it is done, so its
     memory grows with the file (measured: ~2x the compressed size of every row group read).
-    Memory stays bounded by the piece and one row group's batch, whatever the file's length."""
+    Memory stays bounded by the piece and one row group's batch, whatever the file's length.
+    Every piece is a new array (the caller may keep it)."""
     pa, pf = _open(path)
     names = _select(path, pf, wanted, required)
-    k = len(names)
+    widths = _groups(split, len(names)) if split is not None else [len(names)]
 
     def gen():
-        buf = np.empty((chunk_rows, k))
+        parts = _empty_parts(chunk_rows, widths)
+        flags = [[True, True] for _ in widths]
         fill = 0
+
+        def done(m):
+            if split is None:
+                return parts[0][:m]
+            return Pieces([p[:m] for p in parts], [f[0] for f in flags], [f[1] for f in flags])
+
         try:
             for g in range(pf.metadata.num_row_groups):
-                for batch in pf.iter_batches(batch_size=chunk_rows, row_groups=[g], columns=names, use_threads=True):
+                # One thread (see read_table); a piece's rows of a row group at a time.
+                for batch in pf.iter_batches(batch_size=chunk_rows, row_groups=[g], columns=names, use_threads=False):
                     start, n = 0, batch.num_rows
                     while start < n:
                         m = min(chunk_rows - fill, n - start)
                         # Converted straight into the piece (one pass over the values).
-                        _to_numpy(pa, batch.slice(start, m), names, out=buf[fill:fill + m])
+                        whole, full = _fill_parts(pa, batch.slice(start, m) if (start or m < n) else batch, names,
+                                                  parts, slice(fill, fill + m))
+                        _merge(flags, widths, whole, full)
                         fill += m
                         start += m
                         if fill == chunk_rows:
-                            yield buf
-                            buf, fill = np.empty((chunk_rows, k)), 0
+                            yield done(fill)
+                            parts, fill = _empty_parts(chunk_rows, widths), 0
+                            flags = [[True, True] for _ in widths]
                     del batch
         except (OSError, pa.ArrowException) as exc:
             raise InputError(f"damaged Parquet data ({exc})", path=path) from None
         if fill:
-            yield buf[:fill]
+            yield done(fill)
 
     return names, gen()
