@@ -115,7 +115,8 @@ def build_c(tmp: Path) -> tuple[Path, list[str]]:
     # The flags the extension is compiled with (Python's CFLAGS: -O3 -fwrapv ... here),
     # and the same sensor limit as the extension, so both run the same code.
     py_flags = [f for f in (sysconfig.get_config_var("CFLAGS") or "").split() if f.startswith(("-O", "-f"))]
-    flags = ["-std=c99"] + (py_flags or ["-O2"]) + ["-DOSP_MAX_SENSORS=32", "-DOSP_MONITOR_MAX_WINDOW=256"]
+    flags = ["-std=c99"] + (py_flags or ["-O2"]) + ["-DOSP_MAX_SENSORS=32", "-DOSP_MONITOR_MAX_WINDOW=256",
+                                                  "-DOSP_MONITOR_CACHE=128"]
     exe = tmp / "bench_core"
     cmd = cc.split() + flags + [f"-I{ROOT / 'csrc'}", str(ROOT / "benchmarks" / "bench_core.c"),
                                 str(ROOT / "csrc" / "optosphere.c"), str(ROOT / "csrc" / "osp_monitor.c"), "-lm",

@@ -42,6 +42,9 @@ static int lowest_bit(uint32_t m)
 #if OSP_MONITOR_CACHE < 2
 #error "OSP_MONITOR_CACHE must be at least 2 (a row holds its row and window patterns)"
 #endif
+#if OSP_MONITOR_CACHE_WAYS < 2 || OSP_MONITOR_CACHE % OSP_MONITOR_CACHE_WAYS != 0
+#error "OSP_MONITOR_CACHE_WAYS must be at least 2 and divide OSP_MONITOR_CACHE"
+#endif
 
 /* numpy.linalg.pinv(..., rcond=1e-9, hermitian=True) of the 2x2 C_j (as the reference). */
 #define OSP_PINV_RCOND 1e-9
@@ -310,26 +313,52 @@ static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pa
     return pat->isolable;
 }
 
-/* The pattern of `mask` (win: of window sums), from the cache (least recently used slot
- * replaced). */
-static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
+/* The pattern of `mask` (win: of window sums), from the cache: a set of
+ * OSP_MONITOR_CACHE_WAYS slots chosen by a hash of the mask (all slots when the cache is
+ * that small), its least recently used slot replaced. A large cache (the Python build's:
+ * with readings missing the window's pattern changes every few rows, among dozens) then
+ * costs one set's scan per lookup, and the last two patterns fetched always stay. */
+static osp_monitor_pattern *get_cached_pattern(osp_monitor *mon, uint32_t mask, int win)
 {
-    osp_monitor_pattern *slot = &mon->cache[0];
+    osp_monitor_pattern *slot, *set;
     int i;
-    win = win && mon->win_differs;
-    if (mask == mon->layout->full_mask) return win ? &mon->full_win : &mon->full;
     mon->clock++;
-    for (i = 0; i < OSP_MONITOR_CACHE; i++) {
-        osp_monitor_pattern *p = &mon->cache[i];
+    /* The pattern fetched last of its kind (row or window) first: a window test is mostly
+     * recomputed for the same pattern (monitor_step, the carried bound). */
+    slot = &mon->cache[mon->last_slot[win]];
+    if (slot->stamp != 0 && slot->mask == mask && slot->win == win) {
+        slot->stamp = mon->clock;
+        return slot;
+    }
+#if OSP_MONITOR_CACHE > OSP_MONITOR_CACHE_WAYS
+    /* Fibonacci hashing: the product's top bits mix all of the mask's. */
+    set = &mon->cache[(uint32_t)(((uint64_t)((mask ^ (uint32_t)win << 31) * 2654435769u) *
+                                  (OSP_MONITOR_CACHE / OSP_MONITOR_CACHE_WAYS)) >> 32) * OSP_MONITOR_CACHE_WAYS];
+#else
+    set = &mon->cache[0];
+#endif
+    slot = set;
+    for (i = 0; i < OSP_MONITOR_CACHE_WAYS; i++) {
+        osp_monitor_pattern *p = &set[i];
         if (p->stamp != 0 && p->mask == mask && p->win == win) {
             p->stamp = mon->clock;
+            mon->last_slot[win] = (int)(p - mon->cache);
             return p;
         }
         if (p->stamp < slot->stamp) slot = p;
     }
     pattern_setup(mon, mask, win, slot);
     slot->stamp = mon->clock;
+    mon->last_slot[win] = (int)(slot - mon->cache);
     return slot;
+}
+
+/* The full pattern (most rows) without a call. */
+static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
+{
+    win = win && mon->win_differs;
+    if (mask == mon->layout->full_mask) return win ? &mon->full_win : &mon->full;
+    return get_cached_pattern(mon, mask, win);
 }
 
 /* One residual test: chi2 of the sensors in `mask`; each sensor's t_j on demand (test_t).
@@ -368,30 +397,49 @@ static osp_mreal residuals(const osp_monitor *mon, test_result *res, const osp_m
     const uint32_t mask = res->mask;
     const osp_mreal p0 = res->phi_m[0], p1 = res->phi_m[1], p2 = res->phi_m[2];
     const osp_mreal *cm = res->c;
-    osp_mreal x2 = 0;
+    osp_mreal x2;
     int j;
+    /* The dx and the dy terms summed apart (two SSE lanes), then added: no horizontal sum
+     * per sensor; the scalar code keeps the same order (the same bits). */
 #if OSP_MONITOR_SSE2
     const __m128d P0 = _mm_set1_pd(p0), P1 = _mm_set1_pd(p1), P2 = _mm_set1_pd(p2);
-    for (j = 0; j < N; j++) {
-        const double *bt = mon->column_m[j][0];
-        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(bt), P0), _mm_mul_pd(_mm_loadu_pd(bt + 2), P1)),
-                                     _mm_mul_pd(_mm_loadu_pd(bt + 4), P2));
-        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cm + 2 * j), v);
-        _mm_storeu_pd(res->r[j], r);
-        if ((mask >> j) & 1u) {
-            const __m128d q = _mm_mul_pd(r, r);
-            x2 += wm[j] * _mm_cvtsd_f64(_mm_add_sd(q, _mm_unpackhi_pd(q, q)));
+    __m128d acc = _mm_setzero_pd();
+    const double *bt = mon->column_m[0][0], *cp = cm;
+    double *rp = res->r[0];
+    /* Pointers stepped, and no per-sensor mask test for the pattern of all sensors (most
+     * rows): the same operations as the masked loop. */
+#define OSP_RESIDUAL_PAIR                                                                                           \
+    const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(bt), P0), _mm_mul_pd(_mm_loadu_pd(bt + 2), P1)), \
+                                 _mm_mul_pd(_mm_loadu_pd(bt + 4), P2));                                              \
+    const __m128d r = _mm_sub_pd(_mm_loadu_pd(cp), v);                                                              \
+    _mm_storeu_pd(rp, r)
+    if (mask == mon->layout->full_mask) {
+        for (j = 0; j < N; j++, bt += 6, cp += 2, rp += 2) {
+            OSP_RESIDUAL_PAIR;
+            acc = _mm_add_pd(acc, _mm_mul_pd(_mm_load1_pd(wm + j), _mm_mul_pd(r, r)));
+        }
+    } else {
+        for (j = 0; j < N; j++, bt += 6, cp += 2, rp += 2) {
+            OSP_RESIDUAL_PAIR;
+            if ((mask >> j) & 1u) acc = _mm_add_pd(acc, _mm_mul_pd(_mm_load1_pd(wm + j), _mm_mul_pd(r, r)));
         }
     }
+#undef OSP_RESIDUAL_PAIR
+    x2 = _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
 #else
+    osp_mreal x2a = 0, x2b = 0;
     for (j = 0; j < N; j++) {
         const osp_mreal(*Bt)[2] = mon->column_m[j];
         const osp_mreal r0 = cm[2 * j] - (Bt[0][0] * p0 + Bt[1][0] * p1 + Bt[2][0] * p2);
         const osp_mreal r1 = cm[2 * j + 1] - (Bt[0][1] * p0 + Bt[1][1] * p1 + Bt[2][1] * p2);
         res->r[j][0] = r0;
         res->r[j][1] = r1;
-        if ((mask >> j) & 1u) x2 += wm[j] * (r0 * r0 + r1 * r1);
+        if ((mask >> j) & 1u) {
+            x2a += wm[j] * (r0 * r0);
+            x2b += wm[j] * (r1 * r1);
+        }
     }
+    x2 = x2a + x2b;
 #endif
     res->r_done = 1;
     return x2;
@@ -522,6 +570,26 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
 #endif
     if (!p->solved) return;
     /* The window's increment only serves its statistic: solved in osp_mreal. */
+#if OSP_MONITOR_SSE2
+    {
+        /* The dx and dy terms in two lanes, added at the end: every term still passes
+         * through at most N + 3 roundings, the bound's gamma below. */
+        __m128d s2 = _mm_setzero_pd(), q0 = s2, q1 = s2, q2 = s2;
+        for (m = mask; m; m &= m - 1u) {
+            const int j = lowest_bit(m);
+            const double *bt = mon->column_m[j][0];
+            const __m128d v = _mm_loadu_pd(cm + 2 * j), wv = _mm_mul_pd(_mm_load1_pd(wm + j), v);
+            s2 = _mm_add_pd(s2, _mm_mul_pd(wv, v));
+            q0 = _mm_add_pd(q0, _mm_mul_pd(wv, _mm_loadu_pd(bt)));
+            q1 = _mm_add_pd(q1, _mm_mul_pd(wv, _mm_loadu_pd(bt + 2)));
+            q2 = _mm_add_pd(q2, _mm_mul_pd(wv, _mm_loadu_pd(bt + 4)));
+        }
+        S = _mm_cvtsd_f64(_mm_add_sd(s2, _mm_unpackhi_pd(s2, s2)));
+        b0 = _mm_cvtsd_f64(_mm_add_sd(q0, _mm_unpackhi_pd(q0, q0)));
+        b1 = _mm_cvtsd_f64(_mm_add_sd(q1, _mm_unpackhi_pd(q1, q1)));
+        b2 = _mm_cvtsd_f64(_mm_add_sd(q2, _mm_unpackhi_pd(q2, q2)));
+    }
+#else
     for (m = mask; m; m &= m - 1u) {
         const int j = lowest_bit(m);
         const osp_mreal(*B)[3] = (const osp_mreal(*)[3])mon->reading_m[j];
@@ -531,6 +599,7 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
         b1 += w * (B[0][1] * a + B[1][1] * b);
         b2 += w * (B[0][2] * a + B[1][2] * b);
     }
+#endif
     p0 = P[0][0] * b0 + P[0][1] * b1 + P[0][2] * b2;
     p1 = P[1][0] * b0 + P[1][1] * b1 + P[1][2] * b2;
     p2 = P[2][0] * b0 + P[2][1] * b1 + P[2][2] * b2;
@@ -714,7 +783,11 @@ void osp_monitor_reset(osp_monitor *mon)
     mon->suspended = 0;
     mon->n_rows = 0;
     mon->ring_pos = 0;
-    for (i = 0; i < OSP_MAX_SENSORS; i++) mon->hold[i] = mon->good[i] = mon->run_len[i] = 0;
+    for (i = 0; i < OSP_MAX_SENSORS; i++) {
+        mon->hold[i] = mon->good[i] = 0;
+        mon->join_row[i] = (uint64_t)mon->cfg.window; /* rows 1 .. window read: in */
+    }
+    mon->next_join = (uint64_t)mon->cfg.window;
     mon->win_mask = 0;
     for (i = 0; i < OSP_MONITOR_MAX_WINDOW; i++) mon->row_root[i] = OSP_INF;
     mon->win_bound = OSP_INF;
@@ -735,10 +808,11 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     const int N = lay->n_sensors, W = cfg->window;
     const double inv_w = mon->inv_window;
     double c[2 * OSP_MAX_SENSORS], cw[2 * OSP_MAX_SENSORS];
+    const double *cv = counts; /* the tested counts: counts, or c (readings missing) */
 #if OSP_MONITOR_FLOAT
     osp_mreal c_m[2 * OSP_MAX_SENSORS], cw_m[2 * OSP_MAX_SENSORS];
 #else
-    const osp_mreal *const c_m = c, *const cw_m = cw; /* the statistics' precision is the counts' */
+    const osp_mreal *c_m, *const cw_m = cw; /* the statistics' precision is the counts' */
 #endif
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
@@ -752,101 +826,122 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
 #if OSP_MONITOR_SSE2
+    if (squal == NULL && W > 0) {
+        /* One pass (the common case of a double build): each sensor's validity, its counts
+         * zeroed if not a reading, and the window's running sums. Both |dx|, |dy| <=
+         * OSP_MAX_COUNT: an ordered compare, false for NaN; the AND with the mask zeroes a
+         * non-reading (NaN included), as the scalar code's select. */
+        const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+        const __m128d lim = _mm_set1_pd(OSP_MAX_COUNT);
+        double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
+        __m128d big = _mm_set1_pd(mon->cum_max);
+        for (j = 0; j < N; j++) {
+            const __m128d v = _mm_loadu_pd(counts + 2 * j);
+            const __m128d ok = _mm_cmple_pd(_mm_and_pd(v, abs_mask), lim);
+            const __m128d ok2 = _mm_and_pd(ok, _mm_shuffle_pd(ok, ok, 1)); /* both of the pair */
+            const __m128d vz = _mm_and_pd(v, ok2);
+            const __m128d sum = _mm_add_pd(_mm_loadu_pd(cum + 2 * j), vz);
+            _mm_storeu_pd(c + 2 * j, vz);
+            key_valid |= (uint32_t)(_mm_movemask_pd(ok2) & 1) << j;
+            _mm_storeu_pd(cw + 2 * j, _mm_sub_pd(sum, _mm_loadu_pd(old + 2 * j))); /* the 1 / sqrt(W): in the test's scale */
+            _mm_storeu_pd(cum + 2 * j, sum);
+            _mm_storeu_pd(old + 2 * j, sum);
+            big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
+        }
+        mon->cum_max = _mm_cvtsd_f64(_mm_max_sd(big, _mm_unpackhi_pd(big, big))); /* no NaN: non-readings are 0 */
+        cv = c;
+    } else
+#endif
     {
+#if OSP_MONITOR_SSE2
         const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
         const __m128d lim = _mm_set1_pd(OSP_MAX_COUNT);
         for (j = 0; j < N; j++) {
-            /* both |dx|, |dy| <= OSP_MAX_COUNT (an ordered compare: false for NaN) */
-            const __m128d v = _mm_loadu_pd(counts + 2 * j);
-            const int m = _mm_movemask_pd(_mm_cmple_pd(_mm_and_pd(v, abs_mask), lim));
-            _mm_storeu_pd(c + 2 * j, v); /* zeroed below if not a reading */
+            const int m = _mm_movemask_pd(_mm_cmple_pd(_mm_and_pd(_mm_loadu_pd(counts + 2 * j), abs_mask), lim));
             key_valid |= (uint32_t)(m == 3) << j;
         }
-    }
 #else
-    for (j = 0; j < N; j++) {
-        const double a = counts[2 * j], b = counts[2 * j + 1];
-        /* & not &&: no branch per reading (both compare false for NaN). */
-        const int ok = (fabs(a) <= OSP_MAX_COUNT) & (fabs(b) <= OSP_MAX_COUNT);
-        key_valid |= (uint32_t)ok << j;
-    }
-#endif
-    if (squal != NULL)
-        for (j = 0; j < N; j++)
-            if (squal[j] < cfg->min_squal) key_valid &= ~((uint32_t)1 << j); /* NaN squal: not gated */
-#if OSP_MONITOR_SSE2
-    if (key_valid != lay->full_mask)
-        for (j = 0; j < N; j++)
-            if (!((key_valid >> j) & 1u)) c[2 * j] = c[2 * j + 1] = 0.0;
-#else
-    if (key_valid == lay->full_mask) {
-        memcpy(c, counts, 2 * (size_t)N * sizeof c[0]);
-    } else {
         for (j = 0; j < N; j++) {
-            const int ok = (key_valid >> j) & 1u;
-            c[2 * j] = ok ? counts[2 * j] : 0.0;
-            c[2 * j + 1] = ok ? counts[2 * j + 1] : 0.0;
+            const double a = counts[2 * j], b = counts[2 * j + 1];
+            /* & not &&: no branch per reading (both compare false for NaN). */
+            const int ok = (fabs(a) <= OSP_MAX_COUNT) & (fabs(b) <= OSP_MAX_COUNT);
+            key_valid |= (uint32_t)ok << j;
+        }
+#endif
+        if (squal != NULL)
+            for (j = 0; j < N; j++)
+                if (squal[j] < cfg->min_squal) key_valid &= ~((uint32_t)1 << j); /* NaN squal: not gated */
+        /* The counts as tested: the caller's own when all are readings (no copy), else a
+         * copy with the non-readings zeroed (they must not enter the running sums). */
+        if (key_valid != lay->full_mask) {
+            for (j = 0; j < N; j++) {
+                const int ok = (key_valid >> j) & 1u;
+                c[2 * j] = ok ? counts[2 * j] : 0.0;
+                c[2 * j + 1] = ok ? counts[2 * j + 1] : 0.0;
+            }
+            cv = c;
+        }
+        /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
+         * reference's cumsum). */
+        if (W > 0) {
+            double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
+#if OSP_WIN_SKIP
+            double big = mon->cum_max;
+#endif
+            for (j = 0; j < 2 * N; j++) {
+                const double s = cum[j] + cv[j];
+                cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
+                cum[j] = old[j] = s;
+#if OSP_WIN_SKIP
+                if (fabs(s) > big) big = fabs(s);
+#endif
+            }
+#if OSP_WIN_SKIP
+            mon->cum_max = big;
+#endif
         }
     }
-#endif
-    /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
-     * reference's cumsum); a sensor joins the window test once it read W rows in a row. */
     if (W > 0) {
-        double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
-        uint32_t grow, m;
-#if OSP_MONITOR_SSE2
-        __m128d big = _mm_set1_pd(mon->cum_max);
-        const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
-        for (j = 0; j < 2 * N; j += 2) {
-            const __m128d sum = _mm_add_pd(_mm_loadu_pd(cum + j), _mm_loadu_pd(c + j));
-            _mm_storeu_pd(cw + j, _mm_sub_pd(sum, _mm_loadu_pd(old + j))); /* the 1 / sqrt(W): in the test's scale */
-            _mm_storeu_pd(cum + j, sum);
-            _mm_storeu_pd(old + j, sum);
-            big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
-        }
-        mon->cum_max = fmax(_mm_cvtsd_f64(big), _mm_cvtsd_f64(_mm_unpackhi_pd(big, big)));
-#else
-#if OSP_WIN_SKIP
-        double big = mon->cum_max;
-#endif
-        for (j = 0; j < 2 * N; j++) {
-            const double s = cum[j] + c[j];
-            cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
-            cum[j] = old[j] = s;
-#if OSP_WIN_SKIP
-            if (fabs(s) > big) big = fabs(s);
-#endif
-        }
-#if OSP_WIN_SKIP
-        mon->cum_max = big;
-#endif
-#endif
+        /* A sensor joins the window test once it read W rows in a row: at row join_row
+         * (its last row without a reading + W). Kept as events, so a clean row costs two
+         * compares: a miss sets its sensor's join_row, and only at next_join (the earliest
+         * pending) are the sensors outside the window looked at. */
+        const uint64_t n = mon->n_rows + 1; /* this row, counted from 1 */
+        const uint32_t miss = lay->full_mask & ~key_valid;
+        uint32_t m;
         slot = mon->ring_pos;
         mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
-        /* run_len = reading ? min(run_len + 1, W) : 0, and win_mask = {run_len == W}, kept
-         * as masks: only the sensors without a full run (none, in a clean stretch) count. */
-        for (m = lay->full_mask & ~key_valid; m; m &= m - 1u) mon->run_len[lowest_bit(m)] = 0;
-        mon->win_mask &= key_valid;
-        for (grow = key_valid & ~mon->win_mask, m = grow; m; m &= m - 1u) {
-            j = lowest_bit(m);
-            if (++mon->run_len[j] >= W) {
-                mon->run_len[j] = W;
-                mon->win_mask |= (uint32_t)1 << j;
+        if (miss) {
+            for (m = miss; m; m &= m - 1u) mon->join_row[lowest_bit(m)] = n + (uint64_t)W;
+            mon->win_mask &= key_valid;
+            if (n + (uint64_t)W < mon->next_join) mon->next_join = n + (uint64_t)W;
+        }
+        if (n >= mon->next_join) {
+            uint64_t next = UINT64_MAX;
+            for (m = lay->full_mask & ~mon->win_mask; m; m &= m - 1u) {
+                j = lowest_bit(m);
+                if (n >= mon->join_row[j])
+                    mon->win_mask |= (uint32_t)1 << j; /* not a miss now: it read rows join_row - W + 1 .. n */
+                else if (mon->join_row[j] < next)
+                    next = mon->join_row[j];
             }
+            mon->next_join = next;
         }
         key_win = mon->win_mask;
     }
 #if OSP_MONITOR_FLOAT
-    for (j = 0; j < 2 * N; j++) c_m[j] = (osp_mreal)c[j];
+    for (j = 0; j < 2 * N; j++) c_m[j] = (osp_mreal)cv[j];
     if (W > 0)
         for (j = 0; j < 2 * N; j++) cw_m[j] = (osp_mreal)cw[j];
+#else
+    c_m = cv;
 #endif
     mon->n_rows++;
 
     if (!mon->exclusion || mon->suspended) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_row_test(mon, c, c_m, key_valid, &r);
+        run_row_test(mon, cv, c_m, key_valid, &r);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (W > 0) {
@@ -887,7 +982,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_row_test(mon, c, c_m, key, &r);
+    run_row_test(mon, cv, c_m, key, &r);
     have_w = key_win != 0;
 #if OSP_WIN_SKIP
     if (W > 0) {
@@ -932,7 +1027,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_row_test(mon, c, c_m, key2, &r2);
+            run_row_test(mon, cv, c_m, key2, &r2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= OSP_FLAG_UNRESOLVED;
                 break;

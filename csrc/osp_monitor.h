@@ -108,6 +108,11 @@ typedef double osp_mreal;
 #ifndef OSP_MONITOR_CACHE
 #define OSP_MONITOR_CACHE 8
 #endif
+/** Slots searched per lookup: the cache is split into sets of this many, chosen by a hash
+ *  of the pattern (default: one set, up to 8 slots; 8 beyond). */
+#ifndef OSP_MONITOR_CACHE_WAYS
+#define OSP_MONITOR_CACHE_WAYS (OSP_MONITOR_CACHE <= 8 ? OSP_MONITOR_CACHE : 8)
+#endif
 
 /** Flag bits of a monitored sample (osp_decision.flags, merged into osp_sample.flags);
  *  the same values as optosphere.monitor.FLAG_*. */
@@ -198,8 +203,11 @@ typedef struct osp_monitor {
     int score;                  /**< suspension score, 0 .. mismatch_rows */
     int suspended;              /**< exclusion suspended (cfg.mismatch_rows reached) */
     uint64_t n_rows;            /**< rows since init/reset */
-    int run_len[OSP_MAX_SENSORS]; /**< consecutive rows with a reading, capped at window */
-    uint32_t win_mask;          /**< sensors with run_len == window (in the window test) */
+    /** Row (counted from 1 since init/reset) from which sensor i is in the window test if
+     *  it reads every row until then: its last row without a reading + window. */
+    uint64_t join_row[OSP_MAX_SENSORS];
+    uint64_t next_join;         /**< the earliest join_row of a sensor outside win_mask */
+    uint32_t win_mask;          /**< sensors that read each of the last `window` rows (in the window test) */
     int ring_pos;
     double cum_counts[2 * OSP_MAX_SENSORS]; /**< running sum of the counts (0 for no reading) */
     /** cum_counts after each of the last `window` rows (the window sum is the difference;
@@ -221,6 +229,7 @@ typedef struct osp_monitor {
     osp_monitor_pattern full; /**< the pattern of all sensors */
     osp_monitor_pattern full_win; /**< ... for window sums (if win_differs) */
     osp_monitor_pattern cache[OSP_MONITOR_CACHE];
+    int last_slot[2]; /**< cache slot of the row (0) and window (1) pattern fetched last */
 } osp_monitor;
 
 /** What the monitor decided for one row. */
