@@ -661,7 +661,9 @@ static int fold(osp_estimator *est, int valid, double phi[3], const double P[3][
             osp_quat_from_rotvec(phi, dq);
             osp_quat_multiply(dq, est->fold_quat, est->fold_quat);
         }
-        if (est->with_cov)
+        /* The interval's covariance sums its samples' only when decimating: otherwise the
+         * step uses the sample's own P and clears this sum after every row. */
+        if (est->with_cov && est->decimate > 1)
             for (j = 0; j < 3; j++)
                 for (k = 0; k < 3; k++) est->fold_cov_rad2[j][k] += P[j][k];
         est->fold_valid = 1;
@@ -786,17 +788,30 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
             const double inv_cy = defined ? 1.0 / cy : 0.0;
             const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
                                        {cz * inv_cy, sz * inv_cy, 0.0}};
-            for (i = 0; i < 3; i++) {
-                double v = 0.0;
-                if (i != 1 && !defined) {
-                    sigma[i] = OSP_INF;
-                    continue;
+            const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
+                         p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
+            const double a0 = rows[0][0], a1 = rows[0][1], b0 = rows[1][0], b1 = rows[1][1], c0 = rows[2][0],
+                         c1 = rows[2][1];
+            /* v_i = r_i P r_i^T as r_i . (P r_i), the zeros of the psi_y and psi_x rows skipped
+             * (for a finite P they add exact zeros): 36 products, not 81. */
+            double v[3];
+            v[0] = a0 * ((p00 * a0 + p01 * a1) + p02) + a1 * ((p10 * a0 + p11 * a1) + p12) + ((p20 * a0 + p21 * a1) + p22);
+            v[1] = b0 * (p00 * b0 + p01 * b1) + b1 * (p10 * b0 + p11 * b1);
+            v[2] = c0 * (p00 * c0 + p01 * c1) + c1 * (p10 * c0 + p11 * c1);
+            if (!isfinite(v[0])) {
+                /* v_0 has every entry of P (those of a zero coefficient as 0 * p, NaN for an
+                 * infinite p): P has an inf or NaN, or the sum overflows. Then every product,
+                 * as the reference's J^-1 P J^-T (where 0 * inf is NaN too). */
+                for (i = 0; i < 3; i++) {
+                    v[i] = 0.0;
+                    for (j = 0; j < 3; j++)
+                        for (k = 0; k < 3; k++) v[i] += rows[i][j] * P[j][k] * rows[i][k];
                 }
-                for (j = 0; j < 3; j++)
-                    for (k = 0; k < 3; k++) v += rows[i][j] * P[j][k] * rows[i][k];
-                /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
-                sigma[i] = isnan(v) ? OSP_INF : sqrt(v > 0.0 ? v : 0.0) * OSP_DEG_PER_RAD;
             }
+            /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
+            sigma[0] = !defined || isnan(v[0]) ? OSP_INF : sqrt(v[0] > 0.0 ? v[0] : 0.0) * OSP_DEG_PER_RAD;
+            sigma[1] = isnan(v[1]) ? OSP_INF : sqrt(v[1] > 0.0 ? v[1] : 0.0) * OSP_DEG_PER_RAD;
+            sigma[2] = !defined || isnan(v[2]) ? OSP_INF : sqrt(v[2] > 0.0 ? v[2] : 0.0) * OSP_DEG_PER_RAD;
         }
     }
     if (unsolved) {
@@ -850,8 +865,9 @@ void osp_chain_step(const double dq[4], double quat[4])
 
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
-static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
-                     double *quat, double *euler_deg, double *phi, double *cov, double *sigma)
+static unsigned step_rec(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
+                         double *quat, double *euler_deg, double *phi, double *cov, double *sigma, double *rec_dq,
+                         double *rec_q)
 {
     const osp_layout *lay = est->layout;
     const double(*P)[3];
@@ -864,6 +880,13 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
      * there (docs/motion.md); estimation/_engine_numpy.py makes the same choice. */
     const int coning = est->motion != OSP_MOTION_FIXED_AXIS || est->decimate > 1, decim = est->decimate > 1;
     osp_increment *const rec = est->record;
+    /* Recording (est->record, or the blocked batch's own pass writing the increments straight
+     * into its arrays: rec_dq != NULL), the chain is done later: the attitude and covariance
+     * are not stepped, and in the direct form (rec_dq) no row outputs are made either (the
+     * batch makes them from the chain's states, osp_block_outputs). */
+    const int direct = rec_dq != NULL, recording = direct || rec != NULL;
+    double *const out_dq = direct ? rec_dq : (rec != NULL ? rec->dq : NULL);
+    double *const out_q = direct ? rec_q : (rec != NULL ? &rec->q_rad2[0][0] : NULL);
 
     mask &= lay->full_mask;
     if (sol != NULL) {
@@ -916,16 +939,17 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
         }
     }
     if (rec != NULL) rec->applied = 0;
+    if (direct && !apply) memset(rec_dq, 0, 4 * sizeof(double)); /* not a rotation: the chain stays */
     if (apply) {
         double dq[4];
         if (decim)
             memcpy(dq, est->fold_quat, sizeof dq); /* the composed samples of the interval */
         else
             osp_quat_from_rotvec(phi, dq); /* eq. 8 */
-        if (rec != NULL) {
+        if (recording) {
             /* The blocked batch chains the increments itself (osp_block_chain). */
-            memcpy(rec->dq, dq, sizeof dq);
-            rec->applied = 1;
+            memcpy(out_dq, dq, sizeof dq);
+            if (rec != NULL && !direct) rec->applied = 1;
         } else {
             osp_chain_step(dq, est->quat);
         }
@@ -934,7 +958,10 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
              * solver.attitude_covariance's P_C,n = R_n (sum_k R_k^T Q_k R_k - cross) R_n^T. */
             double R[3][3], AX[3][3];
             int cross = 0;
-            osp_quat_to_matrix(dq, R);
+            /* R is needed for the step of P_C (not when recording: the chain does it), the
+             * rounding cross term past the first row and the calibration share. */
+            if (!recording || (lay->any_rounding && est->prev_solved == 1 && !decim) || (lay->any_cal && !decim))
+                osp_quat_to_matrix(dq, R);
             if (lay->any_rounding && g == NULL) g = mask == lay->full_mask ? &lay->full : memo_gain(est, mask);
             if (lay->any_rounding && est->prev_solved && !decim) {
                 /* X = L_(n-1) S_e L_n^T: the rounding error e_(n-1) enters the previous
@@ -980,15 +1007,25 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
                  * increment's own term, summed before it is added to the propagated P_C, so that
                  * the blocked batch, which propagates the Q_n in order itself (osp_block_chain),
                  * gets these bits. */
-                double Q[3][3];
-                for (j = 0; j < 3; j++)
-                    for (k = j; k < 3; k++)
-                        Q[j][k] = Q[k][j] = (P[j][k] + (cross ? -(AX[j][k] + AX[k][j]) : 0.0)) +
-                                            (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
-                if (rec != NULL)
-                    memcpy(rec->q_rad2, Q, sizeof Q);
-                else
-                    osp_cov_step((const double(*)[3])R, est->cov_c_rad2, (const double(*)[3])Q);
+                double Qs[3][3];
+                /* Recording: straight into the caller's row (lcov, never P's storage). */
+                double(*const Q)[3] = recording && out_q != NULL ? (double(*)[3])out_q : Qs;
+                if (!cross && !(lay->any_pairs && !decim)) {
+                    /* Neither term: the sums below with their zeros, (P + 0.0) + 0.0, which is
+                     * P + 0.0 bit for bit (-0 becomes +0 either way). */
+                    Q[0][0] = P[0][0] + 0.0;
+                    Q[0][1] = Q[1][0] = P[0][1] + 0.0;
+                    Q[0][2] = Q[2][0] = P[0][2] + 0.0;
+                    Q[1][1] = P[1][1] + 0.0;
+                    Q[1][2] = Q[2][1] = P[1][2] + 0.0;
+                    Q[2][2] = P[2][2] + 0.0;
+                } else {
+                    for (j = 0; j < 3; j++)
+                        for (k = j; k < 3; k++)
+                            Q[j][k] = Q[k][j] = (P[j][k] + (cross ? -(AX[j][k] + AX[k][j]) : 0.0)) +
+                                                (lay->any_pairs && !decim ? 2.0 * g->cov_pair_rad2[j][k] : 0.0);
+                }
+                if (!recording) osp_cov_step((const double(*)[3])R, est->cov_c_rad2, (const double(*)[3])Q);
             }
             if (lay->any_cal && !decim) {
                 /* F <- Exp(phi) F + L J(phi) (solver.calibration_covariance). */
@@ -1041,6 +1078,7 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
         flags |= OSP_FLAG_AFTER_GAP; /* after an unsolved sample or a jump in t (osp_estimator_time) */
     if (flags & OSP_FLAG_UNSOLVED) est->n_unsolved++;
     est->n_samples++;
+    if (direct) return flags;
 
     /* The reported covariance: the noise's and, with a calibration covariance, F S F^T. */
     for (j = 0; j < 3; j++)
@@ -1081,6 +1119,12 @@ static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const o
     osp_attitude_outputs(est->quat, (const double(*)[3])Pout, (flags & OSP_FLAG_UNSOLVED) != 0, want_euler, quat,
                          euler_deg, cov, sigma);
     return flags;
+}
+
+static unsigned step(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
+                     double *quat, double *euler_deg, double *phi, double *cov, double *sigma)
+{
+    return step_rec(est, c, mask, sol, want_euler, quat, euler_deg, phi, cov, sigma, NULL, NULL);
 }
 
 static uint32_t reading_mask(const osp_layout *lay, const double counts[])
@@ -1130,6 +1174,14 @@ unsigned osp_internal_step(osp_estimator *est, const double counts[], uint32_t m
 {
     return step(est, counts, mask, sol, want_euler, quat, euler_deg, phi_rad, cov, sigma);
 }
+
+unsigned osp_internal_record_step(osp_estimator *est, const double counts[], uint32_t mask, const osp_solution *sol,
+                                  double dq[4], double *q_rad2, double phi_rad[3])
+{
+    return step_rec(est, counts, mask, sol, 0, NULL, NULL, phi_rad, NULL, NULL, dq, q_rad2);
+}
+
+uint32_t osp_internal_reading_mask(const osp_layout *lay, const double counts[]) { return reading_mask(lay, counts); }
 
 unsigned osp_update_masked(osp_estimator *est, const double counts[], uint32_t mask, osp_sample *out)
 {

@@ -18,6 +18,44 @@ size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const dou
     osp_decision d;
     osp_increment inc;
     est->with_euler = 0; /* osp_block_outputs computes the angles from the chain */
+    if (est->decimate <= 1 && est->record == NULL) {
+        /* One output row per input row: osp_update_monitored's / osp_update's arithmetic
+         * (osp_run_monitored's loop) with the increments written straight into the arrays,
+         * no osp_sample in between and no row outputs (the chain and osp_block_outputs make
+         * them). */
+        const uint32_t full = est->layout->full_mask;
+        double dq_s[4], p_s[3];
+        osp_solution sol;
+        for (r = 0; r < n; r++) {
+            const double *c = counts + r * stride;
+            double *dq = lquat != NULL ? lquat + 4 * r : dq_s;
+            double *q = lcov != NULL && est->with_cov ? lcov + 9 * r : NULL;
+            double *p = phi_rad != NULL ? phi_rad + 3 * r : p_s;
+            uint32_t used;
+            unsigned f;
+            if (restart != NULL && restart[r]) osp_estimator_restart_coning(est);
+            if (mon != NULL) {
+                osp_internal_monitor_step(mon, c, squal ? squal + r * N : NULL, &d, &sol);
+                used = d.used;
+                f = osp_internal_record_step(est, c, used, &sol, dq, q, p);
+                /* A sample whose residual test still fails is no neighbour for the coning
+                 * correction (as osp_update_monitored). */
+                if (d.flags & OSP_FLAG_UNRESOLVED) osp_estimator_restart_coning(est);
+                f |= d.flags;
+                if (chi2) chi2[r] = d.chi2;
+                if (chi2_dof) chi2_dof[r] = d.dof;
+                if (excluded) excluded[r] = (int64_t)d.excluded;
+            } else {
+                used = osp_internal_reading_mask(est->layout, c);
+                f = osp_internal_record_step(est, c, used, NULL, dq, q, p);
+            }
+            if (n_used) n_used[r] = osp_popcount32(used & full);
+            if (flags) flags[r] = (int64_t)f;
+            unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+        }
+        if (n_out) *n_out = n;
+        return unsolved;
+    }
     est->record = &inc;  /* the increments, not the chain: osp_block_chain chains them */
     for (r = 0; r < n; r++) {
         const double *c = counts + r * stride;
@@ -152,13 +190,15 @@ void osp_block_outputs(size_t n, int gap_before, double *lquat, double *lcov, do
 {
     size_t r;
     double e_s[3];
+    static const double no_cov[3][3] = {{0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}, {0.0, 0.0, 0.0}};
     for (r = 0; r < n; r++) {
-        double q[4], P[3][3];
+        double q[4];
         const int unsolved = (flags[r] & OSP_FLAG_UNSOLVED) != 0;
         memcpy(q, lquat + 4 * r, sizeof q); /* the outputs overwrite the state in place */
-        if (lcov != NULL) memcpy(P, lcov + 9 * r, sizeof P);
         if (gap_before) flags[r] |= OSP_FLAG_AFTER_GAP;
-        osp_attitude_outputs(q, (const double(*)[3])P, unsolved, euler_deg != NULL, lquat + 4 * r,
+        /* The covariance read in place: no output is written over it (cov is not asked for). */
+        osp_attitude_outputs(q, lcov != NULL ? (const double(*)[3])(lcov + 9 * r) : no_cov, unsolved, euler_deg != NULL,
+                             lquat + 4 * r,
                              euler_deg ? euler_deg + 3 * r : e_s, NULL,
                              lcov ? sigma_euler_deg ? sigma_euler_deg + 3 * r : NULL : NULL);
     }

@@ -62,6 +62,25 @@ unsigned osp_internal_step(struct osp_estimator *est, const double counts[], uin
                            int want_euler, double quat[4], double euler_deg[3], double phi_rad[3], double *cov,
                            double *sigma);
 
+/* The estimator's step of one row without decimation for the blocked batch's own pass
+ * (osp_batch.c): the increment's quaternion into dq (zeros where not applied: the chain stays)
+ * and, with the covariance, its term Q_n into q_rad2 (9, row-major; may be NULL; untouched
+ * where not applied), phi_rad as osp_internal_step; neither the attitude nor the covariance
+ * is stepped and no row outputs are made (the chain and osp_block_outputs do that). The
+ * arithmetic of osp_estimator.record's: the same bits. */
+unsigned osp_internal_record_step(struct osp_estimator *est, const double counts[], uint32_t mask,
+                                  const osp_solution *sol, double dq[4], double *q_rad2, double phi_rad[3]);
+
+/* The sensors with a reading in a row (as osp_update: both counts finite and in range). */
+uint32_t osp_internal_reading_mask(const struct osp_layout *lay, const double counts[]);
+
+/* osp_monitor_step that also hands the row's solved increment (of dec->used) to the caller's
+ * estimator step (osp_monitor.c; osp_run_monitored's and the blocked batch's loops). */
+struct osp_monitor;
+struct osp_decision;
+unsigned osp_internal_monitor_step(struct osp_monitor *mon, const double counts[], const double squal[],
+                                   struct osp_decision *dec, osp_solution *sol);
+
 /* Inverse of a symmetric positive definite 3x3 given as its upper triangle {xx, xy, xz, yy,
  * yz, zz}, by LDL^T on a / scale (scale > 0, e.g. its largest eigenvalue); returns 0 if not
  * positive definite. (optosphere.c) */

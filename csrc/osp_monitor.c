@@ -1076,3 +1076,11 @@ size_t osp_run_monitored(osp_estimator *est, osp_monitor *mon, size_t n, const d
     }
     return unsolved;
 }
+
+/* monitor_step for the blocked batch's own pass (osp_batch.c osp_block_local), which then
+ * steps the estimator itself as osp_run_monitored does (osp_internal.h). */
+unsigned osp_internal_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
+                                   osp_solution *sol)
+{
+    return monitor_step(mon, counts, squal, dec, sol);
+}
