@@ -786,22 +786,25 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
              * 1-sigma), but psi_y still is: its row has no 1/cy. */
             const int defined = fabs(cy) > OSP_SIGMA_LOCK;
             const double inv_cy = defined ? 1.0 / cy : 0.0;
-            const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
-                                       {cz * inv_cy, sz * inv_cy, 0.0}};
             const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
                          p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
-            const double a0 = rows[0][0], a1 = rows[0][1], b0 = rows[1][0], b1 = rows[1][1], c0 = rows[2][0],
-                         c1 = rows[2][1];
-            /* v_i = r_i P r_i^T as r_i . (P r_i), the zeros of the psi_y and psi_x rows skipped
-             * (for a finite P they add exact zeros): 36 products, not 81. */
+            /* v_i = r_i P r_i^T with the zeros of the rows skipped (for a finite P they add exact
+             * zeros) and what the rows share computed once: r_2 = (cz, sz, 0) / cy,
+             * r_1 = (-sz, cz, 0), r_0 = (sy / cy) (cz, sz, 0) + (0, 0, 1), so with
+             * u = (cz, sz) P_xy (cz, sz)^T: v_2 = u / cy^2, v_0 = (sy/cy)^2 u + (sy/cy) (cz (p02 + p20)
+             * + sz (p12 + p21)) + p22. */
+            const double czz = cz * cz, szz = sz * sz, czsz = cz * sz, o01 = czsz * (p01 + p10);
+            const double u = (czz * p00 + szz * p11) + o01, ty = sy * inv_cy;
             double v[3];
-            v[0] = a0 * ((p00 * a0 + p01 * a1) + p02) + a1 * ((p10 * a0 + p11 * a1) + p12) + ((p20 * a0 + p21 * a1) + p22);
-            v[1] = b0 * (p00 * b0 + p01 * b1) + b1 * (p10 * b0 + p11 * b1);
-            v[2] = c0 * (p00 * c0 + p01 * c1) + c1 * (p10 * c0 + p11 * c1);
+            v[0] = ty * (ty * u + (cz * (p02 + p20) + sz * (p12 + p21))) + p22;
+            v[1] = (szz * p00 + czz * p11) - o01;
+            v[2] = u * (inv_cy * inv_cy);
             if (!isfinite(v[0])) {
                 /* v_0 has every entry of P (those of a zero coefficient as 0 * p, NaN for an
                  * infinite p): P has an inf or NaN, or the sum overflows. Then every product,
                  * as the reference's J^-1 P J^-T (where 0 * inf is NaN too). */
+                const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
+                                           {cz * inv_cy, sz * inv_cy, 0.0}};
                 for (i = 0; i < 3; i++) {
                     v[i] = 0.0;
                     for (j = 0; j < 3; j++)

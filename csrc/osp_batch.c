@@ -24,13 +24,19 @@ size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const dou
          * no osp_sample in between and no row outputs (the chain and osp_block_outputs make
          * them). */
         const uint32_t full = est->layout->full_mask;
-        double dq_s[4], p_s[3];
+        double dq_s[4], q_s[9], p_s[3], chi2_s;
+        int64_t i_s[4];
         osp_solution sol;
-        for (r = 0; r < n; r++) {
-            const double *c = counts + r * stride;
-            double *dq = lquat != NULL ? lquat + 4 * r : dq_s;
-            double *q = lcov != NULL && est->with_cov ? lcov + 9 * r : NULL;
-            double *p = phi_rad != NULL ? phi_rad + 3 * r : p_s;
+        /* Absent outputs go to scratch (stride 0): no test per row. */
+        double *dq = lquat != NULL ? lquat : dq_s, *q = lcov != NULL && est->with_cov ? lcov : q_s;
+        double *p = phi_rad != NULL ? phi_rad : p_s, *x2 = chi2 != NULL ? chi2 : &chi2_s;
+        int64_t *nu = n_used != NULL ? n_used : &i_s[0], *fl = flags != NULL ? flags : &i_s[1];
+        int64_t *dof = chi2_dof != NULL ? chi2_dof : &i_s[2], *ex = excluded != NULL ? excluded : &i_s[3];
+        const size_t s_dq = lquat != NULL ? 4 : 0, s_q = q != q_s ? 9 : 0, s_p = phi_rad != NULL ? 3 : 0;
+        const size_t s_x2 = chi2 != NULL, s_nu = n_used != NULL, s_fl = flags != NULL, s_dof = chi2_dof != NULL,
+                     s_ex = excluded != NULL;
+        const double *c = counts;
+        for (r = 0; r < n; r++, c += stride, dq += s_dq, q += s_q, p += s_p, nu += s_nu, fl += s_fl) {
             uint32_t used;
             unsigned f;
             if (restart != NULL && restart[r]) osp_estimator_restart_coning(est);
@@ -42,15 +48,18 @@ size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const dou
                  * correction (as osp_update_monitored). */
                 if (d.flags & OSP_FLAG_UNRESOLVED) osp_estimator_restart_coning(est);
                 f |= d.flags;
-                if (chi2) chi2[r] = d.chi2;
-                if (chi2_dof) chi2_dof[r] = d.dof;
-                if (excluded) excluded[r] = (int64_t)d.excluded;
+                *x2 = d.chi2;
+                *dof = d.dof;
+                *ex = (int64_t)d.excluded;
+                x2 += s_x2;
+                dof += s_dof;
+                ex += s_ex;
             } else {
                 used = osp_internal_reading_mask(est->layout, c);
                 f = osp_internal_record_step(est, c, used, NULL, dq, q, p);
             }
-            if (n_used) n_used[r] = osp_popcount32(used & full);
-            if (flags) flags[r] = (int64_t)f;
+            *nu = osp_popcount32(used & full);
+            *fl = (int64_t)f;
             unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
         }
         if (n_out) *n_out = n;
