@@ -210,3 +210,81 @@ def test_simulate_calibrate_estimate_with_parquet_files(tmp_path):
     assert (tmp_path / "parquet" / "log.parquet").exists() and not (tmp_path / "parquet" / "log.csv").exists()
     np.testing.assert_allclose(atts["parquet"][0], atts["csv"][0], rtol=0, atol=1e-9)  # t: 9 decimals in CSV
     np.testing.assert_allclose(atts["parquet"][1], atts["csv"][1], rtol=0, atol=1e-9)
+
+
+def test_parquet_pieces_kept_by_the_caller_stay_as_they_were(tmp_path, faulty):
+    # The reader fills a piece's arrays again once nothing refers to them (no fresh memory for
+    # every piece): a piece that is kept must not change while later ones are read, and the
+    # pieces dropped on the way must have held the rows they were given.
+    need_pyarrow()
+    log = faulty.log
+    clean = osp.Log(log.t, np.nan_to_num(log.counts), None, log.names)  # int32 columns without nulls
+    for source in (log, clean):
+        path = tmp_path / "log.parquet"
+        source.write(path)
+        kept, copies = [], []
+        for k, piece in enumerate(iter_log(path, faulty.layout, chunk_rows=64)):
+            copies.append((piece.t.copy(), piece.counts.copy()))
+            if k % 3 == 0:
+                kept.append((k, piece))
+            del piece
+        np.testing.assert_array_equal(np.concatenate([c[1] for c in copies]), source.counts)
+        np.testing.assert_array_equal(np.concatenate([c[0] for c in copies]), source.t)
+        for k, piece in kept:
+            np.testing.assert_array_equal(piece.counts, copies[k][1])
+            np.testing.assert_array_equal(piece.t, copies[k][0])
+        assert not kept[0][1].counts.flags.writeable
+
+
+def _parquet_log(path, t, counts, types=None):
+    """A Parquet log written by pyarrow itself: column types and nulls as another program's."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = {"t": pa.array(t)}
+    for i in range(counts.shape[1]):
+        for a, name in enumerate(("dx", "dy")):
+            v = counts[:, i, a]
+            typ = (types or {}).get(f"s{i + 1}_{name}", pa.int32())
+            cols[f"s{i + 1}_{name}"] = pa.array(np.where(np.isnan(v), 0, v).astype(typ.to_pandas_dtype()),
+                                                mask=np.isnan(v), type=typ)
+    pq.write_table(pa.table(cols), path, row_group_size=50)
+
+
+def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):
+    # What the fast paths of the Parquet reader skip (whole int32 counts without nulls) is still
+    # refused where it can occur: counts out of range in a 64-bit column, t not finite or not
+    # increasing, t in ms; a reading with one axis null is missing as a whole.
+    need_pyarrow()
+    import pyarrow as pa
+
+    layout = faulty.layout
+    n = 200
+    t = (np.arange(n) + 1) * 0.01
+    counts = np.round(faulty.log.counts[:n]).copy()
+    counts[np.isnan(counts)] = 0.0
+    path = tmp_path / "log.parquet"
+
+    big = counts.copy()
+    big[123, 2, 1] = 2.0**40
+    _parquet_log(path, t, big, {"s3_dy": pa.int64()})
+    for read in (lambda: osp.read_log(path, layout), lambda: list(iter_log(path, layout, chunk_rows=64))):
+        with pytest.raises(InputError, match=r"beyond any sensor's 32-bit register.*line 125.*s3_dy|line 125.*s3_dy"):
+            read()
+    for k, what in ((77, np.nan), (150, t[149])):
+        bad = t.copy()
+        bad[k] = what
+        _parquet_log(path, bad, counts)
+        for read in (lambda: osp.read_log(path, layout), lambda: list(iter_log(path, layout, chunk_rows=64))):
+            with pytest.raises(InputError, match=f"line {k + 2}.*t|t.*line {k + 2}"):
+                read()
+    _parquet_log(path, t * 1000.0, counts)
+    with pytest.raises(InputError, match="--time-unit ms"):
+        osp.read_log(path, layout)
+    half = counts.copy()
+    half[40, 1, 0] = np.nan  # s2_dx null, s2_dy a number
+    _parquet_log(path, t, half)
+    for back in (osp.read_log(path, layout).counts, np.concatenate([p.counts for p in iter_log(path, layout, 64)])):
+        assert np.isnan(back[40, 1]).all() and np.isfinite(np.delete(back, 40, axis=0)).all()
+    _parquet_log(path, t, counts)
+    np.testing.assert_array_equal(osp.read_log(path, layout).counts, counts)

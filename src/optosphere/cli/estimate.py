@@ -163,8 +163,10 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
         seen[:] = False
         digest.restart_reading()
         for log in open_log():
-            seen[:] |= log.valid.any(axis=0)
-            digest.valid(log.valid)
+            if digest.keep_all:
+                digest.valid(log.valid)
+            if not seen.all():  # (after the first piece, nearly always: no pass over the counts)
+                seen[:] |= log.valid.any(axis=0)
             yield log
 
     def write(tracks):

@@ -17,6 +17,7 @@ CSV files.  The CSV path never imports pyarrow.
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -398,6 +399,41 @@ def _empty_parts(n: int, widths: Sequence[int]) -> list[np.ndarray]:
     return [np.empty((n, w)) for w in widths]
 
 
+def _refs(arrays: list, i: int) -> int:
+    return sys.getrefcount(arrays[i])
+
+
+# The count _refs gives for an array that only its list refers to (the interpreter's own
+# references included; calibrated here, as they differ between Python versions).
+_FREE_REFS = _refs([np.empty(0)], 0) if hasattr(sys, "getrefcount") else None
+
+
+class _Recycler:
+    """The arrays of the pieces a reader yields, filled again once nothing else holds them.
+
+    A piece's counts (32 MiB for 262 144 rows of 8 sensors) are beyond glibc's largest mmap
+    threshold, so each new piece would be fresh memory that the kernel zeroes page by page
+    as it is first written: ~0.15 s of CPU for a 1-hour log, ~40 % of reading it.  Whatever
+    still uses a piece holds a reference to its arrays (a view of them, such as a Log's
+    counts, an Arrow or C buffer over them), so an array that only this pool refers to is
+    free.  At most ``keep`` sets are kept; without reference counts (not CPython), every
+    piece is new."""
+
+    def __init__(self, n: int, widths: Sequence[int], keep: int = 6):
+        self.n, self.widths, self.keep = n, list(widths), keep
+        self.pool: list[list[np.ndarray]] = []
+
+    def take(self) -> list[np.ndarray]:
+        if _FREE_REFS is not None:
+            for arrays in self.pool:
+                if all(_refs(arrays, i) <= _FREE_REFS for i in range(len(arrays))):
+                    return arrays
+        arrays = _empty_parts(self.n, self.widths)
+        if _FREE_REFS is not None and len(self.pool) < self.keep:
+            self.pool.append(arrays)
+        return arrays
+
+
 def _fill_parts(pa, batch, names, parts: Sequence[np.ndarray], rows: slice):
     targets = [p[rows, j] for p in parts for j in range(p.shape[1])]
     return _fill(pa, batch, names, targets)
@@ -469,13 +505,15 @@ def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int 
     file (``iter_batches``) keeps every column chunk it has read until it is done, so its
     memory grows with the file (measured: ~2x the compressed size of every row group read).
     Memory stays bounded by the piece and one row group's batch, whatever the file's length.
-    Every piece is a new array (the caller may keep it)."""
+    A piece's arrays are filled again for a later piece only when nothing refers to them any
+    more (the caller may keep a piece: it stays as it is)."""
     pa, pf = _open(path)
     names = _select(path, pf, wanted, required)
     widths = _groups(split, len(names)) if split is not None else [len(names)]
 
     def gen():
-        parts = _empty_parts(chunk_rows, widths)
+        pool = _Recycler(chunk_rows, widths)
+        parts = pool.take()
         flags = [[True, True] for _ in widths]
         fill = 0
 
@@ -499,7 +537,7 @@ def iter_table(path, wanted=None, required: Sequence[str] = (), chunk_rows: int 
                         start += m
                         if fill == chunk_rows:
                             yield done(fill)
-                            parts, fill = _empty_parts(chunk_rows, widths), 0
+                            parts, fill = pool.take(), 0
                             flags = [[True, True] for _ in widths]
                     del batch
         except (OSError, pa.ArrowException) as exc:
