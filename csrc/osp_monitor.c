@@ -445,6 +445,26 @@ static osp_mreal residuals(const osp_monitor *mon, test_result *res, const osp_m
     return x2;
 }
 
+#if OSP_MONITOR_SSE2
+/* The row test's chi2 when every sensor is used (most rows): the residuals' arithmetic, the
+ * same bits as residuals(), without storing them (a t_j that a decision needs recomputes
+ * them: test_t) and with one induction step per sensor. */
+static double residual_x2_full(const osp_monitor *mon, const test_result *res)
+{
+    const int N = mon->layout->n_sensors;
+    const __m128d P0 = _mm_set1_pd(res->phi_m[0]), P1 = _mm_set1_pd(res->phi_m[1]), P2 = _mm_set1_pd(res->phi_m[2]);
+    const double *bt = mon->column_m[0][0], *cp = res->c, *wp = mon->weight2_m[0], *const end = cp + 2 * N;
+    __m128d acc = _mm_setzero_pd();
+    for (; cp != end; bt += 6, cp += 2, wp += 2) {
+        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(bt), P0), _mm_mul_pd(_mm_loadu_pd(bt + 2), P1)),
+                                     _mm_mul_pd(_mm_loadu_pd(bt + 4), P2));
+        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cp), v);
+        acc = _mm_add_pd(acc, _mm_mul_pd(_mm_loadu_pd(wp), _mm_mul_pd(r, r)));
+    }
+    return _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
+}
+#endif
+
 static void test_start(osp_monitor_pattern *p, uint32_t mask, const osp_mreal *cm, double scale, test_result *res)
 {
     res->pat = p;
@@ -526,6 +546,12 @@ static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm,
     res->phi_m[1] = (osp_mreal)res->phi[1];
     res->phi_m[2] = (osp_mreal)res->phi[2];
     /* The row's chi2 is an output (to 1e-9 of the reference's): from the residuals. */
+#if OSP_MONITOR_SSE2
+    if (mask == lay->full_mask) {
+        res->x2 = residual_x2_full(mon, res); /* r_done stays 0 */
+        return;
+    }
+#endif
     res->x2 = (double)residuals(mon, res, mon->weight_m);
 }
 
@@ -618,9 +644,12 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
         if (fabs(x2 - T[res->dof]) > 2.0 * bound + 1e-9 * T[res->dof]) {
             res->x2 = x2;
             /* The carried bound starts from Z of this window, the short form's error added. */
+            const double hi = x2 + bound;
             mon->bound_mask = mask;
             mon->bound_kappa = p->kappa;
-            mon->win_bound = sqrt(fmax(x2 + bound, 0.0) / scale) * (1.0 + 4.0 * u) + z_slack(mon, p->kappa);
+            mon->bound_dof = res->dof;
+            mon->bound_limit = mon->cfg.window * T[res->dof] * (1.0 - 1e-9);
+            mon->win_bound = sqrt((hi > 0.0 ? hi : 0.0) / scale) * (1.0 + 4.0 * u) + z_slack(mon, p->kappa);
             return;
         }
     }
@@ -634,6 +663,8 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
     if (res->dof >= 1 && res->x2 >= 0.0) {
         mon->bound_mask = mask;
         mon->bound_kappa = p->kappa;
+        mon->bound_dof = res->dof;
+        mon->bound_limit = mon->cfg.window * T[res->dof] * (1.0 - 1e-9);
         mon->win_bound = sqrt(res->x2 / scale) * (1.0 + 4.0 * OSP_U) + z_slack(mon, p->kappa);
     }
 #endif
@@ -648,17 +679,18 @@ static int window_passes_unseen(osp_monitor *mon, uint32_t U, double root_in, do
                                 const double *T, test_result *rw)
 {
     double s, zb;
-    int dof;
+    (void)T;
     if (U != mon->bound_mask || !(mon->win_bound < OSP_INF) || mon->excluded != 0) return 0;
     s = z_slack(mon, mon->bound_kappa);
     zb = (mon->win_bound + root_in + root_out + s) * (1.0 + 4.0 * OSP_U);
-    dof = 2 * osp_popcount32(U) - 3; /* >= 1: the bound is set for such patterns only */
-    if (!((zb + s) * (zb + s) * (1.0 + 4.0 * OSP_U) <= mon->cfg.window * T[dof] * (1.0 - 1e-9))) return 0;
+    /* bound_limit = window T[dof] (1 - 1e-9), dof = 2 |U| - 3 >= 1 (set with the bound) */
+    if (!((zb + s) * (zb + s) * (1.0 + 4.0 * OSP_U) <= mon->bound_limit)) return 0;
     mon->win_bound = zb;
+    /* What the row's decisions read of a passing window test without exclusions. */
     rw->pat = NULL;
     rw->scale = scale;
     rw->solved = 1;
-    rw->dof = dof;
+    rw->dof = mon->bound_dof;
     rw->x2 = -OSP_INF;
     rw->mask = U;
     rw->t_done = 0;
@@ -725,6 +757,7 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
         int a, k;
         mon->var_count2[i] = 1.0 / lay->weight_per_count2[i];
         mon->weight_m[i] = (osp_mreal)lay->weight_per_count2[i];
+        mon->weight2_m[i][0] = mon->weight2_m[i][1] = mon->weight_m[i];
         /* Window sums / sqrt(W): white noise keeps its variance, the rounding errors
          * telescope to the two at the window's ends (monitor.py, "Window noise"). */
         if (cfg->window > 0 && lay->round_var_count2[i] > 0.0) {
@@ -794,7 +827,6 @@ void osp_monitor_reset(osp_monitor *mon)
     mon->bound_mask = 0;
     mon->bound_kappa = 0.0;
     mon->cum_max = 0.0;
-    memset(mon->cum_counts, 0, sizeof mon->cum_counts);
     memset(mon->ring, 0, sizeof mon->ring);
 }
 
@@ -833,8 +865,9 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
          * non-reading (NaN included), as the scalar code's select. */
         const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
         const __m128d lim = _mm_set1_pd(OSP_MAX_COUNT);
-        double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
-        __m128d big = _mm_set1_pd(mon->cum_max);
+        double *old = mon->ring[mon->ring_pos];
+        const double *cum = mon->ring[mon->ring_pos == 0 ? W - 1 : mon->ring_pos - 1];
+        __m128d big = _mm_set1_pd(mon->cum_max), all = _mm_castsi128_pd(_mm_set1_epi64x(-1));
         for (j = 0; j < N; j++) {
             const __m128d v = _mm_loadu_pd(counts + 2 * j);
             const __m128d ok = _mm_cmple_pd(_mm_and_pd(v, abs_mask), lim);
@@ -842,13 +875,20 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             const __m128d vz = _mm_and_pd(v, ok2);
             const __m128d sum = _mm_add_pd(_mm_loadu_pd(cum + 2 * j), vz);
             _mm_storeu_pd(c + 2 * j, vz);
-            key_valid |= (uint32_t)(_mm_movemask_pd(ok2) & 1) << j;
+            all = _mm_and_pd(all, ok2);
             _mm_storeu_pd(cw + 2 * j, _mm_sub_pd(sum, _mm_loadu_pd(old + 2 * j))); /* the 1 / sqrt(W): in the test's scale */
-            _mm_storeu_pd(cum + 2 * j, sum);
             _mm_storeu_pd(old + 2 * j, sum);
             big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
         }
         mon->cum_max = _mm_cvtsd_f64(_mm_max_sd(big, _mm_unpackhi_pd(big, big))); /* no NaN: non-readings are 0 */
+        if (_mm_movemask_pd(all) == 3) {
+            key_valid = lay->full_mask;
+        } else { /* the bits sensor by sensor only when a reading is missing */
+            for (j = 0; j < N; j++) {
+                const __m128d ok = _mm_cmple_pd(_mm_and_pd(_mm_loadu_pd(counts + 2 * j), abs_mask), lim);
+                key_valid |= (uint32_t)(_mm_movemask_pd(ok) == 3) << j;
+            }
+        }
         cv = c;
     } else
 #endif
@@ -884,14 +924,15 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
          * reference's cumsum). */
         if (W > 0) {
-            double *old = mon->ring[mon->ring_pos], *cum = mon->cum_counts;
+            double *old = mon->ring[mon->ring_pos];
+            const double *cum = mon->ring[mon->ring_pos == 0 ? W - 1 : mon->ring_pos - 1];
 #if OSP_WIN_SKIP
             double big = mon->cum_max;
 #endif
             for (j = 0; j < 2 * N; j++) {
                 const double s = cum[j] + cv[j];
                 cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
-                cum[j] = old[j] = s;
+                old[j] = s;
 #if OSP_WIN_SKIP
                 if (fabs(s) > big) big = fabs(s);
 #endif

@@ -195,6 +195,7 @@ typedef struct osp_monitor {
     osp_mreal column_m[OSP_MAX_SENSORS][3][2];  /**< B_i's columns (B_i^T): the residuals' layout */
     double win_info_diag[3]; /**< sum_i w_win_i |B_i e_k|^2 over all sensors (kappa's D) */
     osp_mreal weight_m[OSP_MAX_SENSORS];        /**< the layout's w_i, in osp_mreal */
+    osp_mreal weight2_m[OSP_MAX_SENSORS][2];    /**< {w_i, w_i}: one load per sensor in the residuals' SIMD loop */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
     /* state */
     uint32_t excluded;          /**< sensors out */
@@ -209,9 +210,9 @@ typedef struct osp_monitor {
     uint64_t next_join;         /**< the earliest join_row of a sensor outside win_mask */
     uint32_t win_mask;          /**< sensors that read each of the last `window` rows (in the window test) */
     int ring_pos;
-    double cum_counts[2 * OSP_MAX_SENSORS]; /**< running sum of the counts (0 for no reading) */
-    /** cum_counts after each of the last `window` rows (the window sum is the difference;
-     *  exact for whole counts up to 2^53). */
+    /** The running sums of the counts (0 for no reading) after each of the last `window`
+     *  rows, the latest in slot ring_pos - 1: the window sum is the latest minus the one
+     *  ring_pos holds (exact for whole counts up to 2^53). */
     double ring[OSP_MONITOR_MAX_WINDOW][2 * OSP_MAX_SENSORS];
     /** The window test without its arithmetic (double builds): Z = sqrt(W chi2) of the
      *  window sums is a seminorm of them, and the sums change by one row in and one row out,
@@ -222,7 +223,9 @@ typedef struct osp_monitor {
     double win_bound;     /**< bound of Z of the window pattern bound_mask, +inf: none */
     uint32_t bound_mask;  /**< the window pattern of win_bound */
     double bound_kappa;   /**< its pattern's kappa */
-    double cum_max;       /**< largest |cum_counts| so far (the rounding slack's scale) */
+    double bound_limit;   /**< its test's threshold in units of Z^2: window * chi2_threshold[dof] * (1 - 1e-9) */
+    int bound_dof;        /**< its dof */
+    double cum_max;       /**< largest |running sum| so far (the rounding slack's scale) */
     double root_rho;      /**< sqrt(max_i w_win_i / w_i) */
     double root_wsum;     /**< sqrt(sum_i w_win_i) */
     uint64_t clock;
