@@ -506,15 +506,17 @@ static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm,
         const double(*g)[2 * OSP_MAX_SENSORS] = (const double(*)[2 * OSP_MAX_SENSORS])lay->full.gain_rad_per_count;
         double f0 = 0.0, f1 = 0.0, f2 = 0.0;
 #if OSP_MONITOR_SSE2
+        __m128d f01 = _mm_setzero_pd(); /* {f0, f1}: both pair sums in one transpose and add */
         for (j = 0; j < 2 * N; j += 2) {
             /* {g_kj a, g_k(j+1) b} summed in that order: the scalar loop's bits */
             const __m128d ab = _mm_loadu_pd(c + j);
             const __m128d q0 = _mm_mul_pd(_mm_loadu_pd(g[0] + j), ab), q1 = _mm_mul_pd(_mm_loadu_pd(g[1] + j), ab),
                           q2 = _mm_mul_pd(_mm_loadu_pd(g[2] + j), ab);
-            f0 += _mm_cvtsd_f64(_mm_add_sd(q0, _mm_unpackhi_pd(q0, q0)));
-            f1 += _mm_cvtsd_f64(_mm_add_sd(q1, _mm_unpackhi_pd(q1, q1)));
+            f01 = _mm_add_pd(f01, _mm_add_pd(_mm_unpacklo_pd(q0, q1), _mm_unpackhi_pd(q0, q1)));
             f2 += _mm_cvtsd_f64(_mm_add_sd(q2, _mm_unpackhi_pd(q2, q2)));
         }
+        f0 = _mm_cvtsd_f64(f01);
+        f1 = _mm_cvtsd_f64(_mm_unpackhi_pd(f01, f01));
 #else
         for (j = 0; j < 2 * N; j += 2) {
             const double a = c[j], b = c[j + 1];
