@@ -108,6 +108,24 @@ def test_fast_window_test_decides_as_the_residuals_every_row(tmp_path):
     assert sum(line.split()[3] != "0" for line in out[1][:-1]) > 100  # and exclusions follow
 
 
+def test_pattern_cache_layout_changes_no_decision(tmp_path):
+    """The monitor's pattern cache (OSP_MONITOR_CACHE slots, in hashed sets of
+    OSP_MONITOR_CACHE_WAYS) only saves set-ups: a fully associative cache of 8 (the firmware
+    default), sets of 4 that churn, and the Python build's 128 decide every row of
+    tests/c/monitor_trace.c alike (2 % of readings missing: the window's pattern changes
+    every few rows among dozens), chi2 and attitude to the bit."""
+    cc = _compiler()
+    out = []
+    for flags in ([], ["-DOSP_MONITOR_CACHE=32", "-DOSP_MONITOR_CACHE_WAYS=4"], ["-DOSP_MONITOR_CACHE=128"]):
+        exe = tmp_path / f"trace{len(out)}"
+        _build(cc, [ROOT / "tests" / "c" / "monitor_trace.c", *CORE_SOURCES], exe, STRICT + ["-O2", *flags])
+        res = _run(exe)
+        assert res.returncode == 0, res.stderr
+        out.append(res.stdout.splitlines())
+    assert len(out[0]) == 16001
+    assert out[1] == out[0] and out[2] == out[0]
+
+
 def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
     """No globals: threads with their own structs, all at once, under ThreadSanitizer.
 
