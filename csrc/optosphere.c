@@ -55,7 +55,9 @@ void osp_quat_from_rotvec(const double phi_rad[3], double q[4])
     q[3] = k * phi_rad[2];
 }
 
-void osp_quat_to_matrix(const double q[4], double R[3][3])
+/* The body of osp_quat_to_matrix, inlined where the chain's covariance step needs R (the same
+ * expressions: the same bits). */
+static inline void quat_matrix(const double q[4], double R[3][3])
 {
     const double w = q[0], x = q[1], y = q[2], z = q[3];
     R[0][0] = 1 - 2 * (y * y + z * z);
@@ -68,6 +70,8 @@ void osp_quat_to_matrix(const double q[4], double R[3][3])
     R[2][1] = 2 * (y * z + w * x);
     R[2][2] = 1 - 2 * (x * x + y * y);
 }
+
+void osp_quat_to_matrix(const double q[4], double R[3][3]) { quat_matrix(q, R); }
 
 /* Z-Y-X angles {psi_z, psi_y, psi_x} in radians, before the (-180, 180] wrap; returns 1 at
  * gimbal lock. */
@@ -823,7 +827,7 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
     }
 }
 
-void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
+static inline void cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
 {
     /* T = R P, then P = T R^T + Q (its upper triangle, mirrored), each sum left to right:
      * ((a0 b0 + a1 b1) + a2 b2) (+ Q). Every input read into a local first: the stores to P
@@ -847,6 +851,15 @@ void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
     P[1][1] = t10 * r10 + t11 * r11 + t12 * r12 + q11;
     P[1][2] = P[2][1] = t10 * r20 + t11 * r21 + t12 * r22 + q12;
     P[2][2] = t20 * r20 + t21 * r21 + t22 * r22 + q22;
+}
+
+void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3]) { cov_step(R, P, Q); }
+
+void osp_cov_step_quat(const double dq[4], double P[3][3], const double Q[3][3])
+{
+    double R[3][3];
+    quat_matrix(dq, R); /* in registers: no store and reload of R, no calls */
+    cov_step((const double(*)[3])R, P, Q);
 }
 
 void osp_chain_step(const double dq[4], double quat[4])

@@ -182,11 +182,7 @@ void osp_block_chain(size_t n, double q[4], double *P, double *lquat, double *lc
         double *dq = lquat + 4 * r;
         if (dq[0] != 0.0 || dq[1] != 0.0 || dq[2] != 0.0 || dq[3] != 0.0) {
             /* step()'s arithmetic, operation for operation: the same bits as the sequential loop. */
-            if (P != NULL) {
-                double R[3][3];
-                osp_quat_to_matrix(dq, R);
-                osp_cov_step((const double(*)[3])R, (double(*)[3])P, (const double(*)[3])(lcov + 9 * r));
-            }
+            if (P != NULL) osp_cov_step_quat(dq, (double(*)[3])P, (const double(*)[3])(lcov + 9 * r));
             osp_chain_step(dq, q);
         }
         memcpy(dq, q, 4 * sizeof(double));

@@ -95,5 +95,8 @@ void osp_chain_step(const double dq[4], double quat[4]);
 /* P <- R P R^T + Q (symmetric; the upper triangle's sums mirrored): the covariance's step, shared
  * the same way. */
 void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3]);
+/* osp_cov_step with R = R(dq) (osp_quat_to_matrix): the same arithmetic, so the same bits as the
+ * two calls; the blocked batch's in-order pass (osp_block_chain). */
+void osp_cov_step_quat(const double dq[4], double P[3][3], const double Q[3][3]);
 
 #endif
