@@ -10,13 +10,19 @@ the same run, and the stages of the in-memory path (read_log, estimate, write). 
 that the file-to-file result, estimated in pieces, is the one-piece ``osp.estimate`` result.
 
 Goals (issue 13): CSV <= 4 s, Parquet <= 1 s for the 1-hour log.  Not a test: timings
-depend on the machine (and on how many others share it: the load is printed).
+depend on the machine (and on how many others share it: the load is printed).  Beside each
+wall time the CPU time of the process (all its threads; less sensitive to others sharing the
+machine than the wall time).  File to file is timed twice: writing a new attitude file, and
+replacing the one the run before wrote (on ext4, renaming a new file over an existing one
+first writes the new file's data out to disk, auto_da_alloc: ~0.1-0.3 s for a 1-hour
+attitude file, CSV or Parquet).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +42,41 @@ from optosphere.io.log import log_columns  # noqa: E402
 
 def best(fn, repeats):
     return bench_core.best_time(fn, repeats)
+
+
+def best_both(fn, repeats, before=None) -> tuple[float, float, object]:
+    """Best wall time and best process CPU time (all threads) of ``repeats`` runs of ``fn``,
+    and its last result; ``before()`` runs untimed before each."""
+    wall = cpu = float("inf")
+    out = None
+    for _ in range(repeats):
+        if before is not None:
+            before()
+        w, c = time.perf_counter(), time.process_time()
+        out = fn()
+        wall, cpu = min(wall, time.perf_counter() - w), min(cpu, time.process_time() - c)
+    return wall, cpu, out
+
+
+def best_command(cmd, repeats, before) -> tuple[float, float]:
+    """Best wall time and best CPU time (user + system) of ``repeats`` runs of the command
+    ``cmd`` in a new process; ``before()`` runs untimed before each."""
+    wall = cpu = float("inf")
+    for _ in range(repeats):
+        before()
+        r0, w = os.times(), time.perf_counter()
+        subprocess.run(cmd, check=True, stderr=subprocess.DEVNULL)
+        w, r1 = time.perf_counter() - w, os.times()
+        wall = min(wall, w)
+        cpu = min(cpu, (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system))
+    return wall, cpu
+
+
+def _remove(path: Path) -> None:
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
 
 
 def prepare(d: Path, hours: float, rate_hz: float, piece: int = 1 << 17) -> tuple[osp.Layout, float, float]:
@@ -92,7 +133,7 @@ def stage_profile(argv) -> list[tuple[str, float]]:
     st = pstats.Stats(prof)
     want = {"parse_table": "read: CSV parse (C)", "_to_log": "read: checks -> Log", "batch": "estimate (C batch)",
             "format_columns": "write: CSV format (C)", "rows": "write: Track.rows", "write_batch": "write: Parquet batch",
-            "_to_numpy": "read: Parquet -> NumPy", "_column": "write: Parquet columns"}
+            "_fill": "read: Parquet -> NumPy", "_column": "write: Parquet columns"}
     out = {}
     for (file, _, fn), (_, _, _, ct, _) in st.stats.items():
         # C functions show as "<built-in method optosphere.io._fastio.parse_table>" and the like.
@@ -118,9 +159,7 @@ def main() -> None:
         layout, t_sim, t_csv = prepare(d, a.hours, a.rate_hz)
         have_pq = parquet.available()
         size = lambda p: (d / p).stat().st_size / 1e6  # noqa: E731
-        t = time.perf_counter()
         log = osp.read_log(d / "log.csv", layout)
-        t_read = time.perf_counter() - t
         n = len(log)
         print(f"prepared {n:,} rows x {layout.n_sensors} sensors: simulate {t_sim:.2f} s, write CSV {t_csv:.2f} s "
               f"({size('log.csv'):.0f} MB" + (f"; Parquet {size('log.parquet'):.0f} MB)" if have_pq else ")")
@@ -142,36 +181,47 @@ def main() -> None:
         for fmt in ("csv",) + (("parquet",) if have_pq else ()):
             log_p, out_p = d / f"log.{fmt}", d / f"attitude.{fmt}"
             argv = ["estimate", str(log_p), "--layout", str(d / "layout.toml"), "--out", str(out_p), "--quiet"]
-            t = best(lambda: cli(argv), a.repeats)
-            results[fmt] = t
             goal = {"csv": 4.0, "parquet": 1.0}[fmt] * a.hours * a.rate_hz / 1000.0
-            print(f"  {fmt:<8} {t:7.2f} s  {n / t / 1e6:6.2f} M rows/s  {t / t_c:5.1f} x the C loop's time   "
-                  f"(goal <= {goal:.1f} s: {'met' if t <= goal else 'NOT met'})")
+            cli(argv)  # once untimed: the log in the page cache
+            for how, before in (("new file", lambda p=out_p: _remove(p)), ("replacing", None)):
+                t, cpu, _ = best_both(lambda: cli(argv), a.repeats, before)
+                results[fmt, how] = t
+                print(f"  {fmt:<8} {how:<10} {t:7.2f} s  (CPU {cpu:5.2f} s)  {n / t / 1e6:6.2f} M rows/s  "
+                      f"{t / t_c:5.1f} x the C loop's time   (goal <= {goal:.1f} s: {'met' if t <= goal else 'NOT met'})")
+            # As a user runs it: a new process (Python, NumPy, optosphere and, for Parquet,
+            # pyarrow imported), to a new file.
+            cmd = [sys.executable, "-m", "optosphere"] + argv
+            t, cpu = best_command(cmd, a.repeats, lambda p=out_p: _remove(p))
+            print(f"  {fmt:<8} {'command':<10} {t:7.2f} s  (CPU {cpu:5.2f} s)  python -m optosphere estimate ..., "
+                  f"a new process (imports included), new file")
             if a.profile:
                 for name, sec in stage_profile(argv):
                     print(f"      {name:<26} {sec:6.2f} s (cProfile, cumulative)")
         if not have_pq:
             print('  parquet: pyarrow is not installed (pip install "optosphere[parquet]")')
 
-        # The stages of the in-memory path, and the one-piece result.
-        stages = [("read CSV", t_read)]
-        t = time.perf_counter()
-        track = osp.estimate(log, layout)
-        stages.append(("estimate", time.perf_counter() - t))
-        t = time.perf_counter()
-        track.write(d / "attitude-whole.csv")
-        stages.append(("write CSV", time.perf_counter() - t))
+        # The stages of the in-memory path (each the best of --repeats), and the one-piece result.
+        stages = []
+        w, c, log = best_both(lambda: osp.read_log(d / "log.csv", layout), a.repeats)
+        stages.append(("read CSV", w, c))
+        w, c, track = best_both(lambda: osp.estimate(log, layout), a.repeats)
+        stages.append(("estimate", w, c))
+        w, c, _ = best_both(lambda: track.write(d / "attitude-whole.csv"), a.repeats,
+                            lambda: _remove(d / "attitude-whole.csv"))
+        stages.append(("write CSV", w, c))
         if have_pq:
-            t = time.perf_counter()
-            log_pq = osp.read_log(d / "log.parquet", layout)  # exact t (the CSV's has 9 decimals)
-            stages.append(("read Parquet", time.perf_counter() - t))
+            del log, track
+            # The Parquet log's t is exact (the CSV's has 9 decimals).
+            w, c, log_pq = best_both(lambda: osp.read_log(d / "log.parquet", layout), a.repeats)
+            stages.append(("read Parquet", w, c))
             track = osp.estimate(log_pq, layout)
-            t = time.perf_counter()
-            track.write(d / "attitude-whole.parquet")
-            stages.append(("write Parquet", time.perf_counter() - t))
-        print("\nin memory, one piece (read_log, estimate, Track.write):")
-        for name, s in stages:
-            print(f"  {name:<14} {s:7.2f} s  {n / s / 1e6:6.2f} M rows/s  {s / t_c:5.1f} x the C loop's time")
+            w, c, _ = best_both(lambda: track.write(d / "attitude-whole.parquet"), a.repeats,
+                                lambda: _remove(d / "attitude-whole.parquet"))
+            stages.append(("write Parquet", w, c))
+        print("\nin memory, one piece (read_log, estimate, Track.write to a new file; best of --repeats):")
+        for name, s, c in stages:
+            print(f"  {name:<14} {s:7.2f} s  (CPU {c:5.2f} s)  {n / s / 1e6:6.2f} M rows/s  "
+                  f"{s / t_c:5.1f} x the C loop's time")
         import filecmp
 
         same_csv = filecmp.cmp(d / "attitude.csv", d / "attitude-whole.csv", shallow=False)
@@ -185,6 +235,7 @@ def main() -> None:
             same = a_file.equals(a_whole)
             print(f"Parquet file to file in pieces = one piece in memory: {'identical' if same else 'DIFFERENT'} "
                   f"({a_file.num_rows:,} rows x {a_file.num_columns} columns)")
+        print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
         if os.getloadavg()[0] > 1.5 * (os.cpu_count() or 1):
             print(f"note: load average {os.getloadavg()[0]:.1f}: the machine is shared, figures are not representative")
 

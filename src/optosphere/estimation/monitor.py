@@ -583,10 +583,13 @@ def thresholds(config: MonitorConfig, n_sensors: int) -> tuple[np.ndarray, float
     """The test's thresholds: ``T`` (2N + 1,) indexed by dof (``T[0] = inf``), and the 2-dof
     thresholds of "faulty again" and "consistent" (what the C core takes as its table)."""
     dofs = np.arange(2 * n_sensors + 1)
-    from scipy.stats import chi2 as _chi2  # here, not at import: scipy.stats costs every command ~2.5 s
+    # chdtri(dof, p) is what scipy.stats.chi2.isf(p, dof) computes (the same values bit for
+    # bit), without importing scipy.stats: ~0.4-0.8 s of every estimate command's start
+    # (scipy.special alone is less than half of it).
+    from scipy.special import chdtri
 
-    T = np.r_[np.inf, _chi2.isf(config.p_false_alarm, dofs[1:])]
-    return T, float(_chi2.isf(config.p_false_alarm, 2)), float(_chi2.isf(config.p_consistent, 2))
+    T = np.r_[np.inf, chdtri(dofs[1:], config.p_false_alarm)]
+    return T, float(chdtri(2, config.p_false_alarm)), float(chdtri(2, config.p_consistent))
 
 
 def warn_unresolved(flags: np.ndarray, config: MonitorConfig, exclusion: bool, stacklevel: int = 3) -> None:
