@@ -15,6 +15,7 @@ from optosphere.estimation.stream import estimate_pieces
 from optosphere.io import parquet
 from optosphere.io.log import iter_log
 from optosphere.simulation.faults import Fault
+from optosphere.estimation.track import FLAG_AFTER_GAP
 
 TRACK_FIELDS = ("t", "quat", "euler_deg", "phi_c", "cov_c", "sigma_euler_deg", "n_used", "flags", "chi2",
                 "chi2_dof", "excluded")
@@ -288,3 +289,26 @@ def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):
         assert np.isnan(back[40, 1]).all() and np.isfinite(np.delete(back, 40, axis=0)).all()
     _parquet_log(path, t, counts)
     np.testing.assert_array_equal(osp.read_log(path, layout).counts, counts)
+
+
+@pytest.mark.parametrize("decimate", [1, 3])
+def test_a_jump_in_t_flags_the_same_rows_in_pieces(faulty, decimate):
+    # Rows lost (a jump in t) flag every later row after-gap; in pieces (the jump inside a piece
+    # and at the first row of one) as in the whole log at once, and t must still increase
+    # from one piece to the next.
+    log = faulty.log
+    keep = np.r_[0:300, 340:700, 760:len(log)]
+    lost = osp.Log(log.t[keep], log.counts[keep], log.squal[keep], log.names)
+    with pytest.warns(UserWarning, match="after-gap"):
+        whole = osp.estimate(lost, faulty.layout, decimate=decimate)
+    assert (whole.flags & FLAG_AFTER_GAP).any() and not (whole.flags[:90] & FLAG_AFTER_GAP).any()
+    for piece in (120, 300):  # 300: the jump is the first row of the second piece
+        tracks = []
+        with pytest.warns(UserWarning, match="after-gap"):
+            summary = estimate_pieces(lambda: (lost.slice(i, i + piece) for i in range(0, len(lost), piece)),
+                                      faulty.layout, tracks.extend, decimate=decimate)
+        assert summary.first_gap_row == 300 and summary.gaps == 2
+        assert_same(whole, concat(tracks))
+    back = [lost.slice(0, 100), lost.slice(50, 150), lost.slice(150, 250)]  # (a short last piece is joined)
+    with pytest.raises(ValueError, match="not after"):
+        estimate_pieces(lambda: iter(back), faulty.layout, lambda ts: list(ts))

@@ -109,10 +109,16 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
             est = _engine_c.Estimator(layout, uncertainty=uncertainty, monitor=False if config is None else config,
                                       motion_model=model, decimate=decimate, threads=threads, _stacklevel=6)
             summary.exclusion = est.exclusion
+        if len(t_before) and len(log.t) and not log.t[0] > t_before[-1]:
+            raise ValueError(f"t = {log.t[0]:.9g} at the start of a piece is not after the time before it "
+                             f"({t_before[-1]:.9g})")
         restart = coning.restarts(np.concatenate([t_before, log.t]))[len(t_before):]
         t_before = np.concatenate([t_before, log.t])[-2:]
-        track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart), motion_model=est.motion_model,
-                        decimate=decimate)
+        # The jumps in t flag the rows after them below, by the vectorised rule of estimate()
+        # (the same flags): the core's own row-by-row rule (_time_rule) would only set the same
+        # bit again, at ~90 ns a row in the main thread (~0.33 s of a 1-hour log, serial).
+        track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False),
+                        motion_model=est.motion_model, decimate=decimate)
         # Jumps in t (rows lost): the rule of estimate(), which looks only backwards.
         gap = time_gaps(log.t, before=tail)
         if summary.first_gap_row is None and gap.any():

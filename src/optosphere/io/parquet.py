@@ -8,7 +8,16 @@ Polars, DuckDB and Dask see a missing value.  Columns written with 0 decimals in
 written is whole (64-bit beyond 2^31), else float64.  Reading gives float64 with NaN for null,
 whatever the column type was.  Compression: LZ4 for integer columns (the fastest codec to read
 here; measured ~3x cheaper than snappy for logs of whole counts; every Parquet reader of the last
-years takes it), none for float columns (the digits of an attitude do not compress).
+years takes it), none for float columns (the digits of an attitude do not compress).  Row
+groups of :data:`ROW_GROUP_ROWS` rows, pages of :data:`DATA_PAGE_BYTES`, min/max statistics of
+the first column only (``t``: what a reader's filter on time uses to skip row groups; those of
+every column cost ~10 % of the writing), no dictionary encoding.
+
+Reading a log is built for the estimate's pieces: ``t``, the counts and squal straight into
+arrays of their own (no (n, k) table), decoded on one thread, integer columns of 32 bits
+without nulls taken as whole, finite counts within range without a pass over them, and the
+arrays of a piece nothing refers to any more filled again for the next (no fresh memory to
+fault in for every piece).
 
 Everything here is written atomically (a temporary file, renamed when complete), like the
 CSV files.  The CSV path never imports pyarrow.
