@@ -7,7 +7,8 @@
  * caller with threads (the Python binding, src/optosphere/_core.c) runs in parallel:
  *
  *  1. osp_block_local() for every block of rows, in parallel: the increments (their
- *     quaternions and covariance terms, osp_estimator.record) and the monitor's decisions.
+ *     quaternions and covariance terms, as osp_estimator.record has them; written straight
+ *     into the arrays, no row outputs made) and the monitor's decisions.
  *     A block other than the first starts from osp_block_start(): its monitor the window of
  *     the rows before it, nothing excluded, no suspension; its coning history the increments
  *     of the rows just before it (recomputed: each is the least squares of its own row). A

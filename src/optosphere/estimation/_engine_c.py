@@ -250,8 +250,10 @@ class Estimator(_Base):
         if self.gap_sample:
             # The C step flags the samples from the jump on; the threaded blocks (own estimators)
             # are flagged here by the same sample numbers.
-            ends = np.arange(e0, n_in, k)
-            flags |= np.where(start + ends + 1 >= self.gap_sample, FLAG_AFTER_GAP, 0)
+            # Output row i ends at input row e0 + i k: flagged from the first with
+            # start + e0 + i k + 1 >= gap_sample on (a threshold: no index arrays).
+            i0 = max(0, -(-(self.gap_sample - start - e0 - 1) // k))
+            flags[i0:] |= FLAG_AFTER_GAP
         t = t[e0::k].copy()  # the track's own times, not a view of the caller's
         if self.monitoring:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])

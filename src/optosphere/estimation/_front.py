@@ -108,9 +108,11 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
         k = np.flatnonzero(gap)
         warn_gaps(int(k[0]), float(log.t[k[0]] - log.t[k[0] - 1]), len(k), log.source, stacklevel=2)
         # An output row is after the gap when its last log row is (decimate log rows per output row).
+        # (Output row i ends at log row i K + K - 1: from the first at or after k[0] on, in
+        # place -- the track's own fresh array -- without index arrays of the log's length.)
         K = motion["decimate"]
-        after = np.arange(len(track.t)) * K + (K - 1) >= k[0]
-        track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
+        flags = track.flags
+        flags[max(0, -(-(int(k[0]) - K + 1) // K)):] |= FLAG_AFTER_GAP
     return replace(track, **motion)
 
 
