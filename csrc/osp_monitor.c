@@ -245,7 +245,7 @@ static void pattern_setup(const osp_monitor *mon, uint32_t mask, int win, osp_mo
             for (k = 0; k < 3; k++) {
                 pat->cov_m[j][k] = (osp_mreal)pat->cov_rad2[j][k];
 #if OSP_WIN_SKIP /* the window statistic's rounding bound */
-                pat->kappa += fabs(pat->cov_rad2[j][k]) * sqrt(mon->win_info_diag[j] * mon->win_info_diag[k]);
+                pat->kappa += fabs(pat->cov_rad2[j][k]) * mon->win_info_root[j][k];
 #endif
             }
 #if OSP_SP_FPU
@@ -479,8 +479,15 @@ static void test_start(osp_monitor_pattern *p, uint32_t mask, const osp_mreal *c
 }
 
 /* The row test: c (double: the row's solve, which the estimator chains) and cm (the same
- * counts in osp_mreal: the statistics). */
-static void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm, uint32_t mask, test_result *res)
+ * counts in osp_mreal: the statistics). Inlined into each caller in the SSE2 build (GCC,
+ * clang): the call and its set-up were ~30 instructions of every row; firmware builds keep
+ * one copy. */
+#if OSP_MONITOR_SSE2 && defined(__GNUC__)
+#define OSP_ROW_TEST_INLINE inline __attribute__((always_inline))
+#else
+#define OSP_ROW_TEST_INLINE
+#endif
+static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm, uint32_t mask, test_result *res)
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
@@ -794,6 +801,8 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
     mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
+    for (j = 0; j < 3; j++)
+        for (i = 0; i < 3; i++) mon->win_info_root[j][i] = sqrt(mon->win_info_diag[j] * mon->win_info_diag[i]);
     {
         double rho = 1.0, wsum = 0.0;
         for (i = 0; i < N; i++) {

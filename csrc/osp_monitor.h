@@ -194,6 +194,7 @@ typedef struct osp_monitor {
     osp_mreal reading_m[OSP_MAX_SENSORS][2][3]; /**< the layout's B_i, in osp_mreal */
     osp_mreal column_m[OSP_MAX_SENSORS][3][2];  /**< B_i's columns (B_i^T): the residuals' layout */
     double win_info_diag[3]; /**< sum_i w_win_i |B_i e_k|^2 over all sensors (kappa's D) */
+    double win_info_root[3][3]; /**< sqrt(D_j D_k), for each pattern's kappa */
     osp_mreal weight_m[OSP_MAX_SENSORS];        /**< the layout's w_i, in osp_mreal */
     osp_mreal weight2_m[OSP_MAX_SENSORS][2];    /**< {w_i, w_i}: one load per sensor in the residuals' SIMD loop */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
