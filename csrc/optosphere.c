@@ -881,9 +881,17 @@ void osp_chain_step(const double dq[4], double quat[4])
 
 /* One sample. The single arithmetic path behind osp_update*, osp_run and so the Python
  * streaming and batch calls: they agree bit for bit. cov and sigma may be NULL. */
-static unsigned step_rec(osp_estimator *est, const double *c, uint32_t mask, const osp_solution *sol, int want_euler,
-                         double *quat, double *euler_deg, double *phi, double *cov, double *sigma, double *rec_dq,
-                         double *rec_q)
+/* step_rec is inlined into its two callers, each with its constants folded: step() is the
+ * sequential loop's step as it was (no recording arguments passed or tested), and
+ * osp_internal_record_step the blocked batch's (no row outputs). */
+#if defined(__GNUC__)
+#define OSP_INLINE_ALWAYS __attribute__((always_inline)) inline
+#else
+#define OSP_INLINE_ALWAYS inline
+#endif
+static OSP_INLINE_ALWAYS unsigned step_rec(osp_estimator *est, const double *c, uint32_t mask,
+                                           const osp_solution *sol, int want_euler, double *quat, double *euler_deg,
+                                           double *phi, double *cov, double *sigma, double *rec_dq, double *rec_q)
 {
     const osp_layout *lay = est->layout;
     const double(*P)[3];
