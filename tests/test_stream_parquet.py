@@ -291,6 +291,39 @@ def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):
     np.testing.assert_array_equal(osp.read_log(path, layout).counts, counts)
 
 
+def test_parquet_float_counts_with_nan_values_pair_like_csv(tmp_path, faulty):
+    # A float64 column can hold NaN as a value, not a null (pa.array of a NumPy column, polars):
+    # a reading with one axis NaN is then missing as a whole, as from the same log as CSV, and
+    # both engines count the sensor out of that row.
+    need_pyarrow()
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    layout = faulty.layout
+    n = 300
+    t = (np.arange(n) + 1) * 0.01
+    counts = np.round(faulty.log.counts[:n]).copy()
+    counts[np.isnan(counts)] = 0.0
+    counts[10, 0, 1] = np.nan  # s1_dy NaN, s1_dx a number
+    cols = {"t": pa.array(t)}
+    for i in range(counts.shape[1]):
+        for a, name in enumerate(("dx", "dy")):
+            cols[f"s{i + 1}_{name}"] = pa.array(counts[:, i, a])  # NaN stays a value: null_count 0
+    assert cols["s1_dy"].null_count == 0
+    path = tmp_path / "log.parquet"
+    pq.write_table(pa.table(cols), path, row_group_size=64)
+    csv = tmp_path / "log.csv"
+    osp.Log(t, counts).write(csv)
+    for back in (osp.read_log(path, layout), osp.read_log(csv, layout)):
+        assert np.isnan(back.counts[10, 0]).all() and not back.valid[10, 0]
+    pieces = np.concatenate([p.counts for p in iter_log(path, layout, 64)])
+    assert np.isnan(pieces[10, 0]).all()
+    log = osp.read_log(path, layout)
+    for backend in ("c", "numpy"):
+        tr = osp.estimate(log, layout, backend=backend)
+        assert tr.n_used[10] == layout.n_sensors - 1, backend
+
+
 @pytest.mark.parametrize("decimate", [1, 3])
 def test_a_jump_in_t_flags_the_same_rows_in_pieces(faulty, decimate):
     # Rows lost (a jump in t) flag every later row after-gap; in pieces (the jump inside a piece

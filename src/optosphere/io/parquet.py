@@ -345,8 +345,8 @@ def _whole32(pa, typ) -> bool:
 def _fill(pa, table_or_batch, names: Sequence[str], targets: Sequence[np.ndarray]) -> tuple[list[bool], list[bool]]:
     """Convert the columns ``names`` into ``targets`` (1-D float64 arrays of the batch's rows,
     views allowed), null -> NaN.  Returns per column ``(whole, full)``: every value is a whole
-    number within +-2^31 (an integer type of 32 bits or fewer), and the column has no null:
-    what the log reader need not check again."""
+    number within +-2^31 (an integer type of 32 bits or fewer), and the column is an integer
+    column without null (so no value is missing): what the log reader need not check again."""
     n = table_or_batch.num_rows
     cols, whole, full = [], [], []
     for c in names:
@@ -362,7 +362,9 @@ def _fill(pa, table_or_batch, names: Sequence[str], targets: Sequence[np.ndarray
                 parts.append(ch.cast(pa.float64()).to_numpy(zero_copy_only=False))  # null -> NaN
         cols.append(parts[0] if len(parts) == 1 else np.concatenate(parts) if parts else np.zeros(0))
         whole.append(all(_whole32(pa, ch.type) for ch in chunks))
-        full.append(all(ch.null_count == 0 for ch in chunks))
+        # Only an integer column without nulls is known to hold a value in every row: a float
+        # column can hold NaN as a value (pa.array of a NumPy column, polars), null_count 0.
+        full.append(all(ch.null_count == 0 and pa.types.is_integer(ch.type) for ch in chunks))
     for r in range(0, n, _BLOCK_ROWS):
         s = slice(r, min(n, r + _BLOCK_ROWS))
         for v, dst in zip(cols, targets):
@@ -383,7 +385,8 @@ class Pieces:
         Per group: every value is a whole number within +-2^31 (integer columns of 32 bits or
         fewer), so it is finite and within a count's range.
     full : tuple of bool
-        Per group: no null (NaN) in it.
+        Per group: integer columns without null, so no value is missing (a float column may
+        hold NaN values without nulls: never full).
     """
 
     __slots__ = ("parts", "whole", "full")
