@@ -345,3 +345,28 @@ def test_a_jump_in_t_flags_the_same_rows_in_pieces(faulty, decimate):
     back = [lost.slice(0, 100), lost.slice(50, 150), lost.slice(150, 250)]  # (a short last piece is joined)
     with pytest.raises(ValueError, match="not after"):
         estimate_pieces(lambda: iter(back), faulty.layout, lambda ts: list(ts))
+
+
+def test_parquet_writer_failing_at_its_footer_leaves_nothing_behind(tmp_path):
+    # The footer is written by close() (a full disk fails there), which a context manager's
+    # exit calls on success: the temporary file must go, the old destination stay as it was.
+    need_pyarrow()
+    dest = tmp_path / "att.parquet"
+    dest.write_bytes(b"old")
+    w = parquet.ParquetTableWriter(dest, ["t", "x"], [False, False])
+    w.write(np.arange(20.0).reshape(10, 2))
+
+    real = w.writer
+
+    class Failing:
+        def close(self):
+            real.close()
+            raise OSError(28, "No space left on device")
+
+    w.writer = Failing()
+    with pytest.raises(OSError, match="No space"):
+        with w:
+            pass
+    assert dest.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["att.parquet"]
+    assert w.sink.closed

@@ -191,8 +191,13 @@ class ParquetTableWriter(_PieceWriter):
         # The temporary file is opened as it is, not truncated: ext4 writes a file truncated
         # on opening out to disk when it is closed (auto_da_alloc: ~0.15 s for a 1-hour
         # attitude, in the thread that closes it), and mkstemp made it empty already.
-        self.sink = self.pa.OSFile(self.tmp, "ab")
-        self.writer = self.pq.ParquetWriter(self.sink, schema, **_write_options(self.pa, schema))
+        sink = self.pa.OSFile(self.tmp, "ab")
+        try:
+            self.writer = self.pq.ParquetWriter(sink, schema, **_write_options(self.pa, schema))
+        except BaseException:
+            sink.close()  # else an open handle keeps abort() from removing the file on Windows
+            raise
+        self.sink = sink
 
     def _cast(self, arr, typ):
         if arr.type == typ:
@@ -208,18 +213,26 @@ class ParquetTableWriter(_PieceWriter):
 
     def close(self) -> None:
         """Finish the file and move it into place."""
-        if self.writer is None:  # no rows: still a valid file with the columns
-            self._open(self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta))
-        self.writer.close()
-        self.sink.close()
+        try:
+            if self.writer is None:  # no rows: still a valid file with the columns
+                self._open(self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta))
+            try:
+                self.writer.close()  # the footer: can fail (a full disk)
+            finally:
+                self.sink.close()
+        except BaseException:
+            _discard(self.tmp)  # a context manager's exit calls close(), not abort(): nothing left behind
+            raise
         _publish(self.tmp, self.path)
 
     def abort(self) -> None:
         """Drop everything written (the destination is untouched)."""
         try:
             if self.writer is not None:
-                self.writer.close()
-                self.sink.close()
+                try:
+                    self.writer.close()
+                finally:
+                    self.sink.close()
         finally:
             _discard(self.tmp)
 
