@@ -309,3 +309,31 @@ def test_decimal_text_reads_as_the_double_python_reads(tmp_path):
     back = files._read_table(p, None, []).data
     want = np.array([[float(c) for c in r] for r in rows])
     assert np.array_equal(back.view(np.int64), want.view(np.int64))  # the same bits, -0.0 included
+
+
+def test_csv_writer_failing_at_its_last_flush_leaves_nothing_behind(tmp_path):
+    # The last buffered bytes are written by close() (a full disk fails there), which a
+    # context manager's exit calls on success: the temporary file must go, the old destination
+    # stay as it was (the Parquet writer's twin: tests/test_stream_parquet.py).
+    dest = tmp_path / "att.csv"
+    dest.write_bytes(b"old")
+    w = files.CsvTableWriter(dest, ["t", "x"], [3, 3])
+    w.write(np.arange(20.0).reshape(10, 2))
+    real = w.raw
+
+    class Failing:
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def close(self):
+            real.close()
+            raise OSError(28, "No space left on device")
+
+    if w.f is w.raw:
+        w.f = Failing()
+    w.raw = Failing()
+    with pytest.raises(OSError, match="No space"):
+        with w:
+            pass
+    assert dest.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["att.csv"]

@@ -110,7 +110,11 @@ class _PieceWriter:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
-            self.close()
+            try:
+                self.close()  # the last bytes reach the disk here: it can fail (a full disk)
+            except BaseException:
+                self.abort()
+                raise
         else:
             self.abort()
         return False
