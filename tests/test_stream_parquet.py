@@ -237,8 +237,10 @@ def test_parquet_pieces_kept_by_the_caller_stay_as_they_were(tmp_path, faulty):
         assert not kept[0][1].counts.flags.writeable
 
 
-def _parquet_log(path, t, counts, types=None):
-    """A Parquet log written by pyarrow itself: column types and nulls as another program's."""
+def _parquet_log(path, t, counts, types=None, nan_as_value=False):
+    """A Parquet log written by pyarrow itself: column types and nulls as another program's
+    (int32 counts, NaN a null; ``nan_as_value``: float64 counts with NaN values, no nulls,
+    as ``pa.array`` of a NumPy column or polars writes them)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -247,9 +249,17 @@ def _parquet_log(path, t, counts, types=None):
         for a, name in enumerate(("dx", "dy")):
             v = counts[:, i, a]
             typ = (types or {}).get(f"s{i + 1}_{name}", pa.int32())
-            cols[f"s{i + 1}_{name}"] = pa.array(np.where(np.isnan(v), 0, v).astype(typ.to_pandas_dtype()),
-                                                mask=np.isnan(v), type=typ)
+            cols[f"s{i + 1}_{name}"] = (pa.array(v) if nan_as_value else
+                                        pa.array(np.where(np.isnan(v), 0, v).astype(typ.to_pandas_dtype()),
+                                                 mask=np.isnan(v), type=typ))
     pq.write_table(pa.table(cols), path, row_group_size=50)
+
+
+def _whole_counts(faulty, n):
+    """The first n rows of the faulty log as whole counts, every reading present, and their t."""
+    counts = np.round(faulty.log.counts[:n]).copy()
+    counts[np.isnan(counts)] = 0.0
+    return (np.arange(n) + 1) * 0.01, counts
 
 
 def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):
@@ -260,10 +270,7 @@ def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):
     import pyarrow as pa
 
     layout = faulty.layout
-    n = 200
-    t = (np.arange(n) + 1) * 0.01
-    counts = np.round(faulty.log.counts[:n]).copy()
-    counts[np.isnan(counts)] = 0.0
+    t, counts = _whole_counts(faulty, 200)
     path = tmp_path / "log.parquet"
 
     big = counts.copy()
@@ -296,22 +303,14 @@ def test_parquet_float_counts_with_nan_values_pair_like_csv(tmp_path, faulty):
     # a reading with one axis NaN is then missing as a whole, as from the same log as CSV, and
     # both engines count the sensor out of that row.
     need_pyarrow()
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     layout = faulty.layout
-    n = 300
-    t = (np.arange(n) + 1) * 0.01
-    counts = np.round(faulty.log.counts[:n]).copy()
-    counts[np.isnan(counts)] = 0.0
+    t, counts = _whole_counts(faulty, 300)
     counts[10, 0, 1] = np.nan  # s1_dy NaN, s1_dx a number
-    cols = {"t": pa.array(t)}
-    for i in range(counts.shape[1]):
-        for a, name in enumerate(("dx", "dy")):
-            cols[f"s{i + 1}_{name}"] = pa.array(counts[:, i, a])  # NaN stays a value: null_count 0
-    assert cols["s1_dy"].null_count == 0
     path = tmp_path / "log.parquet"
-    pq.write_table(pa.table(cols), path, row_group_size=64)
+    _parquet_log(path, t, counts, nan_as_value=True)
+    assert pq.read_table(path).column("s1_dy").null_count == 0  # NaN stayed a value
     csv = tmp_path / "log.csv"
     osp.Log(t, counts).write(csv)
     for back in (osp.read_log(path, layout), osp.read_log(csv, layout)):
