@@ -113,7 +113,7 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
             raise ValueError(f"t = {log.t[0]:.9g} at the start of a piece is not after the time before it "
                              f"({t_before[-1]:.9g})")
         restart = coning.restarts(np.concatenate([t_before, log.t]))[len(t_before):]
-        t_before = np.concatenate([t_before, log.t])[-2:]
+        t_before = np.concatenate([t_before, log.t[-2:]])[-2:]  # (a copy: no view keeps the piece)
         # The jumps in t flag the rows after them below, by the vectorised rule of estimate()
         # (the same flags): the core's own row-by-row rule (_time_rule) would only set the same
         # bit again, at ~90 ns a row in the main thread (~0.33 s of a 1-hour log, serial).
@@ -131,8 +131,11 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
             after = (out + 1) * decimate - 1 >= summary.first_gap_row
             track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
         summary.gaps += int(gap.sum())
-        tail = log.t[-(GAP_WINDOW + 1):]
+        # A copy, as t_before: the reader fills a piece's arrays again only once nothing refers
+        # to any of them (a view of t would keep the whole piece, ~34 MB, from being reused).
+        tail = log.t[-(GAP_WINDOW + 1):].copy()
         log_rows += len(log)
+        del log  # (nor does this frame while the track is written)
         summary.add(track)
         yield track
 
@@ -145,18 +148,35 @@ SHORT_ROWS = 2 * 8192
 
 def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
     """The pieces as given, except a last piece shorter than ``short`` rows, which is joined
-    to the one before it (one piece of look-ahead: memory stays bounded)."""
-    held: list[Log] = []
+    to the one before it.
+
+    A piece is held back only until the next one arrives, and that one too only when it is
+    short (it may be the last): a piece of ``short`` rows or more is never joined, so the one
+    before it goes on at once.  One piece of look-ahead, not two: every piece held here is a
+    set of the reader's arrays that it cannot fill again (~34 MB of fresh memory each for
+    262 144 rows of 8 sensors, which the kernel zeroes as it is first written)."""
+    held: Log | None = None   # the piece before ``short_one``, or the last piece seen
+    short_one: Log | None = None  # a short piece after ``held``: joined if it is the last
     for log in pieces:
-        held.append(log)
-        if len(held) == 3:
-            yield held.pop(0)
-    if len(held) == 2 and len(held[1]) < short:
-        a, b = held
-        held = [Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
-                    None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
-                    a.names, a.source, a.motion_model)]
-    yield from held
+        if short_one is not None:  # not the last: both go on as they are
+            yield held
+            held, short_one = short_one, None
+        if held is None:
+            held = log
+        elif len(log) < short:
+            short_one = log
+        else:
+            yield held
+            held = log
+        del log  # (no reference of this frame keeps the piece from being filled again)
+    if short_one is not None:
+        a, b = held, short_one
+        held = Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
+                   None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
+                   a.names, a.source, a.motion_model)
+        del a, b, short_one
+    if held is not None:
+        yield held
 
 
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
