@@ -247,6 +247,12 @@ def _codecs(pa, schema) -> dict:
 #: Bytes of a data page (pyarrow's default is 1 MiB): pages that stay in the cache while the
 #: writer copies them from the encoder into the page and out; ~10 % less writer time.
 DATA_PAGE_BYTES = 256 * 1024
+#: Values the column writer takes at a time (pyarrow's default is 1024): it computes levels,
+#: statistics and the page-size check once per batch of values, ~60 000 times for a 1-hour
+#: attitude file at the default; a batch of a whole page of float64 (32 768 x 8 bytes =
+#: DATA_PAGE_BYTES) costs ~10 % less writer CPU (measured: 0.42 -> 0.38 s for a 1-hour
+#: attitude).  Pages end after a batch, so a page is at most one batch beyond DATA_PAGE_BYTES.
+WRITE_BATCH_VALUES = DATA_PAGE_BYTES // 8
 
 
 def _write_options(pa, schema) -> dict:
@@ -254,10 +260,11 @@ def _write_options(pa, schema) -> dict:
     no dictionary (floats do not repeat; counts and flags shrink by LZ4 as much), and
     statistics (min/max per row group) of the first column only, ``t`` in logs and
     attitude files: what a reader's filter on time uses to skip row groups; those of every
-    other column cost ~10 % of the writer's time and serve no query of these tables."""
+    other column cost ~10 % of the writer's time and serve no query of these tables; pages
+    of :data:`DATA_PAGE_BYTES` written :data:`WRITE_BATCH_VALUES` values at a time."""
     return {"compression": _codecs(pa, schema), "use_dictionary": False,
             "write_statistics": [schema.names[0]] if len(schema.names) else False,
-            "data_page_size": DATA_PAGE_BYTES}
+            "data_page_size": DATA_PAGE_BYTES, "write_batch_size": WRITE_BATCH_VALUES}
 
 
 def comments(path) -> list[str]:
