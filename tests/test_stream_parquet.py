@@ -99,6 +99,38 @@ def test_unmonitored_and_without_uncertainty_in_pieces(faulty):
         assert_same(whole, concat(tracks))
 
 
+def test_buffers_released_by_the_consumer_are_written_again(faulty, monkeypatch):
+    # The pipeline's output arrays: a track released by its consumer lends its arrays to a later
+    # piece (one set for a consumer that is done with each track before the next is made),
+    # one not released keeps its rows, and either way the rows are those of estimate() at once.
+    from optosphere.estimation import stream
+    from optosphere.estimation.stream import TrackBuffers
+
+    monkeypatch.setattr(stream, "SHORT_ROWS", 100)  # four pieces of 300 rows, none joined
+    log = faulty.log
+    whole = osp.estimate(log, faulty.layout)
+    pieces = lambda: (log.slice(i, i + 300) for i in range(0, len(log), 300))  # noqa: E731
+    buffers, copies, bases = TrackBuffers(), [], set()
+
+    def consume(tracks):
+        for track in tracks:
+            bases.add(id(track.quat.base))
+            copies.append({f: None if getattr(track, f) is None else getattr(track, f).copy() for f in TRACK_FIELDS})
+            buffers.release(track)
+
+    estimate_pieces(pieces, faulty.layout, consume, buffers=buffers)
+    assert len(copies) == 4 and len(bases) == 1  # four pieces, one set of arrays
+    assert_same(whole, {f: None if copies[0][f] is None else np.concatenate([c[f] for c in copies])
+                        for f in TRACK_FIELDS})
+    kept = []
+    estimate_pieces(pieces, faulty.layout, kept.extend, buffers=TrackBuffers())  # nothing released
+    assert len({id(t.quat.base) for t in kept}) == 4
+    assert_same(whole, concat(kept))
+    est = osp.Estimator(faulty.layout, monitor=True)
+    with pytest.raises(ValueError, match="room for 10 rows"):
+        est.batch(log.counts[:11], log.t[:11], out=est.outputs(10))
+
+
 def test_iter_log_pieces_are_the_log(tmp_path, faulty, monkeypatch):
     from optosphere.io import _csv
 

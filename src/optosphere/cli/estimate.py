@@ -138,7 +138,7 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
     """
     import time
 
-    from ..estimation.stream import estimate_pieces
+    from ..estimation.stream import TrackBuffers, estimate_pieces
     from ..io._overlap import WriteBehind, read_ahead
     from ..io.attitude import attitude_writer
     from ..io.log import iter_log, read_log
@@ -148,6 +148,10 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
     digest = Digest(layout.n_sensors, keep_all=keep_all)
     to_stdout = str(out_path) == STDIO
     held: list = []
+    # The arrays of a track written to the file are written again for a later piece (no fresh
+    # memory for every piece); not when the tracks are kept (standard output, the figure's
+    # columns).
+    buffers = None if to_stdout or keep_all else TrackBuffers()
     # The log is read, estimated and written in pieces (bounded memory for logs of any
     # length), with the estimator's state carried from piece to piece: the result is that of
     # one estimate() of the whole log.  Standard input cannot be read twice (the log-level
@@ -182,8 +186,10 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
         writer = None
 
         def write_one(track):
-            digest.add(track)
-            writer.write_parts(track.column_parts()[1])
+            digest.add(track)  # (without keep_all, copies of the few rows it keeps)
+            writer.write_parts(track.column_parts()[1])  # (Arrow and CSV keep nothing of the arrays)
+            if buffers is not None:
+                buffers.release(track)
 
         behind = None
         try:
@@ -212,7 +218,8 @@ def estimate_file(log_path, layout, out_path, options: dict, *, keep_all: bool =
         warnings.simplefilter("always")
         summary = estimate_pieces(open_pieces, layout, write, uncertainty=options["uncertainty"],
                                   monitor=options["monitor"], threads=options["threads"],
-                                  motion_model=options.get("motion_model"), decimate=options.get("decimate", 1))
+                                  motion_model=options.get("motion_model"), decimate=options.get("decimate", 1),
+                                  buffers=buffers)
     if to_stdout and held:
         from ..io._csv import write_csv
         from ..io.attitude import ATTITUDE_COLUMNS, ATTITUDE_DECIMALS

@@ -51,6 +51,52 @@ def supports_monitor(layout: Layout, config: MonitorConfig) -> bool:
     return supports(layout) and config.window <= MONITOR_MAX_WINDOW
 
 
+class Outputs:
+    """Arrays :meth:`Estimator.batch` writes the rows of a batch into (its ``out``), made by
+    :meth:`Estimator.outputs` for batches of up to ``rows`` output rows.
+
+    For a caller that estimates a long log piece after piece and is done with a piece's
+    track before it estimates into the same arrays again (``estimate_pieces``: once the
+    track is written): the same memory for every piece.  Fresh arrays for every piece are
+    ~57 MB for 262 144 rows with monitor and 1-sigma, memory the C library returns to the
+    system when they are freed and the kernel zeroes page by page when the next piece writes
+    them (~0.9 ms a MB on the 2-core VM of the benchmarks).  The track that ``batch`` returns
+    with ``out`` is views of these arrays: valid until they are given to ``batch`` again.
+
+    Attributes
+    ----------
+    rows : int
+        Capacity, output rows.
+    uncertainty, monitoring : bool
+        The estimator settings the arrays are for (``cov_c`` and ``sigma_euler_deg``; the
+        monitor's ``chi2``, ``chi2_dof`` and ``excluded``; None without).
+    t, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags, chi2, chi2_dof, excluded : ndarray
+        Shapes as the :class:`Track`'s with ``rows`` rows.
+    """
+
+    __slots__ = ("rows", "uncertainty", "monitoring", "t", "quat", "euler_deg", "phi_c", "cov_c", "sigma_euler_deg",
+                 "n_used", "flags", "chi2", "chi2_dof", "excluded")
+
+    def __init__(self, rows: int, uncertainty: bool, monitoring: bool):
+        n = int(rows)
+        self.rows, self.uncertainty, self.monitoring = n, bool(uncertainty), bool(monitoring)
+        self.t = np.empty(n)
+        self.quat = np.empty((n, 4))
+        self.euler_deg = np.empty((n, 3))
+        self.phi_c = np.empty((n, 3))
+        self.cov_c = np.empty((n, 3, 3)) if uncertainty else None
+        self.sigma_euler_deg = np.empty((n, 3)) if uncertainty else None
+        self.n_used = np.empty(n, dtype=np.int64)
+        self.flags = np.empty(n, dtype=np.int64)
+        self.chi2 = np.empty(n) if monitoring else None
+        self.chi2_dof = np.empty(n, dtype=np.int64) if monitoring else None
+        self.excluded = np.empty(n, dtype=np.int64) if monitoring else None
+
+    def fits(self, rows: int, uncertainty: bool, monitoring: bool) -> bool:
+        """True if a batch of ``rows`` output rows of an estimator with these settings fits."""
+        return rows <= self.rows and self.uncertainty == bool(uncertainty) and self.monitoring == bool(monitoring)
+
+
 _Base = _core.Estimator if _core is not None else object
 
 
@@ -172,8 +218,14 @@ class Estimator(_Base):
         self._times(np.array([t_s], dtype=np.float64), gap)
         return bool(gap[0])
 
+    def outputs(self, rows: int) -> Outputs:
+        """Output arrays for batches of up to ``rows`` output rows of this estimator (its
+        uncertainty and monitoring), to give to :meth:`batch` as ``out`` again and again."""
+        return Outputs(rows, self.uncertainty, self.monitoring)
+
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
-              squal: ArrayLike | None = None, restart: ArrayLike | None = None, _time_rule: bool = True) -> Track:
+              squal: ArrayLike | None = None, restart: ArrayLike | None = None, out: Outputs | None = None,
+              _time_rule: bool = True) -> Track:
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -193,6 +245,10 @@ class Estimator(_Base):
         restart : array_like of bool, shape (n,), optional
             Rows before which the coning history is forgotten (:meth:`restart_coning`: a
             time gap, a dropped sample; :func:`optosphere.estimation.coning.restarts`).
+        out : Outputs, optional
+            Arrays to write the rows into (:meth:`outputs`, with room for the batch's output
+            rows): the returned track's arrays are then views of them, valid until ``out``
+            is used again.  Default: new arrays.
 
         Returns
         -------
@@ -220,13 +276,19 @@ class Estimator(_Base):
         # (a slice, not an index array: 2 M rows cost ~40 ms in index arithmetic and a gather).
         e0 = (-self.pending - 1) % k
         n = max(0, (n_in - e0 + k - 1) // k)
-        quat = np.empty((n, 4))
-        eul = np.empty((n, 3))
-        phi = np.empty((n, 3))
-        cov = np.empty((n, 3, 3)) if self.uncertainty else None
-        sig = np.empty((n, 3)) if self.uncertainty else None
-        n_used = np.empty(n, dtype=np.int64)
-        flags = np.empty(n, dtype=np.int64)
+        if out is None:
+            out = self.outputs(n)
+            part = lambda a: a  # noqa: E731  (the track's own arrays, whole)
+        elif not out.fits(n, self.uncertainty, self.monitoring):
+            raise ValueError(f"out has room for {out.rows} rows (uncertainty {out.uncertainty}, monitoring "
+                             f"{out.monitoring}); this batch gives {n} (uncertainty {self.uncertainty}, monitoring "
+                             f"{self.monitoring})")
+        else:
+            # Leading rows of C-contiguous arrays: C-contiguous views, as the core takes them.
+            part = lambda a: None if a is None else a[:n]  # noqa: E731
+        quat, eul, phi, cov, sig = (part(out.quat), part(out.euler_deg), part(out.phi_c), part(out.cov_c),
+                                    part(out.sigma_euler_deg))
+        n_used, flags = part(out.n_used), part(out.flags)
         rs = None
         if restart is not None:
             rs = np.ascontiguousarray(restart, dtype=bool).reshape(-1)
@@ -241,7 +303,7 @@ class Estimator(_Base):
                 sq = np.ascontiguousarray(squal, dtype=np.float64)
                 if sq.shape != (n_in, N):
                     raise ValueError(f"squal must have shape ({n_in}, {N}), got {sq.shape}")
-            mon = (sq, np.empty(n), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64))
+            mon = (sq, part(out.chi2), part(out.chi2_dof), part(out.excluded))
         self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon, rs)
         if not euler and not self.uncertainty:
             eul.fill(np.nan)
@@ -254,7 +316,9 @@ class Estimator(_Base):
             # start + e0 + i k + 1 >= gap_sample on (a threshold: no index arrays).
             i0 = max(0, -(-(self.gap_sample - start - e0 - 1) // k))
             flags[i0:] |= FLAG_AFTER_GAP
-        t = t[e0::k].copy()  # the track's own times, not a view of the caller's
+        t_out = part(out.t)
+        t_out[:] = t[e0::k]  # the track's own times, not a view of the caller's
+        t = t_out
         if self.monitoring:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)

@@ -22,6 +22,7 @@ rows before, as in firmware, so one pass over the pieces gives the rows of :func
 
 from __future__ import annotations
 
+import threading
 import warnings
 from dataclasses import dataclass, field, replace
 from typing import Callable, Iterable, Iterator
@@ -35,7 +36,7 @@ from ._front import estimate, warn_gaps
 from .monitor import MonitorConfig, warn_unresolved_count
 from .track import FLAG_AFTER_GAP, FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
 
-__all__ = ["estimate_pieces", "StreamSummary"]
+__all__ = ["estimate_pieces", "StreamSummary", "TrackBuffers"]
 
 
 @dataclass
@@ -90,12 +91,54 @@ class StreamSummary:
             self.last_sigma_deg = float(np.degrees(np.sqrt(np.trace(track.cov_c[-1]))))
 
 
+class TrackBuffers:
+    """The output arrays of a streamed estimate's pieces, used again for a later piece once
+    the consumer has said it is done with a piece's track (:meth:`release`).
+
+    Fresh arrays for every piece are ~57 MB for 262 144 rows with monitor and 1-sigma, which
+    the C library returns to the system when they are freed and the kernel zeroes page by
+    page when the next piece is written into them (~0.9 ms a MB on the 2-core VM of the
+    benchmarks: ~0.1 s of CPU for a 1-hour log).  A consumer that writes the tracks behind
+    the estimate (one being written, one waiting) keeps three sets in use.  Give it to
+    :func:`estimate_pieces` only if the consumer calls :meth:`release` for a track when
+    nothing of its own refers to the track's arrays any more; a track not released keeps
+    its arrays.  :meth:`release` may be called from another thread than the estimate's.
+    """
+
+    def __init__(self):
+        self._free: list = []   # Outputs nothing uses
+        self._lent: dict = {}   # id of an Outputs' quat array -> the Outputs in a track
+        self._lock = threading.Lock()
+
+    def take(self, est: _engine_c.Estimator, rows: int) -> _engine_c.Outputs:
+        """Arrays for a batch of ``est`` of up to ``rows`` output rows: free ones that fit, else new."""
+        with self._lock:
+            out = next((o for o in self._free if o.fits(rows, est.uncertainty, est.monitoring)), None)
+            if out is not None:
+                self._free.remove(out)
+        if out is None:
+            out = est.outputs(rows)
+        with self._lock:
+            self._lent[id(out.quat)] = out
+        return out
+
+    def release(self, track: Track) -> None:
+        """The consumer is done with ``track``: its arrays may be written again (a track whose
+        arrays are not from :meth:`take` is left alone)."""
+        base = track.quat.base if track.quat.base is not None else track.quat
+        with self._lock:
+            out = self._lent.pop(id(base), None)
+            if out is not None:
+                self._free.append(out)
+
+
 def _config(monitor) -> MonitorConfig | None:
     return None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
 
 
 def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, uncertainty: bool, threads,
-          summary: StreamSummary, motion_model: str | None, decimate: int) -> Iterator[Track]:
+          summary: StreamSummary, motion_model: str | None, decimate: int,
+          buffers: TrackBuffers | None = None) -> Iterator[Track]:
     est = None
     summary.monitored = config is not None
     t_before = np.zeros(0)  # the last two times of the pieces before: intervals across a boundary
@@ -117,7 +160,8 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
         # The jumps in t flag the rows after them below, by the vectorised rule of estimate()
         # (the same flags): the core's own row-by-row rule (_time_rule) would only set the same
         # bit again, at ~90 ns a row in the main thread (~0.33 s of a 1-hour log, serial).
-        track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False),
+        out = None if buffers is None else buffers.take(est, len(log))  # (output rows <= log rows)
+        track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart, out=out, _time_rule=False),
                         motion_model=est.motion_model, decimate=decimate)
         # Jumps in t (rows lost): the rule of estimate(), which looks only backwards.
         gap = time_gaps(log.t, before=tail)
@@ -182,7 +226,8 @@ def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
                     consume: Callable[[Iterator[Track]], None], *, uncertainty: bool = True,
                     monitor: bool | MonitorConfig = True, threads: int | None = None,
-                    motion_model: str | None = None, decimate: int = 1) -> StreamSummary:
+                    motion_model: str | None = None, decimate: int = 1,
+                    buffers: TrackBuffers | None = None) -> StreamSummary:
     """:func:`~optosphere.estimate` of a log given in pieces, handing the tracks to ``consume``.
 
     Parameters
@@ -200,6 +245,10 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         one-piece result bit for bit (for logs of whole counts, as sensors report them; else
         to rounding: a window sum of fractional counts depends on where it was started); a
         last piece shorter than two blocks is joined to the one before.
+    buffers : TrackBuffers, optional
+        The tracks' arrays come from it, and those of a track ``consume`` releases there are
+        written again for a later piece (see :class:`TrackBuffers`).  Default: new arrays
+        for every piece.
 
     Returns
     -------
@@ -229,7 +278,7 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     summary = StreamSummary(passes=1)
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
-        consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate))
+        consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate, buffers))
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if summary.gaps:
