@@ -16,7 +16,9 @@ Euler Jacobian per row) and the fault monitor (row and 50-row window tests).
 Goals (issue 13, done when): default ``osp.estimate`` (monitor and 1-sigma on, all cores)
 >= 1.0 x the loop; monitoring costs <= 25 % of the throughput without it; ``threads > 1``
 equal to ``threads=1`` within 1e-12 (checked here too).  On a shared machine the threaded
-figures are noisy: each is the best of ``--repeats`` runs; ``load`` is printed.
+figures are noisy: the run goes in ``--repeats`` rounds, each timing the plain loop and every
+configuration once, in turn; each figure is the best of its rounds, and the goals' ratios are
+also printed per round (their spread shows the machine's noise); ``load`` is printed.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from optosphere.estimation import _engine_c as core  # noqa: E402
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=2_000_000)
-    ap.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")
+    ap.add_argument("--repeats", type=int, default=5, help="rounds; each figure is the best of them (default 5)")
     ap.add_argument("--missing", type=float, default=0.01, help="fraction of readings missing (default 0.01)")
     a = ap.parse_args(argv)
     if not core.available():
@@ -54,58 +56,81 @@ def main(argv=None) -> int:
     L = layout
     sens = np.hstack([L.position_mm, L.x_axis, L.y_axis, L.counts_per_mm[:, None], L.noise_mm[:, None],
                       L.misalignment_deg[:, None], L.scale, np.zeros((L.n_sensors, 1))])
+    configs = [(mon, unc, threads) for mon in (True, False) for unc in (True, False) for threads in (cores, 1)]
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         exe, flags = bench_core.build_c(tmp)
         print(f"plain C loop built with: {' '.join(flags)}")
         data = np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), log.counts.ravel()])
-        r_c, check = bench_core.run_c(exe, "estimate", data, tmp, rep)
-        data = np.concatenate([[n, L.n_sensors, 1.0], sens.ravel(), log.counts.ravel()])
-        r_c_cov, _ = bench_core.run_c(exe, "estimate", data, tmp, rep)
-        r_c_mon, _, _ = bench_core.run_c(exe, "monitored", data, tmp, rep, extra=True)
+        data_cov = np.concatenate([[n, L.n_sensors, 1.0], sens.ravel(), log.counts.ravel()])
+        r_c_cov, _ = bench_core.run_c(exe, "estimate", data_cov, tmp, rep)
+        r_c_mon, _, _ = bench_core.run_c(exe, "monitored", data_cov, tmp, rep, extra=True)
+        del data_cov
+        plain = osp.estimate(log, layout, uncertainty=False, monitor=False, threads=1)
+        _, check = bench_core.run_c(exe, "estimate", data, tmp, 1)
+        assert abs(check - (plain.quat[-1, 0] + plain.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
+        del plain
+        # Untimed first: the monitor's first call imports scipy.stats for its thresholds (~0.3-3 s)
+        # and the first large outputs are fresh pages; the first timed figure (the default's) paid
+        # both, which made threads=2 look slower than threads=1.
+        osp.estimate(log.slice(0, 50_000), layout)
+
+        # Rounds: in each, the plain loop once and every configuration once, in turn; each figure
+        # is the best over the rounds. On a shared machine a slow spell then hits every figure of
+        # a round alike instead of whichever configuration happened to run in it; the goals'
+        # ratios are also given per round (figures measured seconds apart).
+        r_c, rates, per_round, same = 0.0, {}, [], {}
+        for r in range(rep):
+            rc, _ = bench_core.run_c(exe, "estimate", data, tmp, 1)
+            r_c = max(r_c, rc)
+            got = {}
+            for mon in (True, False):
+                for unc in (True, False):
+                    pair = {}
+                    for threads in (cores, 1):
+                        t0 = time.perf_counter()
+                        track = osp.estimate(log, layout, uncertainty=unc, monitor=mon, threads=threads)
+                        got[(mon, unc, threads)] = n / (time.perf_counter() - t0)
+                        if r == rep - 1 and cores > 1:
+                            pair[threads] = track  # the last round's tracks: threads=N vs 1
+                        del track
+                    if pair:
+                        a1, a2 = pair[1], pair[cores]
+                        fields = ("flags", "n_used", "phi_c") + (("chi2", "excluded") if mon else ())
+                        same[(mon, unc)] = (all(np.array_equal(getattr(a1, f), getattr(a2, f), equal_nan=True)
+                                                for f in fields), float(np.nanmax(np.abs(a1.quat - a2.quat))))
+                        del pair, a1, a2
+            for k, v in got.items():
+                rates[k] = max(rates.get(k, 0.0), v)
+            per_round.append((got[(True, True, cores)] / rc,
+                              1 - got[(True, True, cores)] / got[(False, True, cores)]))
         del data
-    plain = osp.estimate(log, layout, uncertainty=False, monitor=False, threads=1)
-    assert abs(check - (plain.quat[-1, 0] + plain.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
-    del plain
 
     print(f"\n{n:,} samples of {L.n_sensors} sensors ({a.missing:.0%} readings missing), motion model "
           f"{osp.estimate(log.slice(0, 10), layout, monitor=False).motion_model} (the default of a sensor log); "
-          "rates in M samples/s, ratio to the plain C loop of the same run\n")
+          f"rates in M samples/s (best of {rep} rounds), ratio to the plain C loop\n")
     print(f"  {'plain C loop: LS + chain + Euler, 1 core (osp_run, no sigma)':<66}{r_c / 1e6:8.3f}   1.00 x")
     print(f"  {'plain C loop with covariance + Euler 1-sigma (osp_run)':<66}{r_c_cov / 1e6:8.3f}   "
           f"{r_c_cov / r_c:4.2f} x")
     print(f"  {'plain C loop with monitor + 1-sigma (osp_run_monitored)':<66}{r_c_mon / 1e6:8.3f}   "
           f"{r_c_mon / r_c:4.2f} x")
-    # Untimed first: the monitor's first call imports scipy.stats for its thresholds (~0.3-3 s)
-    # and the first large outputs are fresh pages; the first timed figure (the default's) paid
-    # both, which made threads=2 look slower than threads=1.
-    osp.estimate(log.slice(0, 50_000), layout)
-    rates = {}
-    tracks = {}
-    for mon in (True, False):
-        for unc in (True, False):
-            for threads in (cores, 1):
-                def go():
-                    tracks[(mon, unc, threads)] = osp.estimate(log, layout, uncertainty=unc, monitor=mon,
-                                                               threads=threads)
-                t = bench_core.best_time(go, rep)
-                rates[(mon, unc, threads)] = n / t
-                what = (f"osp.estimate(monitor={mon!s:<5}, uncertainty={unc!s:<5}, threads={threads})"
-                        + ("  <- default" if mon and unc and threads == cores else ""))
-                print(f"  {what:<66}{n / t / 1e6:8.3f}   {n / t / r_c:4.2f} x")
-            if cores > 1:
-                a1, a2 = tracks[(mon, unc, 1)], tracks[(mon, unc, cores)]
-                same = all(np.array_equal(getattr(a1, f), getattr(a2, f), equal_nan=True)
-                           for f in ("flags", "n_used", "phi_c") + (("chi2", "excluded") if mon else ()))
-                dq = float(np.nanmax(np.abs(a1.quat - a2.quat)))
-                print(f"      threads={cores} vs 1: flags, increments{', monitor' if mon else ''} "
-                      f"{'identical' if same else 'DIFFER'}; quaternions within {dq:.1e}")
-                tracks.clear()
+    for mon, unc, threads in configs:
+        what = (f"osp.estimate(monitor={mon!s:<5}, uncertainty={unc!s:<5}, threads={threads})"
+                + ("  <- default" if mon and unc and threads == cores else ""))
+        v = rates[(mon, unc, threads)]
+        print(f"  {what:<66}{v / 1e6:8.3f}   {v / r_c:4.2f} x")
+        if threads == 1 and (mon, unc) in same:
+            ok, dq = same[(mon, unc)]
+            print(f"      threads={cores} vs 1: flags, increments{', monitor' if mon else ''} "
+                  f"{'identical' if ok else 'DIFFER'}; quaternions within {dq:.1e}")
     default = rates[(True, True, cores)]
     mon_cost = 1 - default / rates[(False, True, cores)]
     print(f"\ngoals: default >= 1.0 x the plain loop: {default / r_c:.2f} x "
           f"({'met' if default >= r_c else 'NOT met'}); monitoring costs {100 * mon_cost:.0f} % of the "
           f"throughput without it, <= 25 % ({'met' if mon_cost <= 0.25 else 'NOT met'})")
+    ratios, costs = [p[0] for p in per_round], [p[1] for p in per_round]
+    print(f"per round ({rep}): default / plain loop {min(ratios):.2f} .. {max(ratios):.2f} x; "
+          f"monitoring cost {100 * min(costs):.0f} .. {100 * max(costs):.0f} %")
     if os.getloadavg()[0] > 1.5 * cores:
         print(f"note: load average {os.getloadavg()[0]:.1f} on {cores} cores: the machine is shared, "
               "threaded figures are not representative")
