@@ -56,7 +56,8 @@ def main(argv=None) -> int:
     L = layout
     sens = np.hstack([L.position_mm, L.x_axis, L.y_axis, L.counts_per_mm[:, None], L.noise_mm[:, None],
                       L.misalignment_deg[:, None], L.scale, np.zeros((L.n_sensors, 1))])
-    configs = [(mon, unc, threads) for mon in (True, False) for unc in (True, False) for threads in dict.fromkeys((cores, 1))]
+    thread_counts = tuple(dict.fromkeys((cores, 1)))  # one entry on a one-core machine
+    configs = [(mon, unc, threads) for mon in (True, False) for unc in (True, False) for threads in thread_counts]
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         exe, flags = bench_core.build_c(tmp)
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
             for mon in (True, False):
                 for unc in (True, False):
                     pair = {}
-                    for threads in dict.fromkeys((cores, 1)):
+                    for threads in thread_counts:
                         t0 = time.perf_counter()
                         track = osp.estimate(log, layout, uncertainty=unc, monitor=mon, threads=threads)
                         got[(mon, unc, threads)] = n / (time.perf_counter() - t0)
