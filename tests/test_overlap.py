@@ -42,6 +42,26 @@ def test_read_ahead_stopped_early_closes_the_producer():
     assert closed.wait(5)
 
 
+def test_read_ahead_produces_no_more_than_depth_items_ahead():
+    # Each item a reader has produced is a piece of the log held in memory (and, from the
+    # Parquet reader, arrays it cannot fill again): however slow the caller, only ``depth``
+    # items are produced beyond the one it has.
+    import time
+
+    produced = []
+
+    def produce():
+        for i in range(8):
+            produced.append(i)
+            yield i
+
+    for depth in (1, 2):
+        produced.clear()
+        for i, x in enumerate(read_ahead(produce(), depth=depth)):
+            time.sleep(0.02)  # the caller is slow: the producer has time to run ahead
+            assert x == i and len(produced) <= i + 1 + depth
+
+
 def test_write_behind_writes_in_order_and_reports_the_writers_error():
     seen = []
     w = WriteBehind(seen.append)

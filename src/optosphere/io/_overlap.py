@@ -31,32 +31,36 @@ def read_ahead(items: Iterable[T], depth: int = 1) -> Iterator[T]:
     """``items`` in order, the next ``depth`` of them produced in a thread while the caller
     works on the current one.
 
+    The producer starts on an item only when fewer than ``depth`` are waiting for the caller
+    (not when the queue has room: then one more would be held, finished, while it waits to
+    be queued; a piece of a log is ~34 MB the reader cannot fill again while it is held).
     An exception of the producer is raised in the caller when it asks for that item (after
     the items before it).  When the caller stops early (an error, ``close()``), the producer
     is told to stop and its iterator is closed in its own thread (files it opened are closed).
     """
-    q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+    q: queue.Queue = queue.Queue()  # (at most depth items and the end: bounded by the permits)
+    permits = threading.Semaphore(max(1, depth))
     stop = threading.Event()
 
-    def put(x) -> bool:
+    def permitted() -> bool:
         while not stop.is_set():
-            try:
-                q.put(x, timeout=0.1)
+            if permits.acquire(timeout=0.1):
                 return True
-            except queue.Full:
-                continue
         return False
 
     def produce():
         it = iter(items)
         try:
-            for x in it:
-                if not put(x):
+            while permitted():
+                try:
+                    x = next(it)
+                except StopIteration:
+                    q.put(_END)
                     break
-            else:
-                put(_END)
+                q.put(x)
+                del x  # (this frame holds no item the caller is done with)
         except BaseException as exc:  # noqa: BLE001 - handed to the caller
-            put(_Failed(exc))
+            q.put(_Failed(exc))
         finally:
             close = getattr(it, "close", None)
             if close is not None:
@@ -74,7 +78,9 @@ def read_ahead(items: Iterable[T], depth: int = 1) -> Iterator[T]:
                 return
             if isinstance(x, _Failed):
                 raise x.exc
+            permits.release()  # the next item may be produced while the caller has this one
             yield x
+            del x
     finally:
         stop.set()
         th.join()
