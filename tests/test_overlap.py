@@ -85,6 +85,30 @@ def test_write_behind_writes_in_order_and_reports_the_writers_error():
     assert seen == [0, 1, 2]  # nothing after the failure is written
 
 
+def test_write_behind_put_returns_once_the_writer_has_taken_the_item():
+    # Each item is a piece's track, whose arrays the estimate uses again once it is written:
+    # while the writer is busy with one item, put of the next does not return (depth 1), so
+    # the caller holds one item besides the one being written, however slow the writer.
+    go = threading.Event()
+    written = []
+
+    def blocked(x):
+        go.wait(10)
+        written.append(x)
+
+    w = WriteBehind(blocked)
+    w.put(0)  # taken at once: the writer was idle
+    second = threading.Thread(target=w.put, args=(1,))
+    second.start()
+    second.join(0.2)
+    assert second.is_alive()  # the writer is still on 0: put(1) waits
+    go.set()
+    second.join(10)
+    assert not second.is_alive()
+    w.finish()
+    assert written == [0, 1]
+
+
 def test_estimate_failing_in_a_later_piece_keeps_the_old_attitude_file(tmp_path):
     """The attitude file is published only when every piece was read, estimated and written:
     a bad row in the last piece (read ahead in a thread) leaves the old file and no

@@ -89,16 +89,22 @@ def read_ahead(items: Iterable[T], depth: int = 1) -> Iterator[T]:
 class WriteBehind:
     """Call ``write(item)`` for each item :meth:`put` here, in order, in a thread.
 
-    :meth:`put` waits while ``depth`` items are queued (bounded memory) and raises the
-    writer's error, if it had one, at the next :meth:`put` or at :meth:`finish`, which waits
-    for every item to be written.  :meth:`cancel` drops what is queued and waits for the
-    thread to end (after an error of the caller's); neither opens, closes nor removes any
-    file: that stays with the caller (the atomic writers' publish or discard).
+    :meth:`put` returns once the writer has taken all but ``depth - 1`` of the items put (with
+    the default 1: this one), so the caller holds at most ``depth`` items besides the one
+    being written (bounded memory: each is a piece's track, ~57 MB for 262 144 rows, whose
+    arrays the caller can use again only once it is written).  It raises the writer's error,
+    if it had one, at the next :meth:`put` or at :meth:`finish`, which waits for every item
+    to be written.  :meth:`cancel` drops what is queued and waits for the thread to end
+    (after an error of the caller's); neither opens, closes nor removes any file: that stays
+    with the caller (the atomic writers' publish or discard).
     """
 
     def __init__(self, write: Callable[[T], None], depth: int = 1):
         self._write = write
-        self._q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+        self._depth = max(1, depth)
+        self._q: queue.Queue = queue.Queue()  # (bounded by put: at most depth items wait)
+        self._taken = threading.Condition()
+        self._n_put = self._n_taken = 0
         self._error: BaseException | None = None
         self._cancel = threading.Event()
         self._th = threading.Thread(target=self._run, name="optosphere-write-behind", daemon=True)
@@ -107,6 +113,9 @@ class WriteBehind:
     def _run(self) -> None:
         while True:
             x = self._q.get()
+            with self._taken:
+                self._n_taken += 1
+                self._taken.notify_all()
             if x is _END:
                 return
             if self._error is None and not self._cancel.is_set():
@@ -114,6 +123,7 @@ class WriteBehind:
                     self._write(x)
                 except BaseException as exc:  # noqa: BLE001 - raised in the caller
                     self._error = exc
+            del x  # (nothing of the item is held while the next is waited for)
 
     def _raise(self) -> None:
         if self._error is not None:
@@ -122,14 +132,13 @@ class WriteBehind:
 
     def put(self, item: T) -> None:
         self._raise()
-        while True:
-            try:
-                self._q.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                if not self._th.is_alive():  # pragma: no cover - the thread never ends early
-                    raise RuntimeError("the writer thread ended") from None
-                self._raise()
+        self._q.put(item)
+        self._n_put += 1
+        with self._taken:
+            while self._n_put - self._n_taken >= self._depth:
+                if not self._taken.wait(timeout=0.1) and not self._th.is_alive():  # pragma: no cover
+                    raise RuntimeError("the writer thread ended")
+        self._raise()
 
     def finish(self) -> None:
         """Wait until everything put is written; raise the writer's error if it had one."""
