@@ -6,6 +6,7 @@
 #include "osp_internal.h"
 
 #include <math.h>
+#include <stddef.h>
 #include <string.h>
 
 size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const double *counts, const double *squal,
@@ -91,6 +92,26 @@ size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const dou
     est->record = NULL;
     if (n_out) *n_out = w;
     return unsolved;
+}
+
+void osp_block_copy_monitor(osp_monitor *to, const osp_monitor *from, int fresh)
+{
+    const size_t W = (size_t)from->cfg.window, n2 = 2 * (size_t)from->layout->n_sensors;
+    const uint64_t clock = fresh ? 0 : to->clock;
+    memcpy(to, from, offsetof(osp_monitor, ring));
+    if (W > 0) {
+        memcpy(to->ring, from->ring, (W + 1) * n2 * sizeof to->ring[0]);
+        memcpy(to->row_root, from->row_root, (W + 1) * sizeof to->row_root[0]);
+    }
+    /* From the window bound up to the cache: the bound's state and the two full patterns. */
+    memcpy((char *)to + offsetof(osp_monitor, win_bound), (const char *)from + offsetof(osp_monitor, win_bound),
+           offsetof(osp_monitor, clock) - offsetof(osp_monitor, win_bound));
+    if (fresh) {
+        memset(to->cache_stamp, 0, sizeof to->cache_stamp); /* empty: no slot's pattern is read */
+        to->last_slot[0] = to->last_slot[1] = 0;
+    }
+    /* The cache's replacement clock must not go back below its own stamps. */
+    to->clock = clock > from->clock ? clock : from->clock;
 }
 
 /* The speculation "nothing excluded, no suspension score". hold and good only matter for

@@ -74,6 +74,16 @@ size_t osp_block_local(osp_estimator *est, osp_monitor *mon, size_t n, const dou
 void osp_block_start(osp_estimator *est, osp_monitor *mon, size_t n_before, const double *counts,
                      const double *squal, const unsigned char *restart);
 
+/**
+ * The monitor `to` becomes `from` (settings and state, the same decisions from here on)
+ * without copying the pattern cache: its patterns are functions of the layout and settings
+ * only, so `to` keeps its own if it is a monitor of the same layout and settings (fresh 0),
+ * else (fresh nonzero: any memory, e.g. fresh from malloc) it starts with an empty one.
+ * Copies the window ring's slots in use only: a few KB instead of the struct's ~260 KB of
+ * the Python build, for every block's start.
+ */
+void osp_block_copy_monitor(osp_monitor *to, const osp_monitor *from, int fresh);
+
 /** 1 if the coning histories of a and b are the same (the same number of previous increments,
  *  the same bits): a block started with one gives what it gives started with the other. */
 int osp_block_same_history(const osp_estimator *a, const osp_estimator *b);

@@ -320,37 +320,37 @@ static uint32_t pattern_isolable(const osp_monitor *mon, osp_monitor_pattern *pa
  * costs one set's scan per lookup, and the last two patterns fetched always stay. */
 static osp_monitor_pattern *get_cached_pattern(osp_monitor *mon, uint32_t mask, int win)
 {
-    osp_monitor_pattern *slot, *set;
-    int i;
+    const uint64_t key = (uint64_t)mask | (uint64_t)win << 32;
+    int i, set, slot;
     mon->clock++;
     /* The pattern fetched last of its kind (row or window) first: a window test is mostly
      * recomputed for the same pattern (monitor_step, the carried bound). */
-    slot = &mon->cache[mon->last_slot[win]];
-    if (slot->stamp != 0 && slot->mask == mask && slot->win == win) {
-        slot->stamp = mon->clock;
-        return slot;
+    slot = mon->last_slot[win];
+    if (mon->cache_stamp[slot] != 0 && mon->cache_key[slot] == key) {
+        mon->cache_stamp[slot] = mon->clock;
+        return &mon->cache[slot];
     }
 #if OSP_MONITOR_CACHE > OSP_MONITOR_CACHE_WAYS
     /* Fibonacci hashing: the product's top bits mix all of the mask's. */
-    set = &mon->cache[(uint32_t)(((uint64_t)((mask ^ (uint32_t)win << 31) * 2654435769u) *
-                                  (OSP_MONITOR_CACHE / OSP_MONITOR_CACHE_WAYS)) >> 32) * OSP_MONITOR_CACHE_WAYS];
+    set = (int)(uint32_t)(((uint64_t)((mask ^ (uint32_t)win << 31) * 2654435769u) *
+                           (OSP_MONITOR_CACHE / OSP_MONITOR_CACHE_WAYS)) >> 32) * OSP_MONITOR_CACHE_WAYS;
 #else
-    set = &mon->cache[0];
+    set = 0;
 #endif
     slot = set;
-    for (i = 0; i < OSP_MONITOR_CACHE_WAYS; i++) {
-        osp_monitor_pattern *p = &set[i];
-        if (p->stamp != 0 && p->mask == mask && p->win == win) {
-            p->stamp = mon->clock;
-            mon->last_slot[win] = (int)(p - mon->cache);
-            return p;
+    for (i = set; i < set + OSP_MONITOR_CACHE_WAYS; i++) {
+        if (mon->cache_stamp[i] != 0 && mon->cache_key[i] == key) {
+            mon->cache_stamp[i] = mon->clock;
+            mon->last_slot[win] = i;
+            return &mon->cache[i];
         }
-        if (p->stamp < slot->stamp) slot = p;
+        if (mon->cache_stamp[i] < mon->cache_stamp[slot]) slot = i;
     }
-    pattern_setup(mon, mask, win, slot);
-    slot->stamp = mon->clock;
-    mon->last_slot[win] = (int)(slot - mon->cache);
-    return slot;
+    pattern_setup(mon, mask, win, &mon->cache[slot]);
+    mon->cache_stamp[slot] = mon->clock;
+    mon->cache_key[slot] = key;
+    mon->last_slot[win] = slot;
+    return &mon->cache[slot];
 }
 
 /* The full pattern (most rows) without a call. */
@@ -819,6 +819,12 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     return OSP_OK;
 }
 
+/* Doubles of the ring in use: window + 1 slots of 2N. */
+static size_t ring_doubles(const osp_monitor *mon)
+{
+    return mon->cfg.window > 0 ? (size_t)(mon->cfg.window + 1) * 2u * (size_t)mon->layout->n_sensors : 0u;
+}
+
 void osp_monitor_reset(osp_monitor *mon)
 {
     int i;
@@ -833,12 +839,25 @@ void osp_monitor_reset(osp_monitor *mon)
     }
     mon->next_join = (uint64_t)mon->cfg.window;
     mon->win_mask = 0;
-    for (i = 0; i < OSP_MONITOR_MAX_WINDOW; i++) mon->row_root[i] = OSP_INF;
+    for (i = 0; i <= mon->cfg.window; i++) mon->row_root[i] = OSP_INF;
     mon->win_bound = OSP_INF;
     mon->bound_mask = 0;
     mon->bound_kappa = 0.0;
     mon->cum_max = 0.0;
-    memset(mon->ring, 0, sizeof mon->ring);
+    /* Only the slots in use (window + 1 of 2N doubles: a block's start resets it). */
+    memset(mon->ring, 0, ring_doubles(mon) * sizeof mon->ring[0]);
+}
+
+/* This row's window sums (over the last W rows, without the 1 / sqrt(W): that is in the
+ * test's scale): its running sums (slot `slot`) minus those W rows before (the next slot,
+ * which the next row overwrites). Formed only in rows whose window test is computed. */
+static void window_sums(const osp_monitor *mon, int slot, double cw[])
+{
+    const int n2 = 2 * mon->layout->n_sensors, W = mon->cfg.window;
+    const double *now = mon->ring + (size_t)slot * (size_t)n2;
+    const double *old = mon->ring + (size_t)(slot == W ? 0 : slot + 1) * (size_t)n2;
+    int j;
+    for (j = 0; j < n2; j++) cw[j] = now[j] - old[j];
 }
 
 /* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator. */
@@ -860,11 +879,30 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
     test_result r, rw;
-    int j, have_w, tested, slot = 0;
+    int j, have_w, tested, slot = 0, out_slot = 0, have_cw = 0;
 #if OSP_WIN_SKIP
     double root_in = OSP_INF, root_out = OSP_INF;
 #else
-    (void)slot;
+    (void)out_slot;
+#endif
+    /* The window sums before a window test computed in this row (cw, cw_m). */
+#if OSP_MONITOR_FLOAT
+#define OSP_NEED_WINDOW_SUMS()                                                \
+    do {                                                                      \
+        if (!have_cw) {                                                       \
+            window_sums(mon, slot, cw);                                       \
+            for (j = 0; j < 2 * N; j++) cw_m[j] = (osp_mreal)cw[j];           \
+            have_cw = 1;                                                      \
+        }                                                                     \
+    } while (0)
+#else
+#define OSP_NEED_WINDOW_SUMS()                                                \
+    do {                                                                      \
+        if (!have_cw) {                                                       \
+            window_sums(mon, slot, cw);                                       \
+            have_cw = 1;                                                      \
+        }                                                                     \
+    } while (0)
 #endif
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
@@ -876,8 +914,8 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
          * non-reading (NaN included), as the scalar code's select. */
         const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
         const __m128d lim = _mm_set1_pd(OSP_MAX_COUNT);
-        double *old = mon->ring[mon->ring_pos];
-        const double *cum = mon->ring[mon->ring_pos == 0 ? W - 1 : mon->ring_pos - 1];
+        double *now = mon->ring + (size_t)mon->ring_pos * (size_t)(2 * N);
+        const double *cum = mon->ring + (size_t)(mon->ring_pos == 0 ? W : mon->ring_pos - 1) * (size_t)(2 * N);
         __m128d big = _mm_set1_pd(mon->cum_max), all = _mm_castsi128_pd(_mm_set1_epi64x(-1));
         for (j = 0; j < N; j++) {
             const __m128d v = _mm_loadu_pd(counts + 2 * j);
@@ -887,8 +925,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             const __m128d sum = _mm_add_pd(_mm_loadu_pd(cum + 2 * j), vz);
             _mm_storeu_pd(c + 2 * j, vz);
             all = _mm_and_pd(all, ok2);
-            _mm_storeu_pd(cw + 2 * j, _mm_sub_pd(sum, _mm_loadu_pd(old + 2 * j))); /* the 1 / sqrt(W): in the test's scale */
-            _mm_storeu_pd(old + 2 * j, sum);
+            _mm_storeu_pd(now + 2 * j, sum);
             big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
         }
         mon->cum_max = _mm_cvtsd_f64(_mm_max_sd(big, _mm_unpackhi_pd(big, big))); /* no NaN: non-readings are 0 */
@@ -932,18 +969,17 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             }
             cv = c;
         }
-        /* Window sums over the last W rows / sqrt(W), as differences of running sums (the
-         * reference's cumsum). */
+        /* The running sums (the reference's cumsum); the window sums are their differences
+         * (window_sums). */
         if (W > 0) {
-            double *old = mon->ring[mon->ring_pos];
-            const double *cum = mon->ring[mon->ring_pos == 0 ? W - 1 : mon->ring_pos - 1];
+            double *now = mon->ring + (size_t)mon->ring_pos * (size_t)(2 * N);
+            const double *cum = mon->ring + (size_t)(mon->ring_pos == 0 ? W : mon->ring_pos - 1) * (size_t)(2 * N);
 #if OSP_WIN_SKIP
             double big = mon->cum_max;
 #endif
             for (j = 0; j < 2 * N; j++) {
                 const double s = cum[j] + cv[j];
-                cw[j] = s - old[j]; /* the 1 / sqrt(W) goes into the test's scale */
-                old[j] = s;
+                now[j] = s;
 #if OSP_WIN_SKIP
                 if (fabs(s) > big) big = fabs(s);
 #endif
@@ -962,7 +998,8 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         const uint32_t miss = lay->full_mask & ~key_valid;
         uint32_t m;
         slot = mon->ring_pos;
-        mon->ring_pos = mon->ring_pos + 1 == W ? 0 : mon->ring_pos + 1;
+        out_slot = slot == W ? 0 : slot + 1; /* the row leaving the window */
+        mon->ring_pos = out_slot;
         if (miss) {
             for (m = miss; m; m &= m - 1u) mon->join_row[lowest_bit(m)] = n + (uint64_t)W;
             mon->win_mask &= key_valid;
@@ -983,8 +1020,6 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     }
 #if OSP_MONITOR_FLOAT
     for (j = 0; j < 2 * N; j++) c_m[j] = (osp_mreal)cv[j];
-    if (W > 0)
-        for (j = 0; j < 2 * N; j++) cw_m[j] = (osp_mreal)cw[j];
 #else
     c_m = cv;
 #endif
@@ -999,13 +1034,16 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         if (W > 0) {
 #if OSP_WIN_SKIP
             root_in = row_root(mon, &r, key_valid, key_valid);
-            root_out = mon->row_root[slot];
+            root_out = mon->row_root[out_slot];
             mon->row_root[slot] = root_in;
             if (key_win && !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw))
 #else
             if (key_win)
 #endif
+            {
+                OSP_NEED_WINDOW_SUMS();
                 run_win_test(mon, cw_m, key_win, inv_w, T, &rw);
+            }
             if (key_win) fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
 #if OSP_WIN_SKIP
             else
@@ -1039,7 +1077,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 #if OSP_WIN_SKIP
     if (W > 0) {
         root_in = row_root(mon, &r, key, key_valid);
-        root_out = mon->row_root[slot];
+        root_out = mon->row_root[out_slot];
         mon->row_root[slot] = root_in;
     }
     if (!have_w) mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
@@ -1047,7 +1085,10 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 #else
     if (have_w)
 #endif
+    {
+        OSP_NEED_WINDOW_SUMS();
         run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
+    }
     tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
@@ -1090,7 +1131,10 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
+            if (have_w) {
+                OSP_NEED_WINDOW_SUMS();
+                run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
+            }
         }
     }
     row_excluded = mon->excluded;
@@ -1128,6 +1172,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             for (j = 0; j < N; j++) mon->hold[j] = mon->good[j] = 0;
         }
     }
+#undef OSP_NEED_WINDOW_SUMS
     dec->used = key;
     dec->excluded = row_excluded;
     dec->chi2 = r.x2;

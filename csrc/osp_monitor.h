@@ -59,10 +59,10 @@ extern "C" {
 #endif
 
 /**
- * Longest window test, rows (the window ring buffer holds this many rows of 2 *
- * OSP_MAX_SENSORS doubles: 8 * 2 * OSP_MAX_SENSORS * OSP_MONITOR_MAX_WINDOW bytes, 16 KB
- * with the defaults 16 sensors and 64 rows; 8 KB with -DOSP_MAX_SENSORS=8). Define it
- * identically for every translation unit. The Python extension uses 256.
+ * Longest window test, rows (the window ring buffer holds one more row than this of 2 *
+ * OSP_MAX_SENSORS doubles: 8 * 2 * OSP_MAX_SENSORS * (OSP_MONITOR_MAX_WINDOW + 1) bytes,
+ * 16.3 KB with the defaults 16 sensors and 64 rows; 8.1 KB with -DOSP_MAX_SENSORS=8).
+ * Define it identically for every translation unit. The Python extension uses 256.
  */
 #ifndef OSP_MONITOR_MAX_WINDOW
 #define OSP_MONITOR_MAX_WINDOW 64
@@ -156,7 +156,6 @@ typedef struct osp_monitor_pattern {
     uint32_t isolable; /**< used sensors whose exclusion leaves an observable set with dof >= 1 */
     uint32_t cinv_done; /**< sensors whose cinv_per_count2 is computed (on demand: only a
                              t_j that a decision needs is ever formed) */
-    uint64_t stamp;    /**< last use (cache replacement); 64 bits: never wraps */
     double cov_rad2[3][3]; /**< P = (B^T W B)^-1 */
     osp_mreal cov_m[3][3]; /**< P in the statistics' precision (the window's solve) */
     /** sum_jk |P_jk| sqrt(D_j D_k), D the window weights' information diagonal of all
@@ -211,16 +210,20 @@ typedef struct osp_monitor {
     uint64_t next_join;         /**< the earliest join_row of a sensor outside win_mask */
     uint32_t win_mask;          /**< sensors that read each of the last `window` rows (in the window test) */
     int ring_pos;
-    /** The running sums of the counts (0 for no reading) after each of the last `window`
+    /** The running sums of the counts (0 for no reading) after each of the last `window` + 1
      *  rows, the latest in slot ring_pos - 1: the window sum is the latest minus the one
-     *  ring_pos holds (exact for whole counts up to 2^53). */
-    double ring[OSP_MONITOR_MAX_WINDOW][2 * OSP_MAX_SENSORS];
+     *  in slot ring_pos (exact for whole counts up to 2^53), which the next row overwrites,
+     *  so the sums are only formed in rows whose window test is computed. Slot k is
+     *  ring[2 N k .. 2 N k + 2 N - 1] (N the layout's sensors): the slots used lie
+     *  together (an OSP_MAX_SENSORS stride maps them onto a few L1 cache sets), and
+     *  osp_monitor_reset and a block's copy (osp_batch.c) touch only those. */
+    double ring[(OSP_MONITOR_MAX_WINDOW + 1) * 2 * OSP_MAX_SENSORS];
     /** The window test without its arithmetic (double builds): Z = sqrt(W chi2) of the
      *  window sums is a seminorm of them, and the sums change by one row in and one row out,
      *  so Z <= Z_before + |row in| + |row out| (each row's part bounded by its own row
      *  statistic, sqrt(rho chi2_row)). While that bound stays below the threshold the test
      *  passes without being computed; rounding is covered by a slack (see monitor_step). */
-    double row_root[OSP_MONITOR_MAX_WINDOW]; /**< per ring slot: that row's bound, +inf if none */
+    double row_root[OSP_MONITOR_MAX_WINDOW + 1]; /**< per ring slot: that row's bound, +inf if none */
     double win_bound;     /**< bound of Z of the window pattern bound_mask, +inf: none */
     uint32_t bound_mask;  /**< the window pattern of win_bound */
     double bound_kappa;   /**< its pattern's kappa */
@@ -229,11 +232,17 @@ typedef struct osp_monitor {
     double cum_max;       /**< largest |running sum| so far (the rounding slack's scale) */
     double root_rho;      /**< sqrt(max_i w_win_i / w_i) */
     double root_wsum;     /**< sqrt(sum_i w_win_i) */
-    uint64_t clock;
     osp_monitor_pattern full; /**< the pattern of all sensors */
     osp_monitor_pattern full_win; /**< ... for window sums (if win_differs) */
-    osp_monitor_pattern cache[OSP_MONITOR_CACHE];
+    /* The pattern cache last (osp_batch.c copies a monitor without it: its patterns are
+     * functions of the layout and settings only, so never change a decision). Its tags
+     * apart from the patterns: a lookup reads one or two cache lines, not one per slot,
+     * and emptying it writes 1.5 KB. */
+    uint64_t clock;
     int last_slot[2]; /**< cache slot of the row (0) and window (1) pattern fetched last */
+    uint64_t cache_stamp[OSP_MONITOR_CACHE]; /**< slot's last use (replacement), 0: empty; 64 bits: never wraps */
+    uint64_t cache_key[OSP_MONITOR_CACHE];   /**< slot's pattern: mask | win << 32 */
+    osp_monitor_pattern cache[OSP_MONITOR_CACHE];
 } osp_monitor;
 
 /** What the monitor decided for one row. */

@@ -341,6 +341,7 @@ typedef struct {
     size_t first_block;           /* global index of the round's block 0 */
     size_t n_blocks;              /* blocks in the round */
     osp_monitor *mons;            /* n_blocks (NULL without monitoring) */
+    unsigned char mon_fresh[ROUND_BLOCKS]; /* mons[b] not yet used: its pattern cache is garbage */
     osp_estimator *ests;          /* n_blocks: each block's estimator, its state at the block's end */
     osp_estimator *specs;         /* n_blocks: the speculative start's coning history */
     const osp_monitor *start_mon; /* the true monitor at the round's start */
@@ -374,17 +375,19 @@ static void block_local(batch_job *j, size_t b, const osp_monitor *from_mon, con
     size_t s, e, o;
     osp_estimator *est = &j->ests[b];
     osp_monitor *mon = j->mons != NULL ? &j->mons[b] : NULL;
+    const int fresh = mon != NULL && j->mon_fresh[b]; /* its first copy empties its pattern cache */
+    j->mon_fresh[b] = 0;
     block_span(j, b, &s, &e);
     o = (j->n_sub0 + s) / j->K; /* its first output row */
     j->out0[b] = o;
     osp_estimator_init(est, &self->layout, self->est.with_cov);
     osp_estimator_set_motion(est, self->est.motion, self->est.decimate);
     if (from_est != NULL) {
-        if (mon != NULL) memcpy(mon, from_mon, sizeof *mon);
+        if (mon != NULL) osp_block_copy_monitor(mon, from_mon, fresh);
         osp_block_take_history(est, from_est);
     } else {
         const size_t L = j->lead; /* <= s: block 1 starts at or after it */
-        if (mon != NULL) memcpy(mon, j->start_mon, sizeof *mon); /* the layout and settings; the state is reset */
+        if (mon != NULL) osp_block_copy_monitor(mon, j->start_mon, fresh); /* the layout and settings; the state is reset */
         osp_block_start(est, mon, L, j->counts + (s - L) * stride, j->squal ? j->squal + (s - L) * N : NULL,
                         j->restart ? j->restart + (s - L) : NULL);
         osp_block_take_history(&j->specs[b], est);
@@ -522,15 +525,19 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
     carry_est = j->ests + 2 * ROUND_BLOCKS;
     memcpy(carry_est, &self->est, sizeof *carry_est);
     if (self->mon != NULL) {
+        /* Not zeroed (8 MB): each block's monitor empties its pattern cache at its first
+         * copy and keeps it from round to round (osp_block_copy_monitor); only the pages
+         * in use are touched. */
         j->mons = (osp_monitor *)malloc(ROUND_BLOCKS * sizeof(osp_monitor));
         carry = (osp_monitor *)malloc(sizeof(osp_monitor));
+        memset(j->mon_fresh, 1, sizeof j->mon_fresh);
         if (j->mons == NULL || carry == NULL) {
             free(j->mons);
             free(carry);
             free(j->ests);
             return (size_t)-1;
         }
-        memcpy(carry, self->mon, sizeof *carry);
+        osp_block_copy_monitor(carry, self->mon, 1);
     }
 #if OSP_THREADS
     pthread_mutex_init(&j->lock, NULL);
@@ -545,7 +552,7 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         j->start_est = carry_est;
         run_phase(self, j, 1, threads, q, P, &unsolved);
         run_phase(self, j, 3, threads, q, P, &unsolved);
-        if (carry != NULL) memcpy(carry, &j->mons[j->n_blocks - 1], sizeof *carry);
+        if (carry != NULL) osp_block_copy_monitor(carry, &j->mons[j->n_blocks - 1], 0);
         memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
     }
 #if OSP_THREADS
@@ -565,7 +572,7 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
     memcpy(self->est.memo, carry_est->memo, sizeof self->est.memo);
     self->est.memo_last = carry_est->memo_last;
     if (carry != NULL) {
-        memcpy(self->mon, carry, sizeof *carry);
+        osp_block_copy_monitor(self->mon, carry, 0); /* self->mon keeps its own pattern cache */
         free(carry);
         free(j->mons);
     }
