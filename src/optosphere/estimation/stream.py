@@ -22,6 +22,7 @@ rows before, as in firmware, so one pass over the pieces gives the rows of :func
 
 from __future__ import annotations
 
+import threading
 import warnings
 from dataclasses import dataclass, field, replace
 from typing import Callable, Iterable, Iterator
@@ -35,7 +36,7 @@ from ._front import estimate, warn_gaps
 from .monitor import MonitorConfig, warn_unresolved_count
 from .track import FLAG_AFTER_GAP, FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
 
-__all__ = ["estimate_pieces", "StreamSummary"]
+__all__ = ["estimate_pieces", "StreamSummary", "TrackBuffers"]
 
 
 @dataclass
@@ -90,12 +91,54 @@ class StreamSummary:
             self.last_sigma_deg = float(np.degrees(np.sqrt(np.trace(track.cov_c[-1]))))
 
 
+class TrackBuffers:
+    """The output arrays of a streamed estimate's pieces, used again for a later piece once
+    the consumer has said it is done with a piece's track (:meth:`release`).
+
+    Fresh arrays for every piece are ~57 MB for 262 144 rows with monitor and 1-sigma, which
+    the C library returns to the system when they are freed and the kernel zeroes page by
+    page when the next piece is written into them (~0.9 ms a MB on the 2-core VM of the
+    benchmarks: ~0.1 s of CPU for a 1-hour log).  A consumer that writes the tracks behind
+    the estimate (one being written, one waiting) keeps three sets in use.  Give it to
+    :func:`estimate_pieces` only if the consumer calls :meth:`release` for a track when
+    nothing of its own refers to the track's arrays any more; a track not released keeps
+    its arrays.  :meth:`release` may be called from another thread than the estimate's.
+    """
+
+    def __init__(self):
+        self._free: list = []   # Outputs nothing uses
+        self._lent: dict = {}   # id of an Outputs' quat array -> the Outputs in a track
+        self._lock = threading.Lock()
+
+    def take(self, est: _engine_c.Estimator, rows: int) -> _engine_c.Outputs:
+        """Arrays for a batch of ``est`` of up to ``rows`` output rows: free ones that fit, else new."""
+        with self._lock:
+            out = next((o for o in self._free if o.fits(rows, est.uncertainty, est.monitoring)), None)
+            if out is not None:
+                self._free.remove(out)
+        if out is None:
+            out = est.outputs(rows)
+        with self._lock:
+            self._lent[id(out.quat)] = out
+        return out
+
+    def release(self, track: Track) -> None:
+        """The consumer is done with ``track``: its arrays may be written again (a track whose
+        arrays are not from :meth:`take` is left alone)."""
+        base = track.quat.base if track.quat.base is not None else track.quat
+        with self._lock:
+            out = self._lent.pop(id(base), None)
+            if out is not None:
+                self._free.append(out)
+
+
 def _config(monitor) -> MonitorConfig | None:
     return None if monitor is False else (monitor if isinstance(monitor, MonitorConfig) else MonitorConfig())
 
 
 def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, uncertainty: bool, threads,
-          summary: StreamSummary, motion_model: str | None, decimate: int) -> Iterator[Track]:
+          summary: StreamSummary, motion_model: str | None, decimate: int,
+          buffers: TrackBuffers | None = None) -> Iterator[Track]:
     est = None
     summary.monitored = config is not None
     t_before = np.zeros(0)  # the last two times of the pieces before: intervals across a boundary
@@ -113,11 +156,12 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
             raise ValueError(f"t = {log.t[0]:.9g} at the start of a piece is not after the time before it "
                              f"({t_before[-1]:.9g})")
         restart = coning.restarts(np.concatenate([t_before, log.t]))[len(t_before):]
-        t_before = np.concatenate([t_before, log.t])[-2:]
+        t_before = np.concatenate([t_before, log.t[-2:]])[-2:]  # (a copy: no view keeps the piece)
         # The jumps in t flag the rows after them below, by the vectorised rule of estimate()
         # (the same flags): the core's own row-by-row rule (_time_rule) would only set the same
         # bit again, at ~90 ns a row in the main thread (~0.33 s of a 1-hour log, serial).
-        track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False),
+        out = None if buffers is None else buffers.take(est, len(log))  # (output rows <= log rows)
+        track = replace(est.batch(log.counts, log.t, squal=log.squal, restart=restart, out=out, _time_rule=False),
                         motion_model=est.motion_model, decimate=decimate)
         # Jumps in t (rows lost): the rule of estimate(), which looks only backwards.
         gap = time_gaps(log.t, before=tail)
@@ -131,8 +175,11 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
             after = (out + 1) * decimate - 1 >= summary.first_gap_row
             track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
         summary.gaps += int(gap.sum())
-        tail = log.t[-(GAP_WINDOW + 1):]
+        # A copy, as t_before: the reader fills a piece's arrays again only once nothing refers
+        # to any of them (a view of t would keep the whole piece, ~34 MB, from being reused).
+        tail = log.t[-(GAP_WINDOW + 1):].copy()
         log_rows += len(log)
+        del log  # (nor does this frame while the track is written)
         summary.add(track)
         yield track
 
@@ -145,24 +192,42 @@ SHORT_ROWS = 2 * 8192
 
 def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
     """The pieces as given, except a last piece shorter than ``short`` rows, which is joined
-    to the one before it (one piece of look-ahead: memory stays bounded)."""
-    held: list[Log] = []
+    to the one before it.
+
+    A piece is held back only until the next one arrives, and that one too only when it is
+    short (it may be the last): a piece of ``short`` rows or more is never joined, so the one
+    before it goes on at once.  One piece of look-ahead, not two: every piece held here is a
+    set of the reader's arrays that it cannot fill again (~34 MB of fresh memory each for
+    262 144 rows of 8 sensors, which the kernel zeroes as it is first written)."""
+    held: Log | None = None   # the piece before ``short_one``, or the last piece seen
+    short_one: Log | None = None  # a short piece after ``held``: joined if it is the last
     for log in pieces:
-        held.append(log)
-        if len(held) == 3:
-            yield held.pop(0)
-    if len(held) == 2 and len(held[1]) < short:
-        a, b = held
-        held = [Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
-                    None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
-                    a.names, a.source, a.motion_model)]
-    yield from held
+        if short_one is not None:  # not the last: both go on as they are
+            yield held
+            held, short_one = short_one, None
+        if held is None:
+            held = log
+        elif len(log) < short:
+            short_one = log
+        else:
+            yield held
+            held = log
+        del log  # (no reference of this frame keeps the piece from being filled again)
+    if short_one is not None:
+        a, b = held, short_one
+        held = Log(np.concatenate([a.t, b.t]), np.concatenate([a.counts, b.counts]),
+                   None if a.squal is None or b.squal is None else np.concatenate([a.squal, b.squal]),
+                   a.names, a.source, a.motion_model)
+        del a, b, short_one
+    if held is not None:
+        yield held
 
 
 def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
                     consume: Callable[[Iterator[Track]], None], *, uncertainty: bool = True,
                     monitor: bool | MonitorConfig = True, threads: int | None = None,
-                    motion_model: str | None = None, decimate: int = 1) -> StreamSummary:
+                    motion_model: str | None = None, decimate: int = 1,
+                    buffers: TrackBuffers | None = None) -> StreamSummary:
     """:func:`~optosphere.estimate` of a log given in pieces, handing the tracks to ``consume``.
 
     Parameters
@@ -180,6 +245,10 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         one-piece result bit for bit (for logs of whole counts, as sensors report them; else
         to rounding: a window sum of fractional counts depends on where it was started); a
         last piece shorter than two blocks is joined to the one before.
+    buffers : TrackBuffers, optional
+        The tracks' arrays come from it, and those of a track ``consume`` releases there are
+        written again for a later piece (see :class:`TrackBuffers`).  Default: new arrays
+        for every piece.
 
     Returns
     -------
@@ -209,7 +278,7 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     summary = StreamSummary(passes=1)
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
-        consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate))
+        consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate, buffers))
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if summary.gaps:
