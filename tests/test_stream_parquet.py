@@ -294,6 +294,44 @@ def _whole_counts(faulty, n):
     return (np.arange(n) + 1) * 0.01, counts
 
 
+def test_columns_with_a_value_in_every_row_are_required_fields(tmp_path, faulty):
+    # An attitude file's t and integer columns have a value in every row: required Parquet
+    # fields (no definition levels); the other columns stay nullable, an unsolved row's
+    # attitude a null, and every reader sees the same values.  A table made elsewhere whose
+    # flags lack a value in a row converts too: that column nullable, the empty cell a null.
+    need_pyarrow()
+    import pyarrow.parquet as pq
+
+    from optosphere.io.attitude import REQUIRED_COLUMNS
+
+    track = osp.estimate(faulty.log, faulty.layout)
+    track.write(tmp_path / "att.parquet")
+    table = pq.read_table(tmp_path / "att.parquet")
+    for f in table.schema:
+        assert f.nullable == (f.name not in REQUIRED_COLUMNS), f.name
+    assert table.column("qw").null_count == int(np.isnan(track.quat[:, 0]).sum()) > 0
+    t, q, extra = osp.io.attitude.read_attitude_columns(tmp_path / "att.parquet")
+    np.testing.assert_array_equal(t, track.t)
+    np.testing.assert_array_equal(extra["flags"], track.flags)
+    assert main(["convert", str(tmp_path / "att.parquet"), str(tmp_path / "att.csv"), "--quiet"]) == 0
+    lines = (tmp_path / "att.csv").read_text().splitlines()
+    k = lines[0].split(",").index("flags")
+    row = next(i for i in range(1, len(lines)) if not lines[i].startswith("#")) + 698  # after the comments
+    cells = lines[row].split(",")
+    cells[k] = ""  # no flags in row 698
+    lines[row] = ",".join(cells)
+    (tmp_path / "att.csv").write_text("\n".join(lines) + "\n")
+    assert main(["convert", str(tmp_path / "att.csv"), str(tmp_path / "back.parquet"), "--quiet"]) == 0
+    back = pq.read_table(tmp_path / "back.parquet")
+    assert back.schema.field("flags").nullable and not back.schema.field("t").nullable
+    flags = back.column("flags").to_pylist()
+    assert flags[698] is None and flags[:698] + flags[699:] == list(track.flags[:698]) + list(track.flags[699:])
+    with pytest.raises(parquet.MissingValue, match="'t'"):  # a writer told t is always there
+        parquet.write_table(tmp_path / "bad.parquet", ["t", "x"], np.array([[1.0, 2.0], [np.nan, 3.0]]),
+                            required=[True, False])
+    assert not (tmp_path / "bad.parquet").exists()
+
+
 def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):
     # What the fast paths of the Parquet reader skip (whole int32 counts without nulls) is still
     # refused where it can occur: counts out of range in a 64-bit column, t not finite or not

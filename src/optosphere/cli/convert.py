@@ -29,8 +29,8 @@ def add_parser(sub):
 
 
 def run(a) -> int:
-    from ..io import parquet
-    from ..io._csv import EXACT
+    from ..io import attitude, parquet
+    from ..io._csv import EXACT, STDIO
     from ..io._tables import iter_table, table_writer
 
     prog = Progress.from_args(a)
@@ -42,24 +42,46 @@ def run(a) -> int:
         raise InputError("neither IN nor OUT is a .parquet file; convert goes between CSV and Parquet", path=dst)
     names, pieces = iter_table(src, None, [])
     types = parquet.column_types(src) if parquet.is_parquet(src) else None
-    rows = 0
+    # The columns a log or attitude file has a value for in every row (t; an attitude's
+    # integer columns) are required Parquet fields, as optosphere writes them; one that lacks
+    # a value somewhere (a table made elsewhere) is converted again with that column nullable
+    # (standard input cannot be read again: nothing is required then).
+    required = attitude.required(names) if str(src) != STDIO else [False] * len(names)
     with prog.stage(f"converting {src} -> {dst}"):
-        writer = None
-        try:
-            for data, _, _ in pieces:
-                if writer is None:
-                    decimals = [_decimals(c, data[:, j], None if types is None else types[j], EXACT)
-                                for j, c in enumerate(names)]
-                    writer = table_writer(dst, names, decimals)
-                writer.write(data)
-                rows += len(data)
-            writer.close()
-            writer = None
-        finally:
-            if writer is not None:
-                writer.abort()
+        while True:
+            try:
+                rows = _convert(pieces, dst, names, types, required, table_writer, EXACT)
+                break
+            except parquet.MissingValue as exc:
+                if exc.column not in names or not required[names.index(exc.column)]:
+                    raise
+                required[names.index(exc.column)] = False
+                _, pieces = iter_table(src, None, [])
     prog.say(f"{rows} rows x {len(names)} columns -> {dst}")
     return EXIT_OK
+
+
+def _convert(pieces, dst: Path, names, types, required, table_writer, exact: int) -> int:
+    """One pass of the conversion of the table's ``pieces``; returns the rows written."""
+    rows = 0
+    writer = None
+    try:
+        for data, _, _ in pieces:
+            if writer is None:
+                decimals = [_decimals(c, data[:, j], None if types is None else types[j], exact)
+                            for j, c in enumerate(names)]
+                writer = table_writer(dst, names, decimals, required=required)
+            writer.write(data)
+            rows += len(data)
+        writer.close()
+        writer = None
+    finally:
+        if writer is not None:
+            writer.abort()
+        close = getattr(pieces, "close", None)
+        if close is not None:
+            close()  # (the file the reader opened, also when a piece failed)
+    return rows
 
 
 def _decimals(name: str, values: np.ndarray, integer_type: bool | None, exact: int) -> int:

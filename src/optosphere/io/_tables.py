@@ -131,12 +131,15 @@ def _take(held: list, m: int) -> tuple[np.ndarray, callable]:
     return np.concatenate(parts), line_of_row
 
 
-def table_writer(path, columns: Sequence[str], decimals: Sequence[int], comments: Sequence[str] = ()):
+def table_writer(path, columns: Sequence[str], decimals: Sequence[int], comments: Sequence[str] = (),
+                 required: Sequence[bool] | None = None):
     """A writer with ``write(data)`` and context-manager commit, CSV or Parquet by suffix.
     ``decimals`` as :func:`write_csv`; in Parquet, columns of 0 decimals are integers.
-    ``comments``: ``#`` lines after a CSV header (schema metadata in Parquet)."""
+    ``comments``: ``#`` lines after a CSV header (schema metadata in Parquet).  ``required``:
+    columns with a value in every row, required fields in Parquet (a missing value there is
+    :class:`~.parquet.MissingValue`); a CSV has no such notion (an empty cell is written)."""
     if is_parquet(path):
-        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals], comments)
+        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals], comments, required)
     return CsvTableWriter(path, columns, decimals, comments)
 
 
@@ -146,12 +149,12 @@ def file_comments(path) -> list[str]:
 
 
 def write_table(path, columns: Sequence[str], data: np.ndarray, decimals: Sequence[int] | int = EXACT,
-                progress=None, comments: Sequence[str] = ()) -> None:
-    """Write a whole numeric table, CSV or Parquet by suffix."""
+                progress=None, comments: Sequence[str] = (), required: Sequence[bool] | None = None) -> None:
+    """Write a whole numeric table, CSV or Parquet by suffix (``required`` as :func:`table_writer`)."""
     if isinstance(decimals, int):
         decimals = [decimals] * len(columns)
     if is_parquet(path):
-        parquet.write_table(path, columns, data, [d == 0 for d in decimals], comments)
+        parquet.write_table(path, columns, data, [d == 0 for d in decimals], comments, required)
         if progress is not None:
             progress(len(data), len(data))
         return

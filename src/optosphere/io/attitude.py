@@ -15,6 +15,16 @@ __all__ = ["read_attitude", "read_attitude_columns", "write_attitude", "attitude
            "SIGMA_COLUMNS"]
 
 ATTITUDE_COLUMNS = ("t", "qw", "qx", "qy", "qz", "psi_z_deg", "psi_y_deg", "psi_x_deg")
+#: Columns of an attitude file with a value in every row (the time, and the integer columns
+#: ``optosphere estimate`` writes: sensors used, flags, the monitor's degrees of freedom and
+#: exclusions), required fields in Parquet: no definition levels to write or read.  Any
+#: other column may lack a value (an unsolved row's attitude: NaN, a null).
+REQUIRED_COLUMNS = ("t", "n_sensors", "flags", "chi2_dof", "excluded")
+
+
+def required(columns) -> list[bool]:
+    """Per column name: one of :data:`REQUIRED_COLUMNS` (a value in every row)."""
+    return [c in REQUIRED_COLUMNS for c in columns]
 # Decimals per column: t reads back to the log's t exactly (so that a written attitude file,
 # epoch time stamps included, can serve as a reference for the same log); quaternions to
 # 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
@@ -27,8 +37,10 @@ def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, 
 
     CSV (``.gz`` compresses), or Parquet with the same columns for a ``.parquet`` path.
     ``comments``: how it was computed, ``#`` lines after the CSV header."""
-    write_table(path, list(ATTITUDE_COLUMNS) + list(extra_columns), attitude_rows(t, quat, euler_deg, extra_data),
-                list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress, comments=comments)
+    columns = list(ATTITUDE_COLUMNS) + list(extra_columns)
+    write_table(path, columns, attitude_rows(t, quat, euler_deg, extra_data),
+                list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress, comments=comments,
+                required=required(columns))
 
 
 def attitude_rows(t, quat, euler_deg, extra_data=None) -> np.ndarray:
@@ -42,8 +54,9 @@ def attitude_rows(t, quat, euler_deg, extra_data=None) -> np.ndarray:
 def attitude_writer(path, extra_columns=(), extra_decimals=(), comments=()):
     """An attitude file written in pieces: ``with attitude_writer(p, cols, decs) as w:
     w.write(attitude_rows(...))``; it appears (atomically) when the block ends without error."""
-    return table_writer(path, list(ATTITUDE_COLUMNS) + list(extra_columns),
-                        list(ATTITUDE_DECIMALS) + list(extra_decimals), comments)
+    columns = list(ATTITUDE_COLUMNS) + list(extra_columns)
+    return table_writer(path, columns, list(ATTITUDE_DECIMALS) + list(extra_decimals), comments,
+                        required=required(columns))
 
 
 #: The 1-sigma columns ``optosphere estimate`` writes after the eight (docs/conventions.md §3.3), degrees.

@@ -172,7 +172,9 @@ class Log:
         """Write the log in the format of docs/conventions.md §3: CSV (``.gz`` compresses) or, for a
         ``.parquet`` path, the same columns as Parquet (needs pyarrow)."""
         cols, data, decimals = self.table()
-        write_table(path, cols, data, decimals, comments=[f"motion_model: {self.motion_model}"] if self.motion_model else [])
+        # t has a value in every row (checked when the log was made): a required Parquet field.
+        write_table(path, cols, data, decimals, comments=[f"motion_model: {self.motion_model}"] if self.motion_model else [],
+                    required=[c == "t" for c in cols])
 
     write_csv = write  # the name the contract gives it (the suffix picks the format)
 

@@ -11,7 +11,10 @@ here; measured ~3x cheaper than snappy for logs of whole counts; every Parquet r
 years takes it), none for float columns (the digits of an attitude do not compress).  Row
 groups of :data:`ROW_GROUP_ROWS` rows, pages of :data:`DATA_PAGE_BYTES`, min/max statistics of
 the first column only (``t``: what a reader's filter on time uses to skip row groups; those of
-every column cost ~10 % of the writing), no dictionary encoding.
+every column cost ~10 % of the writing), no dictionary encoding.  Columns the caller declares
+``required`` (a value in every row: ``t``, an attitude's integer columns) are written as
+required fields, without the definition levels of a nullable one (~15 % of an attitude's
+writing for those five columns); a missing value there is a :class:`MissingValue` error.
 
 Reading a log is built for the estimate's pieces: ``t``, the counts and squal straight into
 arrays of their own (no (n, k) table), decoded on one thread, integer columns of 32 bits
@@ -37,7 +40,7 @@ from ..errors import InputError
 from ._csv import _discard, _PieceWriter, _publish
 
 __all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "write_columns", "read_table",
-           "iter_table", "ParquetTableWriter", "column_types", "Pieces"]
+           "iter_table", "ParquetTableWriter", "column_types", "Pieces", "MissingValue"]
 
 #: File name endings taken as Parquet (anything else is CSV).
 SUFFIXES = (".parquet", ".pq")
@@ -76,6 +79,21 @@ def require(path=None):
     return pa, pq
 
 
+class MissingValue(InputError):
+    """A column declared required (a value in every row) has none in some row (NaN).
+
+    Attributes
+    ----------
+    column : str
+        Its name.
+    """
+
+    def __init__(self, column: str, path=None):
+        super().__init__(f"column {column!r} has no value in some row; it needs one in every row", path=path,
+                         field=column)
+        self.column = column
+
+
 def _column(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
     """One Arrow array of float64 values; NaN -> null; whole values -> int32 (int64 beyond
     its range) if ``integer``.  ``maybe_nan=False``: the caller knows there is no NaN."""
@@ -112,12 +130,12 @@ def _column_of(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
     return _column(pa, values, integer, maybe_nan)
 
 
-def _batch(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]):
+def _arrays(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]) -> list:
+    """One Arrow array per column of the rows ``data`` (n, k) float (NaN: null)."""
     data = np.asarray(data, dtype=np.float64)
     if data.ndim != 2 or data.shape[1] != len(columns):
         raise ValueError(f"data has shape {data.shape} for {len(columns)} columns")
-    arrays = [_column(pa, data[:, j], integer[j]) for j in range(len(columns))]
-    return pa.RecordBatch.from_arrays(arrays, names=list(columns))
+    return [_column(pa, data[:, j], integer[j]) for j in range(len(columns))]
 
 
 class ParquetTableWriter(_PieceWriter):
@@ -130,11 +148,19 @@ class ParquetTableWriter(_PieceWriter):
     integer : sequence of bool, length k
         Columns to store as int64 (when every value of the first piece is whole; later
         pieces are cast to the same type).
+    comments : sequence of str
+        How the file was made (schema metadata).
+    required : sequence of bool, length k, optional
+        Columns that have a value in every row (the caller knows: ``t``, integer arrays):
+        required Parquet fields, no definition levels to write and read.  A missing value
+        (NaN) there raises :class:`MissingValue` (the file is then not written).  Default:
+        every column nullable.
 
     Use as a context manager: on an exception nothing is left behind.
     """
 
-    def __init__(self, path, columns: Sequence[str], integer: Sequence[bool], comments: Sequence[str] = ()):
+    def __init__(self, path, columns: Sequence[str], integer: Sequence[bool], comments: Sequence[str] = (),
+                 required: Sequence[bool] | None = None):
         self.pa, self.pq = require(path)
         # How the file was made (a CSV's "#" lines, e.g. the motion model): schema metadata.
         self.meta = {COMMENTS_KEY: "\n".join(comments).encode("utf-8")} if comments else None
@@ -143,6 +169,9 @@ class ParquetTableWriter(_PieceWriter):
             raise IsADirectoryError(21, "is a folder, not a file", str(self.path))
         self.columns = list(columns)
         self.integer = list(integer)
+        self.required = [False] * len(self.columns) if required is None else [bool(r) for r in required]
+        if len(self.required) != len(self.columns):
+            raise ValueError(f"required has {len(self.required)} values for {len(self.columns)} columns")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
         os.close(fd)
@@ -153,7 +182,7 @@ class ParquetTableWriter(_PieceWriter):
 
     def write(self, data: np.ndarray) -> None:
         """Append rows ``data`` (n, k) float (NaN: null)."""
-        self._write_batch(_batch(self.pa, self.columns, data, self.integer), len(data))
+        self._write_batch(self._record_batch(_arrays(self.pa, self.columns, data, self.integer)), len(data))
 
     def write_parts(self, parts: Sequence[np.ndarray]) -> None:
         """Append rows given as column blocks side by side (each (n,) or (n, k_b), float with
@@ -171,7 +200,19 @@ class ParquetTableWriter(_PieceWriter):
         if len(arrays) != len(self.columns):
             raise ValueError(f"parts give {len(arrays)} columns for {len(self.columns)}")
         n = len(arrays[0]) if arrays else 0
-        self._write_batch(self.pa.RecordBatch.from_arrays(arrays, names=self.columns), n)
+        self._write_batch(self._record_batch(arrays), n)
+
+    def _fields(self, types) -> list:
+        return [self.pa.field(c, typ, nullable=not r) for c, typ, r in zip(self.columns, types, self.required)]
+
+    def _record_batch(self, arrays):
+        """The batch of one piece's arrays, its required columns checked for nulls (NaN)."""
+        if not any(self.required):
+            return self.pa.RecordBatch.from_arrays(arrays, names=self.columns)
+        for c, a, r in zip(self.columns, arrays, self.required):
+            if r and a.null_count:
+                raise MissingValue(c, path=self.path)
+        return self.pa.RecordBatch.from_arrays(arrays, schema=self.pa.schema(self._fields([a.type for a in arrays])))
 
     def _write_batch(self, batch, n: int) -> None:
         if self.meta is not None:
@@ -215,7 +256,7 @@ class ParquetTableWriter(_PieceWriter):
         """Finish the file and move it into place."""
         try:
             if self.writer is None:  # no rows: still a valid file with the columns
-                self._open(self.pa.schema([(c, self.pa.float64()) for c in self.columns], metadata=self.meta))
+                self._open(self.pa.schema(self._fields([self.pa.float64()] * len(self.columns)), metadata=self.meta))
             try:
                 self.writer.close()  # the footer: can fail (a full disk)
             finally:
@@ -276,14 +317,15 @@ def comments(path) -> list[str]:
 
 
 def write_table(path, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool] | None = None,
-                comments: Sequence[str] = ()) -> None:
+                comments: Sequence[str] = (), required: Sequence[bool] | None = None) -> None:
     """Write a numeric table ``data`` (n, k) as Parquet, atomically; NaN is written as null.
 
     ``integer``: per column, store as int64 when every value is whole (default: none).
+    ``required``: columns with a value in every row (:class:`ParquetTableWriter`).
     """
     data = np.asarray(data, dtype=np.float64)
     integer = [False] * len(columns) if integer is None else list(integer)
-    with ParquetTableWriter(path, columns, integer, comments) as w:
+    with ParquetTableWriter(path, columns, integer, comments, required) as w:
         for start in range(0, max(len(data), 1), ROW_GROUP_ROWS):
             if len(data):
                 w.write(data[start:start + ROW_GROUP_ROWS])
