@@ -404,33 +404,49 @@ def _whole32(pa, typ) -> bool:
             or (pa.types.is_unsigned_integer(typ) and typ.bit_width <= 16))
 
 
-def _fill(pa, table_or_batch, names: Sequence[str], targets: Sequence[np.ndarray]) -> tuple[list[bool], list[bool]]:
-    """Convert the columns ``names`` into ``targets`` (1-D float64 arrays of the batch's rows,
-    views allowed), null -> NaN.  Returns per column ``(whole, full)``: every value is a whole
-    number within +-2^31 (an integer type of 32 bits or fewer), and the column is an integer
-    column without null (so no value is missing): what the log reader need not check again."""
+def _fill(pa, table_or_batch, names: Sequence[str], parts: Sequence[np.ndarray], rows: slice
+          ) -> tuple[list[bool], list[bool]]:
+    """Convert the columns ``names`` into the rows ``rows`` of ``parts`` (C-contiguous (n, w)
+    float64 arrays side by side, the columns in order), null -> NaN.  Returns per column
+    ``(whole, full)``: every value is a whole number within +-2^31 (an integer type of 32 bits
+    or fewer), and the column is an integer column without null (so no value is missing):
+    what the log reader need not check again."""
     n = table_or_batch.num_rows
     cols, whole, full = [], [], []
     for c in names:
         col = table_or_batch.column(c)
         chunks = col.chunks if isinstance(col, pa.ChunkedArray) else [col]
-        parts = []
+        got = []
         for ch in chunks:
             if ch.null_count == 0 and (pa.types.is_integer(ch.type) or pa.types.is_floating(ch.type)):
-                parts.append(ch.to_numpy(zero_copy_only=True))
+                got.append(ch.to_numpy(zero_copy_only=True))
             elif pa.types.is_null(ch.type):
-                parts.append(np.full(len(ch), np.nan))
+                got.append(np.full(len(ch), np.nan))
             else:
-                parts.append(ch.cast(pa.float64()).to_numpy(zero_copy_only=False))  # null -> NaN
-        cols.append(parts[0] if len(parts) == 1 else np.concatenate(parts) if parts else np.zeros(0))
+                got.append(ch.cast(pa.float64()).to_numpy(zero_copy_only=False))  # null -> NaN
+        cols.append(got[0] if len(got) == 1 else np.concatenate(got) if got else np.zeros(0))
         whole.append(all(_whole32(pa, ch.type) for ch in chunks))
         # Only an integer column without nulls is known to hold a value in every row: a float
         # column can hold NaN as a value (pa.array of a NumPy column, polars), null_count 0.
         full.append(all(ch.null_count == 0 and pa.types.is_integer(ch.type) for ch in chunks))
+    # A block of rows of a group of w columns at a time: each column cast into a row of
+    # ``tmp`` (w, block) (contiguous: the vectorised cast), then the block transposed into
+    # the part (in the cache).  Casting straight into the part's strided column is ~25 %
+    # slower (a strided store per value).
+    first = rows.start or 0
+    tmp = np.empty((max((p.shape[1] for p in parts), default=0), min(n, _BLOCK_ROWS)))
     for r in range(0, n, _BLOCK_ROWS):
-        s = slice(r, min(n, r + _BLOCK_ROWS))
-        for v, dst in zip(cols, targets):
-            dst[s] = v[s]
+        m = min(n, r + _BLOCK_ROWS) - r
+        j = 0
+        for p in parts:
+            w = p.shape[1]
+            if w == 1:
+                p[first + r:first + r + m, 0] = cols[j][r:r + m]
+            else:
+                for i in range(w):
+                    tmp[i, :m] = cols[j + i][r:r + m]
+                p[first + r:first + r + m] = tmp[:w, :m].T
+            j += w
     return whole, full
 
 
@@ -509,8 +525,7 @@ class _Recycler:
 
 
 def _fill_parts(pa, batch, names, parts: Sequence[np.ndarray], rows: slice):
-    targets = [p[rows, j] for p in parts for j in range(p.shape[1])]
-    return _fill(pa, batch, names, targets)
+    return _fill(pa, batch, names, parts, rows)
 
 
 def _merge(acc, widths, whole, full):
