@@ -125,15 +125,26 @@ def build_c(tmp: Path) -> tuple[Path, list[str]]:
     return exe, [cc] + flags
 
 
-def run_c(exe: Path, mode: str, data: np.ndarray, tmp: Path, repeats: int, *, extra: bool = False):
-    path = tmp / f"{mode}.bin"
+def write_input(data: np.ndarray, path: Path) -> Path:
+    """The plain loop's input file (see bench_core.c), for :func:`run_c_file` to run again and again."""
     np.ascontiguousarray(data, dtype="<f8").tofile(path)
+    return path
+
+
+def run_c_file(exe: Path, mode: str, path: Path, repeats: int, *, extra: bool = False):
     out = subprocess.run([str(exe), mode, str(path), str(repeats)], check=True, capture_output=True, text=True).stdout
     vals = dict(line.split() for line in out.strip().splitlines())
-    path.unlink()
     if extra:
         return float(vals["samples_per_s"]), float(vals["checksum"]), vals
     return float(vals["samples_per_s"]), float(vals["checksum"])
+
+
+def run_c(exe: Path, mode: str, data: np.ndarray, tmp: Path, repeats: int, *, extra: bool = False):
+    path = write_input(data, tmp / f"{mode}.bin")
+    try:
+        return run_c_file(exe, mode, path, repeats, extra=extra)
+    finally:
+        path.unlink()
 
 
 # ---------------------------------------------------------------------- monitoring

@@ -62,13 +62,13 @@ def main(argv=None) -> int:
         tmp = Path(td)
         exe, flags = bench_core.build_c(tmp)
         print(f"plain C loop built with: {' '.join(flags)}")
-        data = np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), log.counts.ravel()])
-        data_cov = np.concatenate([[n, L.n_sensors, 1.0], sens.ravel(), log.counts.ravel()])
-        r_c_cov, _ = bench_core.run_c(exe, "estimate", data_cov, tmp, rep)
-        r_c_mon, _, _ = bench_core.run_c(exe, "monitored", data_cov, tmp, rep, extra=True)
-        del data_cov
+        # The input files written once (256 MB each for 2 M rows), not before every round's timing.
+        f_plain = bench_core.write_input(np.concatenate([[n, L.n_sensors, 0.0], sens.ravel(), log.counts.ravel()]),
+                                         tmp / "plain.bin")
+        f_cov = bench_core.write_input(np.concatenate([[n, L.n_sensors, 1.0], sens.ravel(), log.counts.ravel()]),
+                                       tmp / "cov.bin")
         plain = osp.estimate(log, layout, uncertainty=False, monitor=False, threads=1)
-        _, check = bench_core.run_c(exe, "estimate", data, tmp, 1)
+        _, check = bench_core.run_c_file(exe, "estimate", f_plain, 1)
         assert abs(check - (plain.quat[-1, 0] + plain.euler_deg[-1, 0])) < 1e-9, "C loop and API disagree"
         del plain
         # Untimed first: the monitor's first call imports scipy.stats for its thresholds (~0.3-3 s)
@@ -80,10 +80,12 @@ def main(argv=None) -> int:
         # is the best over the rounds. On a shared machine a slow spell then hits every figure of
         # a round alike instead of whichever configuration happened to run in it; the goals'
         # ratios are also given per round (figures measured seconds apart).
-        r_c, rates, per_round, same = 0.0, {}, [], {}
+        r_c, r_c_cov, r_c_mon, rates, per_round, same = 0.0, 0.0, 0.0, {}, [], {}
         for r in range(rep):
-            rc, _ = bench_core.run_c(exe, "estimate", data, tmp, 1)
+            rc, _ = bench_core.run_c_file(exe, "estimate", f_plain, 1)
             r_c = max(r_c, rc)
+            r_c_cov = max(r_c_cov, bench_core.run_c_file(exe, "estimate", f_cov, 1)[0])
+            r_c_mon = max(r_c_mon, bench_core.run_c_file(exe, "monitored", f_cov, 1)[0])
             got = {}
             for mon in (True, False):
                 for unc in (True, False):
@@ -105,7 +107,6 @@ def main(argv=None) -> int:
                 rates[k] = max(rates.get(k, 0.0), v)
             per_round.append((got[(True, True, cores)] / rc,
                               1 - got[(True, True, cores)] / got[(False, True, cores)]))
-        del data
 
     print(f"\n{n:,} samples of {L.n_sensors} sensors ({a.missing:.0%} readings missing), motion model "
           f"{osp.estimate(log.slice(0, 10), layout, monitor=False).motion_model} (the default of a sensor log); "
@@ -126,16 +127,21 @@ def main(argv=None) -> int:
                   f"{'identical' if ok else 'DIFFER'}; quaternions within {dq:.1e}")
     default = rates[(True, True, cores)]
     mon_cost = 1 - default / rates[(False, True, cores)]
+    cost_verdict = ("met" if 0 <= mon_cost <= 0.25 else "NOT met" if mon_cost > 0.25
+                    else "negative: noise, measure again on a quiet machine")
     print(f"\ngoals: default >= 1.0 x the plain loop: {default / r_c:.2f} x "
           f"({'met' if default >= r_c else 'NOT met'}); monitoring costs {100 * mon_cost:.0f} % of the "
-          f"throughput without it, <= 25 % ({'met' if mon_cost <= 0.25 else 'NOT met'})")
+          f"throughput without it, <= 25 % ({cost_verdict})")
     ratios, costs = [p[0] for p in per_round], [p[1] for p in per_round]
     print(f"per round ({rep}): default / plain loop {min(ratios):.2f} .. {max(ratios):.2f} x; "
           f"monitoring cost {100 * min(costs):.0f} .. {100 * max(costs):.0f} %")
+    differ = [k for k, (ok, _) in same.items() if not ok]
+    if differ:
+        print(f"ERROR: threads={cores} and threads=1 differ for (monitor, uncertainty) = {differ}")
     if os.getloadavg()[0] > 1.5 * cores:
         print(f"note: load average {os.getloadavg()[0]:.1f} on {cores} cores: the machine is shared, "
               "threaded figures are not representative")
-    return 0
+    return 1 if differ else 0
 
 
 if __name__ == "__main__":
