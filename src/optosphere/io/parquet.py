@@ -432,9 +432,11 @@ def _fill(pa, table_or_batch, names: Sequence[str], parts: Sequence[np.ndarray],
     # A block of rows of a group of w columns at a time: each column cast into a row of
     # ``tmp`` (w, block) (contiguous: the vectorised cast), then the block transposed into
     # the part (in the cache).  Casting straight into the part's strided column is ~25 %
-    # slower (a strided store per value).
+    # slower (a strided store per value).  The rows of ``tmp`` are 8 values longer than a
+    # block: a stride of a multiple of 4 KiB would put the w values the transpose reads for
+    # one row of the part in the same L1 cache set (measured: 6.6 -> 5.3 ms a piece).
     first = rows.start or 0
-    tmp = np.empty((max((p.shape[1] for p in parts), default=0), min(n, _BLOCK_ROWS)))
+    tmp = np.empty((max((p.shape[1] for p in parts), default=0), min(n, _BLOCK_ROWS) + 8))
     for r in range(0, n, _BLOCK_ROWS):
         m = min(n, r + _BLOCK_ROWS) - r
         j = 0
