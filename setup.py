@@ -28,9 +28,10 @@ setup(
             include_dirs=["csrc"],
             depends=["csrc/optosphere.h", "csrc/osp_monitor.h", "csrc/osp_internal.h", "csrc/osp_batch.h"],
             # 32 sensors: the most the 32-bit pattern mask takes (firmware builds default to 16);
-            # window tests of up to 256 rows (firmware default 64); 128 cached test patterns (default
-            # 8): with readings missing, the window's pattern changes every few rows among dozens.
-            define_macros=[("OSP_MAX_SENSORS", "32"), ("OSP_MONITOR_MAX_WINDOW", "256"), ("OSP_MONITOR_CACHE", "128"),
+            # window tests of up to 256 rows (firmware default 64); 256 cached test patterns (default
+            # 8): with readings missing, the window's pattern changes every few rows among a few
+            # hundred (8 sensors, 1 % missing: 128 slots set up a pattern in ~4 % of rows, 256 in 0.2 %).
+            define_macros=[("OSP_MAX_SENSORS", "32"), ("OSP_MONITOR_MAX_WINDOW", "256"), ("OSP_MONITOR_CACHE", "256"),
                            LIMITED_API],
             # The binding runs batches on several cores with POSIX threads (not on Windows).
             extra_link_args=[] if os.name == "nt" else ["-pthread"],

@@ -574,7 +574,9 @@ static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, 
  * is ~1e-6, against a margin of ~10 between a window statistic and its threshold. */
 static double z_slack(const osp_monitor *mon, double kappa)
 {
-    return 1024.0 * OSP_U * (2.0 * mon->cum_max * mon->root_wsum * (1.0 + kappa) + 1.0);
+    /* slack_unit = 2048 u cum_max root_wsum (osp_monitor_step sets it with cum_max: this is
+     * evaluated 2-3 times a row); its rounding is a few u of a slack meant many times over. */
+    return mon->slack_unit * (1.0 + kappa) + 1024.0 * OSP_U;
 }
 #endif
 
@@ -844,6 +846,7 @@ void osp_monitor_reset(osp_monitor *mon)
     mon->bound_mask = 0;
     mon->bound_kappa = 0.0;
     mon->cum_max = 0.0;
+    mon->slack_unit = 0.0;
     /* Only the slots in use (window + 1 of 2N doubles: a block's start resets it). */
     memset(mon->ring, 0, ring_doubles(mon) * sizeof mon->ring[0]);
 }
@@ -929,6 +932,9 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
         }
         mon->cum_max = _mm_cvtsd_f64(_mm_max_sd(big, _mm_unpackhi_pd(big, big))); /* no NaN: non-readings are 0 */
+#if OSP_WIN_SKIP
+        mon->slack_unit = 2048.0 * OSP_U * mon->cum_max * mon->root_wsum;
+#endif
         if (_mm_movemask_pd(all) == 3) {
             key_valid = lay->full_mask;
         } else { /* the bits sensor by sensor only when a reading is missing */
@@ -986,6 +992,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             }
 #if OSP_WIN_SKIP
             mon->cum_max = big;
+            mon->slack_unit = 2048.0 * OSP_U * big * mon->root_wsum;
 #endif
         }
     }

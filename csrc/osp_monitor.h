@@ -230,6 +230,7 @@ typedef struct osp_monitor {
     double bound_limit;   /**< its test's threshold in units of Z^2: window * chi2_threshold[dof] * (1 - 1e-9) */
     int bound_dof;        /**< its dof */
     double cum_max;       /**< largest |running sum| so far (the rounding slack's scale) */
+    double slack_unit;    /**< 2048 u cum_max root_wsum: z_slack's part that changes by row, formed once a row */
     double root_rho;      /**< sqrt(max_i w_win_i / w_i) */
     double root_wsum;     /**< sqrt(sum_i w_win_i) */
     osp_monitor_pattern full; /**< the pattern of all sensors */

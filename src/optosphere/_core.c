@@ -32,7 +32,7 @@ typedef struct {
     osp_layout layout;
     osp_estimator est;
     osp_sample out; /* the last sample, for the properties */
-    osp_monitor *mon; /* NULL without monitoring (PyMem: ~140 KB with the window ring) */
+    osp_monitor *mon; /* NULL without monitoring (PyMem: ~390 KB with the window ring and pattern cache) */
     osp_decision dec; /* the monitor's decision of the last sample */
     int initialised;
     int busy; /* a batch runs without the GIL: refuse concurrent calls */
@@ -318,8 +318,9 @@ static PyObject *Estimator_update(EstimatorObject *self, PyObject *const *args, 
  * any number of threads > 1 gives the same bits. The boundaries are at whole multiples of
  * the block (rounded up to whole output intervals when decimating) counted from the
  * estimator's start, not from the batch's: a log in pieces of whole blocks has the block
- * boundaries of one piece. A round holds one monitor and one estimator per block
- * (~140 KB with the 256-row window): 32 blocks bound that to ~5 MB. */
+ * boundaries of one piece. A round holds one monitor and one estimator per block (the
+ * monitor ~390 KB, most of it the 256-slot pattern cache and the 256-row ring, of which a
+ * block touches its patterns and window + 1 rows): 32 blocks bound that to ~13 MB. */
 #define ROUND_BLOCKS 32
 static size_t block_rows = 8192;
 static size_t round_blocks = ROUND_BLOCKS;
