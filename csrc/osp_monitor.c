@@ -580,6 +580,32 @@ static double z_slack(const osp_monitor *mon, double kappa)
 }
 #endif
 
+/* A row's window sums: formed (cw, cw_m in the statistics' precision) only once a window
+ * test of the row needs them whole (its residuals, a t_j); the short form of a double SSE2
+ * build reads them from the ring (now - old: the same subtraction, the same bits). */
+typedef struct {
+    const double *now, *old; /* the ring's slots: this row's running sums, W rows before */
+    double *cw;
+    osp_mreal *cw_m;         /* = cw in double builds */
+    int n2;
+    int ready;
+} window_src;
+
+static void need_window_sums(window_src *ws)
+{
+    int j;
+    if (ws->ready) return;
+    for (j = 0; j < ws->n2; j++) ws->cw[j] = ws->now[j] - ws->old[j]; /* the 1 / sqrt(W): in the test's scale */
+#if OSP_MONITOR_FLOAT
+    for (j = 0; j < ws->n2; j++) ws->cw_m[j] = (osp_mreal)ws->cw[j];
+#endif
+    ws->ready = 1;
+}
+
+#if OSP_MONITOR_SSE2
+static const double zero_row[2 * OSP_MAX_SENSORS]; /* now - 0: the formed sums themselves */
+#endif
+
 /* The window test of the sums cm (the plain sums: chi2 of sums / sqrt(W) is chi2 of the
  * sums / W, scale = 1/W). Only its comparison with the threshold matters (T: the
  * thresholds by dof), and in a double build that comes from
@@ -593,9 +619,10 @@ static double z_slack(const osp_monitor *mon, double kappa)
  * the residuals, so every decision is the residual form's. With 100-count readings and
  * W = 50 the band is ~1e-7 of a threshold of ~30: the recomputation is rare. (A float
  * build, whose u is 2^-24, always takes the residuals.) */
-static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, double scale, const double *T,
+static void run_win_test(osp_monitor *mon, window_src *ws, uint32_t mask, double scale, const double *T,
                          test_result *res)
 {
+    const osp_mreal *cm = ws->cw_m;
     osp_monitor_pattern *p = get_pattern(mon, mask, 1);
     const osp_mreal *wm = p->win ? mon->weight_win_m : mon->weight_m;
     const osp_mreal(*P)[3] = (const osp_mreal(*)[3])p->cov_m;
@@ -612,10 +639,12 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
         /* The dx and dy terms in two lanes, added at the end: every term still passes
          * through at most N + 3 roundings, the bound's gamma below. */
         __m128d s2 = _mm_setzero_pd(), q0 = s2, q1 = s2, q2 = s2;
+        const double *a = ws->ready ? ws->cw : ws->now, *z = ws->ready ? zero_row : ws->old;
         for (m = mask; m; m &= m - 1u) {
             const int j = lowest_bit(m);
             const double *bt = mon->column_m[j][0];
-            const __m128d v = _mm_loadu_pd(cm + 2 * j), wv = _mm_mul_pd(_mm_load1_pd(wm + j), v);
+            const __m128d v = _mm_sub_pd(_mm_loadu_pd(a + 2 * j), _mm_loadu_pd(z + 2 * j));
+            const __m128d wv = _mm_mul_pd(_mm_load1_pd(wm + j), v);
             s2 = _mm_add_pd(s2, _mm_mul_pd(wv, v));
             q0 = _mm_add_pd(q0, _mm_mul_pd(wv, _mm_loadu_pd(bt)));
             q1 = _mm_add_pd(q1, _mm_mul_pd(wv, _mm_loadu_pd(bt + 2)));
@@ -627,6 +656,7 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
         b2 = _mm_cvtsd_f64(_mm_add_sd(q2, _mm_unpackhi_pd(q2, q2)));
     }
 #else
+    need_window_sums(ws);
     for (m = mask; m; m &= m - 1u) {
         const int j = lowest_bit(m);
         const osp_mreal(*B)[3] = (const osp_mreal(*)[3])mon->reading_m[j];
@@ -668,6 +698,7 @@ static void run_win_test(osp_monitor *mon, const osp_mreal *cm, uint32_t mask, d
     (void)S;
     (void)T;
 #endif
+    need_window_sums(ws); /* the residuals read every sensor's */
     res->x2 = (double)residuals(mon, res, wm) * scale;
 #if OSP_WIN_SKIP
     mon->win_bound = OSP_INF;
@@ -851,18 +882,6 @@ void osp_monitor_reset(osp_monitor *mon)
     memset(mon->ring, 0, ring_doubles(mon) * sizeof mon->ring[0]);
 }
 
-/* This row's window sums (over the last W rows, without the 1 / sqrt(W): that is in the
- * test's scale): its running sums (slot `slot`) minus those W rows before (the next slot,
- * which the next row overwrites). Formed only in rows whose window test is computed. */
-static void window_sums(const osp_monitor *mon, int slot, double cw[])
-{
-    const int n2 = 2 * mon->layout->n_sensors, W = mon->cfg.window;
-    const double *now = mon->ring + (size_t)slot * (size_t)n2;
-    const double *old = mon->ring + (size_t)(slot == W ? 0 : slot + 1) * (size_t)n2;
-    int j;
-    for (j = 0; j < n2; j++) cw[j] = now[j] - old[j];
-}
-
 /* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator. */
 static unsigned monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
                              osp_solution *sol)
@@ -877,36 +896,27 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 #if OSP_MONITOR_FLOAT
     osp_mreal c_m[2 * OSP_MAX_SENSORS], cw_m[2 * OSP_MAX_SENSORS];
 #else
-    const osp_mreal *c_m, *const cw_m = cw; /* the statistics' precision is the counts' */
+    const osp_mreal *c_m; /* the statistics' precision is the counts' (the window's: cw) */
 #endif
     uint32_t key_valid = 0, key_win = 0, key, newly = 0, row_excluded;
     unsigned flags = 0;
     test_result r, rw;
-    int j, have_w, tested, slot = 0, out_slot = 0, have_cw = 0;
+    int j, have_w, tested, slot = 0, out_slot = 0;
+    window_src ws;
 #if OSP_WIN_SKIP
     double root_in = OSP_INF, root_out = OSP_INF;
 #else
     (void)out_slot;
 #endif
-    /* The window sums before a window test computed in this row (cw, cw_m). */
+    ws.now = ws.old = NULL;
+    ws.cw = cw;
 #if OSP_MONITOR_FLOAT
-#define OSP_NEED_WINDOW_SUMS()                                                \
-    do {                                                                      \
-        if (!have_cw) {                                                       \
-            window_sums(mon, slot, cw);                                       \
-            for (j = 0; j < 2 * N; j++) cw_m[j] = (osp_mreal)cw[j];           \
-            have_cw = 1;                                                      \
-        }                                                                     \
-    } while (0)
+    ws.cw_m = cw_m;
 #else
-#define OSP_NEED_WINDOW_SUMS()                                                \
-    do {                                                                      \
-        if (!have_cw) {                                                       \
-            window_sums(mon, slot, cw);                                       \
-            have_cw = 1;                                                      \
-        }                                                                     \
-    } while (0)
+    ws.cw_m = cw;
 #endif
+    ws.n2 = 2 * N;
+    ws.ready = 0;
 
     /* Readings: finite dx and dy, and surface quality not below the gate. */
 #if OSP_MONITOR_SSE2
@@ -1007,6 +1017,8 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         slot = mon->ring_pos;
         out_slot = slot == W ? 0 : slot + 1; /* the row leaving the window */
         mon->ring_pos = out_slot;
+        ws.now = mon->ring + (size_t)slot * (size_t)(2 * N);
+        ws.old = mon->ring + (size_t)out_slot * (size_t)(2 * N);
         if (miss) {
             for (m = miss; m; m &= m - 1u) mon->join_row[lowest_bit(m)] = n + (uint64_t)W;
             mon->win_mask &= key_valid;
@@ -1047,10 +1059,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 #else
             if (key_win)
 #endif
-            {
-                OSP_NEED_WINDOW_SUMS();
-                run_win_test(mon, cw_m, key_win, inv_w, T, &rw);
-            }
+                run_win_test(mon, &ws, key_win, inv_w, T, &rw);
             if (key_win) fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
 #if OSP_WIN_SKIP
             else
@@ -1092,10 +1101,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 #else
     if (have_w)
 #endif
-    {
-        OSP_NEED_WINDOW_SUMS();
-        run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
-    }
+        run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
     tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
@@ -1115,6 +1121,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             /* Leave-one-out: the isolable sensor whose exclusion lowers the failing
              * statistic most (the first of equal ones, as numpy.argmax). */
             iso = pattern_isolable(mon, src->pat);
+            if (src == &rw) need_window_sums(&ws); /* its t_j read its residuals */
             for (j = 0; j < N; j++)
                 if (((iso >> j) & 1u) && test_t(mon, src, j) > best) {
                     best = src->t[j];
@@ -1138,10 +1145,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             mon->good[jbest] = 0;
             key = key2;
             r = r2;
-            if (have_w) {
-                OSP_NEED_WINDOW_SUMS();
-                run_win_test(mon, cw_m, key & key_win, inv_w, T, &rw);
-            }
+            if (have_w) run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
         }
     }
     row_excluded = mon->excluded;
@@ -1152,7 +1156,11 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
         if (!(row_excluded & bit) || (newly & bit)) continue;
         if ((key_valid & bit) && r.solved) {
             const double tj = test_t(mon, &r, j);
-            const double twj = (have_w && rw.solved && (key_win & bit)) ? test_t(mon, &rw, j) : OSP_NAN;
+            double twj = OSP_NAN;
+            if (have_w && rw.solved && (key_win & bit)) {
+                need_window_sums(&ws);
+                twj = test_t(mon, &rw, j);
+            }
             int ok;
             if (tj > cfg->fault_threshold_2dof || twj > cfg->fault_threshold_2dof) {
                 mon->hold[j] = cfg->hold_off;
@@ -1179,7 +1187,6 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
             for (j = 0; j < N; j++) mon->hold[j] = mon->good[j] = 0;
         }
     }
-#undef OSP_NEED_WINDOW_SUMS
     dec->used = key;
     dec->excluded = row_excluded;
     dec->chi2 = r.x2;
