@@ -141,3 +141,37 @@ def test_estimate_file_to_file_is_the_one_piece_result(tmp_path):
                  "--chunk-rows", "256", "--quiet"]) == 0
     assert (tmp_path / "att.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
     assert np.isfinite(log.t).all()
+
+
+
+def test_estimate_file_to_file_with_a_slow_writer_is_the_one_piece_result(tmp_path, monkeypatch):
+    """The arrays of a piece are estimated into again only once its rows are written: with a
+    writer that takes its time over each piece (while the estimate runs ahead), the file is
+    still the one-piece result (a set released when the writer takes a track, rather than
+    when it has written it, is overwritten by the next piece before it is written)."""
+    import time
+
+    from optosphere.io import attitude
+
+    sim = osp.simulate(osp.Layout.octant(), duration_s=2.0, dt_s=0.002, seed=5)
+    log_p, lay_p = tmp_path / "log.csv", tmp_path / "layout.toml"
+    sim.log.write_csv(log_p)
+    sim.layout.to_toml(lay_p)
+    osp.estimate(osp.read_log(log_p, sim.layout), sim.layout).write(tmp_path / "whole.csv")
+    real = attitude.attitude_writer
+
+    def slow_writer(*args, **kwargs):
+        w = real(*args, **kwargs)
+        write_parts = w.write_parts
+
+        def slow(parts):
+            time.sleep(0.02)  # the next piece is estimated meanwhile
+            write_parts(parts)
+
+        w.write_parts = slow
+        return w
+
+    monkeypatch.setattr(attitude, "attitude_writer", slow_writer)
+    assert main(["estimate", str(log_p), "--layout", str(lay_p), "-o", str(tmp_path / "att.csv"),
+                 "--chunk-rows", "128", "--quiet"]) == 0
+    assert (tmp_path / "att.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()

@@ -114,6 +114,7 @@ def test_buffers_released_by_the_consumer_are_written_again(faulty, monkeypatch)
 
     def consume(tracks):
         for track in tracks:
+            assert track.quat.base is not None  # a view of the set's arrays (id(None) would be one id too)
             bases.add(id(track.quat.base))
             copies.append({f: None if getattr(track, f) is None else getattr(track, f).copy() for f in TRACK_FIELDS})
             buffers.release(track)

@@ -32,8 +32,8 @@ from .track import FLAG_AFTER_GAP, Track
 
 _core = _native.core
 
-__all__ = ["Estimator", "available", "supports", "supports_monitor", "warn_fallback", "run", "estimate_unmonitored", "resolve_threads", "MAX_SENSORS",
-           "MONITOR_MAX_WINDOW"]
+__all__ = ["Estimator", "Outputs", "available", "supports", "supports_monitor", "warn_fallback", "run",
+           "estimate_unmonitored", "resolve_threads", "MAX_SENSORS", "MONITOR_MAX_WINDOW"]
 
 #: Most sensors the compiled core takes (its sensor pattern is a 32-bit mask).
 MAX_SENSORS = _core.MAX_SENSORS if _core is not None else 0

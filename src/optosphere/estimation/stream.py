@@ -99,7 +99,8 @@ class TrackBuffers:
     the C library returns to the system when they are freed and the kernel zeroes page by
     page when the next piece is written into them (~0.9 ms a MB on the 2-core VM of the
     benchmarks: ~0.1 s of CPU for a 1-hour log).  A consumer that writes the tracks behind
-    the estimate (one being written, one waiting) keeps three sets in use.  Give it to
+    the estimate (one being written while the next is estimated) keeps two sets in use (three
+    when a short last piece is joined to the one before).  Give it to
     :func:`estimate_pieces` only if the consumer calls :meth:`release` for a track when
     nothing of its own refers to the track's arrays any more; a track not released keeps
     its arrays.  :meth:`release` may be called from another thread than the estimate's.
@@ -195,8 +196,9 @@ def _join_short(pieces: Iterable[Log], short: int) -> Iterator[Log]:
     to the one before it.
 
     A piece is held back only until the next one arrives, and that one too only when it is
-    short (it may be the last): a piece of ``short`` rows or more is never joined, so the one
-    before it goes on at once.  One piece of look-ahead, not two: every piece held here is a
+    short (it may be the last): a piece of ``short`` rows or more is never the one appended
+    (though a short last piece after it is appended to it), so the one before it goes on at
+    once.  One piece of look-ahead, not two: every piece held here is a
     set of the reader's arrays that it cannot fill again (~34 MB of fresh memory each for
     262 144 rows of 8 sensors, which the kernel zeroes as it is first written)."""
     held: Log | None = None   # the piece before ``short_one``, or the last piece seen
@@ -278,7 +280,17 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
     summary = StreamSummary(passes=1)
     with warnings.catch_warnings(record=True) as held:
         warnings.simplefilter("always")
-        consume(_pass(open_pieces(), layout, config, uncertainty, threads, summary, motion_model, decimate, buffers))
+        pieces = open_pieces()
+        tracks = _pass(pieces, layout, config, uncertainty, threads, summary, motion_model, decimate, buffers)
+        try:
+            consume(tracks)
+        finally:
+            # A consumer that stopped early (its writer failed) leaves both suspended: closed
+            # here, a read-ahead thread stops now (its file closed), not when collected.
+            tracks.close()
+            close = getattr(pieces, "close", None)
+            if close is not None:
+                close()
     for w in held:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if summary.gaps:
