@@ -86,6 +86,10 @@ def main(argv=None) -> int:
             r_c = max(r_c, rc)
             r_c_cov = max(r_c_cov, bench_core.run_c_file(exe, "estimate", f_cov, 1)[0])
             r_c_mon = max(r_c_mon, bench_core.run_c_file(exe, "monitored", f_cov, 1)[0])
+            # Untimed: the first large allocation after the C loops' processes exit pays for the
+            # memory they gave back (the kernel zeroes and compacts it into huge pages again);
+            # timed, it made whichever configuration came first in a round ~2x slower.
+            osp.estimate(log, layout)
             got = {}
             for mon in (True, False):
                 for unc in (True, False):
