@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 import warnings
 
 import numpy as np
@@ -331,6 +332,37 @@ def test_columns_with_a_value_in_every_row_are_required_fields(tmp_path, faulty)
         parquet.write_table(tmp_path / "bad.parquet", ["t", "x"], np.array([[1.0, 2.0], [np.nan, 3.0]]),
                             required=[True, False])
     assert not (tmp_path / "bad.parquet").exists()
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes (os.mkfifo) are POSIX only")
+def test_convert_reads_a_pipe_once(tmp_path):
+    # A table whose integer column lacks a value, from a named pipe: converted in one pass
+    # with every column nullable (reading the pipe again, to convert with the column
+    # nullable, hung on the second open).
+    need_pyarrow()
+    import pyarrow.parquet as pq
+
+    fifo = tmp_path / "att.csv"
+    os.mkfifo(fifo)
+    text = ("t,qw,qx,qy,qz,psi_z_deg,psi_y_deg,psi_x_deg,n_sensors,flags\n"
+            "0,1,0,0,0,0,0,0,8,0\n0.001,1,0,0,0,0,0,0,,\n0.002,1,0,0,0,0,0,0,7,1\n")
+
+    def feed():
+        with open(fifo, "w") as f:
+            f.write(text)
+
+    th = threading.Thread(target=feed, daemon=True)
+    th.start()
+    status = []
+    conv = threading.Thread(target=lambda: status.append(main(["convert", str(fifo), str(tmp_path / "out.parquet"),
+                                                                    "--quiet"])), daemon=True)
+    conv.start()
+    conv.join(timeout=20)
+    assert not conv.is_alive(), "convert hung on the pipe"
+    assert status == [0]
+    table = pq.read_table(tmp_path / "out.parquet")
+    assert table.column("n_sensors").to_pylist() == [8, None, 7]
+    assert table.column("t").to_pylist() == [0.0, 0.001, 0.002]
 
 
 def test_parquet_log_errors_name_the_row_and_field(tmp_path, faulty):

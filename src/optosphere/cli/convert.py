@@ -44,9 +44,11 @@ def run(a) -> int:
     types = parquet.column_types(src) if parquet.is_parquet(src) else None
     # The columns a log or attitude file has a value for in every row (t; an attitude's
     # integer columns) are required Parquet fields, as optosphere writes them; one that lacks
-    # a value somewhere (a table made elsewhere) is converted again with that column nullable
-    # (standard input cannot be read again: nothing is required then).
-    required = attitude.required(names) if str(src) != STDIO else [False] * len(names)
+    # a value somewhere (a table made elsewhere) is converted again with that column nullable.
+    # Only a regular file can be read again: from standard input, a pipe (/dev/stdin, <(...))
+    # or a FIFO nothing is required (a second open would hang or read what is left).
+    regular = str(src) != STDIO and src.is_file()
+    required = attitude.required(names) if regular else [False] * len(names)
     with prog.stage(f"converting {src} -> {dst}"):
         while True:
             try:

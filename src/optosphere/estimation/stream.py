@@ -238,7 +238,9 @@ def estimate_pieces(open_pieces: Callable[[], Iterable[Log]], layout: Layout,
         The log's consecutive pieces (e.g. ``lambda: iter_log(path, layout)``); called once.
     layout : Layout
     consume : callable taking an iterator of Track
-        Called once with the pieces' tracks, in order (e.g. writes them to a file).
+        Called once with the pieces' tracks, in order (e.g. writes them to a file).  It
+        must be done with the iterator when it returns (the iterator and the log's pieces
+        are closed then: a consumer that stops early stops the reading too).
     uncertainty, monitor, motion_model, decimate : as :func:`~optosphere.estimate` (the
         default motion model is the log's own, as its first piece says, else continuous)
     threads : int or None
