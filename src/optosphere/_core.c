@@ -566,12 +566,9 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         for (k = 0; k < 9; k++) self->est.cov_c_rad2[k / 3][k % 3] = P[k];
     self->est.n_samples += j->n;
     self->est.n_unsolved += unsolved;
+    /* The coning history, the pending interval and the rounding cross term's memory of the
+     * last row (its pattern and gain). */
     osp_block_take_history(&self->est, carry_est);
-    /* The rounding cross term's memory of the last row (its pattern and gain). */
-    self->est.prev_solved = carry_est->prev_solved;
-    self->est.prev_mask = carry_est->prev_mask;
-    memcpy(self->est.memo, carry_est->memo, sizeof self->est.memo);
-    self->est.memo_last = carry_est->memo_last;
     if (carry != NULL) {
         osp_block_copy_monitor(self->mon, carry, 0); /* self->mon keeps its own pattern cache */
         free(carry);

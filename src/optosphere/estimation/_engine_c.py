@@ -28,7 +28,7 @@ from ..geometry.layout import Layout
 from ..io.log import Log
 from . import coning
 from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
-from .track import FLAG_AFTER_GAP, Track
+from .track import Track, flag_after_gap
 
 _core = _native.core
 
@@ -312,10 +312,8 @@ class Estimator(_Base):
         if self.gap_sample:
             # The C step flags the samples from the jump on; the threaded blocks (own estimators)
             # are flagged here by the same sample numbers.
-            # Output row i ends at input row e0 + i k: flagged from the first with
-            # start + e0 + i k + 1 >= gap_sample on (a threshold: no index arrays).
-            i0 = max(0, -(-(self.gap_sample - start - e0 - 1) // k))
-            flags[i0:] |= FLAG_AFTER_GAP
+            # Output row i ends at input row e0 + i k, sample start + e0 + i k + 1.
+            flag_after_gap(flags, self.gap_sample - start - 1, e0, k)
         t_out = part(out.t)
         t_out[:] = t[e0::k]  # the track's own times, not a view of the caller's
         t = t_out

@@ -17,7 +17,7 @@ from ..io.log import Log
 from . import _engine_c, _engine_numpy
 from .coning import MOTION_MODELS
 from .monitor import MonitorConfig
-from .track import FLAG_AFTER_GAP, Track
+from .track import Track, flag_after_gap
 
 __all__ = ["estimate"]
 
@@ -107,12 +107,10 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     if gap.any():
         k = np.flatnonzero(gap)
         warn_gaps(int(k[0]), float(log.t[k[0]] - log.t[k[0] - 1]), len(k), log.source, stacklevel=2)
-        # An output row is after the gap when its last log row is (decimate log rows per output row).
-        # (Output row i ends at log row i K + K - 1: from the first at or after k[0] on, in
-        # place -- the track's own fresh array -- without index arrays of the log's length.)
+        # An output row is after the gap when its last log row is: output row i ends at log
+        # row i K + K - 1 (in place: the track's own fresh array).
         K = motion["decimate"]
-        flags = track.flags
-        flags[max(0, -(-(int(k[0]) - K + 1) // K)):] |= FLAG_AFTER_GAP
+        flag_after_gap(track.flags, int(k[0]), K - 1, K)
     return replace(track, **motion)
 
 

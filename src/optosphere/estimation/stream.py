@@ -34,7 +34,7 @@ from ..io.log import GAP_WINDOW, Log, time_gaps
 from . import _engine_c, coning
 from ._front import estimate, warn_gaps
 from .monitor import MonitorConfig, warn_unresolved_count
-from .track import FLAG_AFTER_GAP, FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track
+from .track import FLAG_ALARM, FLAG_UNRESOLVED, FLAG_UNSOLVED, Track, flag_after_gap
 
 __all__ = ["estimate_pieces", "StreamSummary", "TrackBuffers"]
 
@@ -171,10 +171,10 @@ def _pass(pieces: Iterable[Log], layout: Layout, config: MonitorConfig | None, u
             summary.first_gap_row = log_rows + k
             summary.first_gap_s = float(log.t[k] - (log.t[k - 1] if k > 0 else tail[-1]))
         if summary.first_gap_row is not None:
-            # An output row is after the gap when its last log row is.
-            out = np.arange(summary.rows, summary.rows + len(track.t))
-            after = (out + 1) * decimate - 1 >= summary.first_gap_row
-            track = replace(track, flags=track.flags | np.where(after, FLAG_AFTER_GAP, 0).astype(track.flags.dtype))
+            # An output row is after the gap when its last log row is: this piece's output row
+            # i (summary.rows + i of the log) ends at log row (summary.rows + i + 1) decimate - 1
+            # (in place: the track's own arrays).
+            flag_after_gap(track.flags, summary.first_gap_row, (summary.rows + 1) * decimate - 1, decimate)
         summary.gaps += int(gap.sum())
         # A copy, as t_before: the reader fills a piece's arrays again only once nothing refers
         # to any of them (a view of t would keep the whole piece, ~34 MB, from being reused).

@@ -14,7 +14,7 @@ import numpy as np
 from ..io.attitude import attitude_rows, attitude_writer
 
 __all__ = ["Track", "FLAG_UNSOLVED", "FLAG_ALARM", "FLAG_UNRESOLVED", "FLAG_UNMONITORED", "FLAG_SLOW",
-           "FLAG_AFTER_GAP"]
+           "FLAG_AFTER_GAP", "flag_after_gap"]
 
 #: Flag bit: this row's increment could not be solved (too few sensors to see all axes);
 #: its attitude is NaN and the chain carries on as if the shell had not turned.
@@ -32,6 +32,13 @@ FLAG_SLOW = 16
 #: Flag bit: an earlier row was unsolved, so this attitude lacks that interval's unknown
 #: rotation and its 1-sigma covers only what was measured (set on every later row).
 FLAG_AFTER_GAP = 32
+
+
+def flag_after_gap(flags: np.ndarray, log_row: int, first_end: int, decimate: int) -> None:
+    """Set :data:`FLAG_AFTER_GAP` in place on the output rows from the first whose last log
+    row is at or after ``log_row`` on, output row ``i`` ending at log row
+    ``first_end + i * decimate`` (a threshold: no index arrays of the rows' length)."""
+    flags[max(0, -(-(log_row - first_end) // decimate)):] |= FLAG_AFTER_GAP
 
 
 @dataclass(frozen=True, eq=False)
