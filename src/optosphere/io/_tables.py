@@ -132,14 +132,18 @@ def _take(held: list, m: int) -> tuple[np.ndarray, callable]:
 
 
 def table_writer(path, columns: Sequence[str], decimals: Sequence[int], comments: Sequence[str] = (),
-                 required: Sequence[bool] | None = None):
+                 required: Sequence[bool] | None = None, types: Sequence[str | None] | None = None):
     """A writer with ``write(data)`` and context-manager commit, CSV or Parquet by suffix.
     ``decimals`` as :func:`write_csv`; in Parquet, columns of 0 decimals are integers.
     ``comments``: ``#`` lines after a CSV header (schema metadata in Parquet).  ``required``:
     columns with a value in every row, required fields in Parquet (a missing value there is
-    :class:`~.parquet.MissingValue`); a CSV has no such notion (an empty cell is written)."""
+    :class:`~.parquet.MissingValue`); a CSV has no such notion (an empty cell is written).
+    ``types``: per column its Parquet type fixed up front (``"int32"``, ``"int64"``,
+    ``"float64"``) or None (the first piece decides): what a caller knowing a column's range
+    gives, so that no later piece can hold a value beyond the type (a value the type cannot
+    hold is :class:`~.parquet.UnfitValue`); a CSV has no types."""
     if is_parquet(path):
-        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals], comments, required)
+        return parquet.ParquetTableWriter(path, columns, [d == 0 for d in decimals], comments, required, types)
     return CsvTableWriter(path, columns, decimals, comments)
 
 
@@ -149,12 +153,14 @@ def file_comments(path) -> list[str]:
 
 
 def write_table(path, columns: Sequence[str], data: np.ndarray, decimals: Sequence[int] | int = EXACT,
-                progress=None, comments: Sequence[str] = (), required: Sequence[bool] | None = None) -> None:
-    """Write a whole numeric table, CSV or Parquet by suffix (``required`` as :func:`table_writer`)."""
+                progress=None, comments: Sequence[str] = (), required: Sequence[bool] | None = None,
+                types: Sequence[str | None] | None = None) -> None:
+    """Write a whole numeric table, CSV or Parquet by suffix (``required`` and ``types`` as
+    :func:`table_writer`)."""
     if isinstance(decimals, int):
         decimals = [decimals] * len(columns)
     if is_parquet(path):
-        parquet.write_table(path, columns, data, [d == 0 for d in decimals], comments, required)
+        parquet.write_table(path, columns, data, [d == 0 for d in decimals], comments, required, types)
         if progress is not None:
             progress(len(data), len(data))
         return

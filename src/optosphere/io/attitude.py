@@ -25,6 +25,23 @@ REQUIRED_COLUMNS = ("t", "n_sensors", "flags", "chi2_dof", "excluded")
 def required(columns) -> list[bool]:
     """Per column name: one of :data:`REQUIRED_COLUMNS` (a value in every row)."""
     return [c in REQUIRED_COLUMNS for c in columns]
+
+
+#: Parquet types of the integer columns whose range the format knows, fixed before the first
+#: row is written: an attitude is written in pieces, and a type taken from the first piece
+#: (int32 when its values fit) fails the file when a later piece holds a larger value.
+#: ``excluded`` is a bit mask of the layout's sensors (bit i: sensor i; int64 arrays, up to 63
+#: sensors), 2^31 or more as soon as a sensor beyond the 31st is excluded: int64 for every
+#: layout, so that the file's schema depends on neither the layout nor the pieces.
+#: ``n_sensors`` (at most N), ``chi2_dof`` (at most 2N) and ``flags`` (the FLAG_* bits, below
+#: 2^6) always fit 32 bits.
+INTEGER_TYPES = {"n_sensors": "int32", "flags": "int32", "chi2_dof": "int32", "excluded": "int64"}
+
+
+def parquet_types(columns) -> list[str | None]:
+    """Per column name: its Parquet type from :data:`INTEGER_TYPES`, or None (decided by the
+    values: the float columns)."""
+    return [INTEGER_TYPES.get(c) for c in columns]
 # Decimals per column: t reads back to the log's t exactly (so that a written attitude file,
 # epoch time stamps included, can serve as a reference for the same log); quaternions to
 # 1e-15 and angles to 1e-12 deg, as exact as the arithmetic.
@@ -40,7 +57,7 @@ def write_attitude(path, t, quat, euler_deg, extra_columns=(), extra_data=None, 
     columns = list(ATTITUDE_COLUMNS) + list(extra_columns)
     write_table(path, columns, attitude_rows(t, quat, euler_deg, extra_data),
                 list(ATTITUDE_DECIMALS) + list(extra_decimals), progress=progress, comments=comments,
-                required=required(columns))
+                required=required(columns), types=parquet_types(columns))
 
 
 def attitude_rows(t, quat, euler_deg, extra_data=None) -> np.ndarray:
@@ -56,7 +73,7 @@ def attitude_writer(path, extra_columns=(), extra_decimals=(), comments=()):
     w.write(attitude_rows(...))``; it appears (atomically) when the block ends without error."""
     columns = list(ATTITUDE_COLUMNS) + list(extra_columns)
     return table_writer(path, columns, list(ATTITUDE_DECIMALS) + list(extra_decimals), comments,
-                        required=required(columns))
+                        required=required(columns), types=parquet_types(columns))
 
 
 #: The 1-sigma columns ``optosphere estimate`` writes after the eight (docs/conventions.md §3.3), degrees.

@@ -40,7 +40,7 @@ from ..errors import InputError
 from ._csv import _discard, _PieceWriter, _publish
 
 __all__ = ["SUFFIXES", "is_parquet", "available", "require", "write_table", "write_columns", "read_table",
-           "iter_table", "ParquetTableWriter", "column_types", "Pieces", "MissingValue"]
+           "iter_table", "ParquetTableWriter", "column_types", "Pieces", "MissingValue", "UnfitValue", "TYPES"]
 
 #: File name endings taken as Parquet (anything else is CSV).
 SUFFIXES = (".parquet", ".pq")
@@ -82,16 +82,101 @@ def require(path=None):
 class MissingValue(InputError):
     """A column declared required (a value in every row) has none in some row (NaN).
 
+    The message names the first row at fault by its line in the file's CSV form (header =
+    line 1, first data row = line 2), as every error about a Parquet table does.
+
     Attributes
     ----------
     column : str
         Its name.
     """
 
-    def __init__(self, column: str, path=None):
-        super().__init__(f"column {column!r} has no value in some row; it needs one in every row", path=path,
-                         field=column)
+    def __init__(self, column: str, path=None, row: int | None = None):
+        super().__init__(f"column {column!r} has no value in this row; it needs one in every row", path=path,
+                         row=row, field=column)
         self.column = column
+
+
+class UnfitValue(InputError):
+    """A value that the type of its column in the file cannot hold (a fraction or a value
+    beyond the range of an integer column), the column's type having been fixed before (by
+    the writer's caller, or by the first rows written).  A Parquet file has one type per
+    column, so such a value fails the whole file.
+
+    Attributes
+    ----------
+    column : str
+        Its name.
+    needs : str
+        The Arrow type the column would need for the rows written so far and this piece
+        (``"int64"`` or ``"float64"``): what a caller that can write the table again gives
+        as the column's type (``optosphere convert`` does).
+    """
+
+    def __init__(self, column: str, what: str, needs: str, path=None, row: int | None = None):
+        super().__init__(what, path=path, row=row, field=column)
+        self.column, self.needs = column, needs
+
+
+#: The Arrow types a caller may fix for a column up front (``types`` of the writers).
+TYPES = ("int32", "int64", "float64")
+#: The name in :data:`TYPES` of each Arrow type the writers make (by its ``str``).
+_TYPE_NAMES = {"int32": "int32", "int64": "int64", "double": "float64"}
+#: Largest magnitude stored in an int64 column from float values (beyond it, float64): float
+#: values there are whole anyway and no longer exact integers one by one.
+_INT64_FROM_FLOAT = 2.0**62
+
+
+class _Unfit(Exception):
+    """A piece's value at index ``k`` does not fit the type asked for; ``needs``: what would."""
+
+    def __init__(self, k: int, what: str, needs: str):
+        super().__init__(what)
+        self.k, self.what, self.needs = k, what, needs
+
+
+def _fit(pa, values: np.ndarray, typ: str, maybe_nan: bool = True):
+    """One Arrow array of type ``typ`` (one of :data:`TYPES`) from a column of a piece,
+    float (NaN: null) or integer; raises :class:`_Unfit` for a value it cannot hold (the
+    first one), so that no later piece changes a type the file's first rows or its writer's
+    caller fixed."""
+    if values.dtype.kind in "iu":
+        v = np.ascontiguousarray(values)
+        if typ == "float64":
+            return pa.array(v.astype(np.float64))
+        if typ == "int32" and len(v) and (v.max() > 2**31 - 1 or v.min() < -2**31):
+            k = int(np.argmax((v > 2**31 - 1) | (v < -2**31)))
+            raise _Unfit(k, f"{int(v[k])} is beyond the range of the file's 32-bit integer column", "int64")
+        if typ == "int64" and v.dtype == np.uint64 and len(v) and v.max() > 2**63 - 1:
+            k = int(np.argmax(v > 2**63 - 1))
+            raise _Unfit(k, f"{int(v[k])} is beyond the range of the file's 64-bit integer column", "float64")
+        want = np.int32 if typ == "int32" else np.int64
+        return pa.array(v if v.dtype == want else v.astype(want))
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    # A NaN makes the sum NaN (so does inf - inf); one reduction instead of a mask as large as
+    # the column where there is no NaN, as in nearly every column of an attitude.
+    mask = None
+    if maybe_nan and len(v) and np.isnan(np.add.reduce(v)):
+        nan = np.isnan(v)
+        mask = nan if nan.any() else None
+    if typ == "float64":
+        return pa.array(v, mask=mask)
+    w = np.where(mask, 0.0, v) if mask is not None else v
+    # In range (inf is not) and whole, the ranges of _whole_range: int32 from -2^31 to
+    # 2^31 - 1, int64 within +-2^62.
+    if typ == "int32":
+        bad = ~((w < 2.0**31) & (w >= -2.0**31)) | (w != np.round(w))
+    else:
+        bad = ~((w < _INT64_FROM_FLOAT) & (w > -_INT64_FROM_FLOAT)) | (w != np.round(w))
+    if bad.any():
+        k = int(np.argmax(bad))
+        whole = np.array_equal(w, np.round(w)) and _whole_range(w) != "float64"
+        if w[k] != np.round(w[k]) or not np.isfinite(w[k]):
+            what = f"{w[k]!r} is not a whole number, and the file's column is of integers"
+        else:
+            what = f"{w[k]:.17g} is beyond the range of the file's {typ[3:]}-bit integer column"
+        raise _Unfit(k, what, "int64" if whole else "float64")
+    return pa.array(w.astype(np.int32 if typ == "int32" else np.int64), mask=mask)
 
 
 def _column(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
@@ -109,11 +194,9 @@ def _column(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
     if integer:
         w = np.where(nan, 0.0, v) if mask is not None else v
         if np.array_equal(w, np.round(w)):
-            big = float(np.max(np.abs(w))) if len(w) else 0.0
-            if big < 2.0**31:
-                return pa.array(w.astype(np.int32), mask=mask)
-            if big < 2.0**62:
-                return pa.array(w.astype(np.int64), mask=mask)
+            typ = _whole_range(w)
+            if typ != "float64":
+                return pa.array(w.astype(np.int32 if typ == "int32" else np.int64), mask=mask)
     return pa.array(v, mask=mask)
 
 
@@ -130,14 +213,6 @@ def _column_of(pa, values: np.ndarray, integer: bool, maybe_nan: bool = True):
     return _column(pa, values, integer, maybe_nan)
 
 
-def _arrays(pa, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool]) -> list:
-    """One Arrow array per column of the rows ``data`` (n, k) float (NaN: null)."""
-    data = np.asarray(data, dtype=np.float64)
-    if data.ndim != 2 or data.shape[1] != len(columns):
-        raise ValueError(f"data has shape {data.shape} for {len(columns)} columns")
-    return [_column(pa, data[:, j], integer[j]) for j in range(len(columns))]
-
-
 class ParquetTableWriter(_PieceWriter):
     """Write a numeric table to a Parquet file in pieces, atomically.
 
@@ -146,8 +221,8 @@ class ParquetTableWriter(_PieceWriter):
     path : path of the ``.parquet`` file (replaced only when :meth:`close` completes)
     columns : sequence of str, length k
     integer : sequence of bool, length k
-        Columns to store as int64 (when every value of the first piece is whole; later
-        pieces are cast to the same type).
+        Columns to store as integers when every value of the first piece is whole (int32,
+        int64 beyond its range); later pieces are written as the same type.
     comments : sequence of str
         How the file was made (schema metadata).
     required : sequence of bool, length k, optional
@@ -155,12 +230,20 @@ class ParquetTableWriter(_PieceWriter):
         required Parquet fields, no definition levels to write and read.  A missing value
         (NaN) there raises :class:`MissingValue` (the file is then not written).  Default:
         every column nullable.
+    types : sequence of str or None, length k, optional
+        Per column, its type fixed up front (one of :data:`TYPES`), or None: decided by the
+        first piece as ``integer`` says.  A Parquet file has one type per column, so a
+        column typed from its first piece fails the file if a later piece holds a value
+        beyond it (the first rows of a 32-sensor attitude excluding none of sensors 31+,
+        int32; a later one excluding sensor 31: 2^31): a caller that knows a column's range
+        (an attitude's ``excluded`` bit mask) gives its type here, and the file is the same
+        whatever the pieces.  A value the type cannot hold raises :class:`UnfitValue`.
 
     Use as a context manager: on an exception nothing is left behind.
     """
 
     def __init__(self, path, columns: Sequence[str], integer: Sequence[bool], comments: Sequence[str] = (),
-                 required: Sequence[bool] | None = None):
+                 required: Sequence[bool] | None = None, types: Sequence[str | None] | None = None):
         self.pa, self.pq = require(path)
         # How the file was made (a CSV's "#" lines, e.g. the motion model): schema metadata.
         self.meta = {COMMENTS_KEY: "\n".join(comments).encode("utf-8")} if comments else None
@@ -172,6 +255,9 @@ class ParquetTableWriter(_PieceWriter):
         self.required = [False] * len(self.columns) if required is None else [bool(r) for r in required]
         if len(self.required) != len(self.columns):
             raise ValueError(f"required has {len(self.required)} values for {len(self.columns)} columns")
+        self.types = [None] * len(self.columns) if types is None else [None if t is None else str(t) for t in types]
+        if len(self.types) != len(self.columns) or any(t is not None and t not in TYPES for t in self.types):
+            raise ValueError(f"types {types!r}: one of {TYPES} or None for each of {len(self.columns)} columns")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
         os.close(fd)
@@ -182,7 +268,10 @@ class ParquetTableWriter(_PieceWriter):
 
     def write(self, data: np.ndarray) -> None:
         """Append rows ``data`` (n, k) float (NaN: null)."""
-        self._write_batch(self._record_batch(_arrays(self.pa, self.columns, data, self.integer)), len(data))
+        data = np.asarray(data, dtype=np.float64)
+        if data.ndim != 2 or data.shape[1] != len(self.columns):
+            raise ValueError(f"data has shape {data.shape} for {len(self.columns)} columns")
+        self._write_arrays([self._array(j, data[:, j], True) for j in range(len(self.columns))], len(data))
 
     def write_parts(self, parts: Sequence[np.ndarray]) -> None:
         """Append rows given as column blocks side by side (each (n,) or (n, k_b), float with
@@ -196,34 +285,40 @@ class ParquetTableWriter(_PieceWriter):
             # makes the sum NaN); if so, each column is looked at.
             maybe = not (p.dtype.kind == "f" and len(p) and not np.isnan(np.add.reduce(p, axis=None)))
             for v in cols:
-                arrays.append(_column_of(self.pa, v, self.integer[len(arrays)], maybe))
+                if len(arrays) == len(self.columns):
+                    raise ValueError(f"parts give more columns than the {len(self.columns)}")
+                arrays.append(self._array(len(arrays), v, maybe))
         if len(arrays) != len(self.columns):
             raise ValueError(f"parts give {len(arrays)} columns for {len(self.columns)}")
-        n = len(arrays[0]) if arrays else 0
-        self._write_batch(self._record_batch(arrays), n)
+        self._write_arrays(arrays, len(arrays[0]) if arrays else 0)
+
+    def _array(self, j: int, values: np.ndarray, maybe_nan: bool):
+        """Column ``j`` of a piece as an Arrow array of the column's type in the file (the
+        first piece decides the type of a column whose type was not given)."""
+        typ = self.types[j]
+        if typ is None:
+            return _column_of(self.pa, values, self.integer[j], maybe_nan)
+        try:
+            return _fit(self.pa, values, typ, maybe_nan)
+        except _Unfit as u:
+            # The line of the row in the file's CSV form (header = line 1), as every error
+            # about a Parquet table names a row.
+            raise UnfitValue(self.columns[j], u.what, u.needs, path=self.path, row=self.rows + u.k + 2) from None
 
     def _fields(self, types) -> list:
         return [self.pa.field(c, typ, nullable=not r) for c, typ, r in zip(self.columns, types, self.required)]
 
-    def _record_batch(self, arrays):
-        """The batch of one piece's arrays, its required columns checked for nulls (NaN)."""
-        if not any(self.required):
-            return self.pa.RecordBatch.from_arrays(arrays, names=self.columns)
+    def _write_arrays(self, arrays: list, n: int) -> None:
+        """Write one piece's arrays, its required columns checked for nulls (NaN)."""
         for c, a, r in zip(self.columns, arrays, self.required):
             if r and a.null_count:
-                raise MissingValue(c, path=self.path)
-        return self.pa.RecordBatch.from_arrays(arrays, schema=self.pa.schema(self._fields([a.type for a in arrays])))
-
-    def _write_batch(self, batch, n: int) -> None:
-        if self.meta is not None:
-            batch = batch.replace_schema_metadata(self.meta)
+                k = int(np.argmax(a.is_null().to_numpy(zero_copy_only=False)))
+                raise MissingValue(c, path=self.path, row=self.rows + k + 2)
         if self.writer is None:
-            self._open(batch.schema)
-        elif batch.schema != self.schema:
-            # A later piece's column has fractions where the first was whole (or the reverse).
-            batch = self.pa.RecordBatch.from_arrays(
-                [self._cast(batch.column(j), self.schema.field(j).type) for j in range(len(self.columns))],
-                schema=self.schema)
+            # From now on every column's type is fixed: the first piece's (or the caller's).
+            self.types = [_TYPE_NAMES[str(a.type)] for a in arrays]
+            self._open(self.pa.schema(self._fields([a.type for a in arrays]), metadata=self.meta))
+        batch = self.pa.RecordBatch.from_arrays(arrays, schema=self.schema)
         self.writer.write_batch(batch, row_group_size=ROW_GROUP_ROWS)
         self.rows += n
 
@@ -240,23 +335,12 @@ class ParquetTableWriter(_PieceWriter):
             raise
         self.sink = sink
 
-    def _cast(self, arr, typ):
-        if arr.type == typ:
-            return arr
-        if self.pa.types.is_integer(typ) and not self.pa.types.is_integer(arr.type):
-            raise InputError("column values are not whole numbers where the first rows were; "
-                             "cannot append them to the file's integer column", path=self.path)
-        try:
-            return arr.cast(typ)  # int32 <-> int64, int -> float64
-        except self.pa.ArrowInvalid:
-            raise InputError("column values beyond the range of the first rows' 32-bit integer column",
-                             path=self.path) from None
-
     def close(self) -> None:
         """Finish the file and move it into place."""
         try:
-            if self.writer is None:  # no rows: still a valid file with the columns
-                self._open(self.pa.schema(self._fields([self.pa.float64()] * len(self.columns)), metadata=self.meta))
+            if self.writer is None:  # no rows: still a valid file with the columns (of the types given)
+                types = [getattr(self.pa, t or "float64")() for t in self.types]
+                self._open(self.pa.schema(self._fields(types), metadata=self.meta))
             try:
                 self.writer.close()  # the footer: can fail (a full disk)
             finally:
@@ -317,18 +401,46 @@ def comments(path) -> list[str]:
 
 
 def write_table(path, columns: Sequence[str], data: np.ndarray, integer: Sequence[bool] | None = None,
-                comments: Sequence[str] = (), required: Sequence[bool] | None = None) -> None:
+                comments: Sequence[str] = (), required: Sequence[bool] | None = None,
+                types: Sequence[str | None] | None = None) -> None:
     """Write a numeric table ``data`` (n, k) as Parquet, atomically; NaN is written as null.
 
-    ``integer``: per column, store as int64 when every value is whole (default: none).
-    ``required``: columns with a value in every row (:class:`ParquetTableWriter`).
+    ``integer``: per column, store as an integer when every value is whole (default: none):
+    int32, int64 beyond its range.  ``required``: columns with a value in every row;
+    ``types``: columns whose type is given (:class:`ParquetTableWriter`).
     """
     data = np.asarray(data, dtype=np.float64)
     integer = [False] * len(columns) if integer is None else list(integer)
-    with ParquetTableWriter(path, columns, integer, comments, required) as w:
+    types = [None] * len(columns) if types is None else list(types)
+    # Written in row groups of bounded temporaries, but the whole table is at hand: the type
+    # of each integer column is that of all its values (as one piece would make it), not of
+    # the first row group's (a count of 2^31 in a later one would not fit an int32 column).
+    for j in range(min(len(columns), data.shape[1] if data.ndim == 2 else 0)):
+        if types[j] is None and integer[j] and len(data):
+            types[j] = _whole_type(data[:, j])
+    with ParquetTableWriter(path, columns, integer, comments, required, types) as w:
         for start in range(0, max(len(data), 1), ROW_GROUP_ROWS):
             if len(data):
                 w.write(data[start:start + ROW_GROUP_ROWS])
+
+
+def _whole_type(values: np.ndarray) -> str:
+    """The type :func:`_column` gives the float column ``values`` (n,) (NaN: null) as an
+    integer column: int32, int64 beyond its range, float64 if a value is not whole."""
+    w = values[~np.isnan(values)]
+    return _whole_range(w) if np.array_equal(w, np.round(w)) else "float64"
+
+
+def _whole_range(w: np.ndarray) -> str:
+    """The integer type of the whole values ``w`` (no NaN): int32 within its range
+    (-2^31 .. 2^31 - 1, as an integer array's :func:`_column_of`), int64 within +-2^62, else
+    float64 (inf, or whole floats no longer exact one by one)."""
+    if not len(w):
+        return "int32"
+    lo, hi = float(np.min(w)), float(np.max(w))
+    if lo >= -2.0**31 and hi < 2.0**31:
+        return "int32"
+    return "int64" if lo > -_INT64_FROM_FLOAT and hi < _INT64_FROM_FLOAT else "float64"
 
 
 def write_columns(path, columns: dict) -> None:
