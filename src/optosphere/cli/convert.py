@@ -49,22 +49,34 @@ def run(a) -> int:
     # or a FIFO nothing is required (a second open would hang or read what is left).
     regular = str(src) != STDIO and src.is_file()
     required = attitude.required(names) if regular else [False] * len(names)
+    # Parquet types: an attitude's integer columns as optosphere estimate writes them (their
+    # ranges are known); any other integer column takes the type of the first piece, and a
+    # later piece beyond it (a count of 2^31, a fraction) makes the file be converted again
+    # with the type it needs, so the file is the one a single piece gives; from a pipe that
+    # is an error naming the row.
+    fixed = attitude.parquet_types(names)
     with prog.stage(f"converting {src} -> {dst}"):
         while True:
             try:
-                rows = _convert(pieces, dst, names, types, required, table_writer, EXACT)
+                rows = _convert(pieces, dst, names, types, required, fixed, table_writer, EXACT)
                 break
             except parquet.MissingValue as exc:
                 if exc.column not in names or not required[names.index(exc.column)]:
                     raise
                 required[names.index(exc.column)] = False
-                _, pieces = iter_table(src, None, [])
+            except parquet.UnfitValue as exc:
+                if not regular or exc.column not in names or fixed[names.index(exc.column)] == exc.needs:
+                    raise
+                fixed[names.index(exc.column)] = exc.needs
+            _, pieces = iter_table(src, None, [])
     prog.say(f"{rows} rows x {len(names)} columns -> {dst}")
     return EXIT_OK
 
 
-def _convert(pieces, dst: Path, names, types, required, table_writer, exact: int) -> int:
-    """One pass of the conversion of the table's ``pieces``; returns the rows written."""
+def _convert(pieces, dst: Path, names, types, required, fixed, table_writer, exact: int) -> int:
+    """One pass of the conversion of the table's ``pieces``; returns the rows written.
+    ``fixed``: per column a Parquet type (for a column of whole numbers in the first piece;
+    ``"float64"`` for any) or None."""
     rows = 0
     writer = None
     try:
@@ -72,7 +84,8 @@ def _convert(pieces, dst: Path, names, types, required, table_writer, exact: int
             if writer is None:
                 decimals = [_decimals(c, data[:, j], None if types is None else types[j], exact)
                             for j, c in enumerate(names)]
-                writer = table_writer(dst, names, decimals, required=required)
+                given = [f if d == 0 or f == "float64" else None for f, d in zip(fixed, decimals)]
+                writer = table_writer(dst, names, decimals, required=required, types=given)
             writer.write(data)
             rows += len(data)
         writer.close()
