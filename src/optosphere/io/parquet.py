@@ -4,8 +4,11 @@ The package's one Parquet helper: sensor logs, attitude files and study tables u
 Columns are named as in the CSV formats (docs: the log and attitude formats), one numeric
 column each; "no value" (an empty CSV cell, NaN in the arrays) is a Parquet null, so Pandas,
 Polars, DuckDB and Dask see a missing value.  Columns written with 0 decimals in the CSV
-(counts, squal, flags, sensor masks) are 32-bit integers when every value of the first rows
-written is whole (64-bit beyond 2^31), else float64.  Reading gives float64 with NaN for null,
+(counts, squal, flags, sensor masks) are 32-bit integers when every value is whole (64-bit
+beyond 2^31), else float64.  A Parquet file has one type per column: a column whose range the
+caller knows is typed before the first row (``types``: an attitude's ``excluded`` mask is
+int64), any other by the first piece written (the whole table for :func:`write_table`); a
+later value the type cannot hold is an :class:`UnfitValue` error naming its row.  Reading gives float64 with NaN for null,
 whatever the column type was.  Compression: LZ4 for integer columns (the fastest codec to read
 here; measured ~3x cheaper than snappy for logs of whole counts; every Parquet reader of the last
 years takes it), none for float columns (the digits of an attitude do not compress).  Row
@@ -92,7 +95,7 @@ class MissingValue(InputError):
     """
 
     def __init__(self, column: str, path=None, row: int | None = None):
-        super().__init__(f"column {column!r} has no value in this row; it needs one in every row", path=path,
+        super().__init__(f"no value in this row; column {column!r} needs one in every row", path=path,
                          row=row, field=column)
         self.column = column
 
@@ -164,11 +167,13 @@ def _fit(pa, values: np.ndarray, typ: str, maybe_nan: bool = True):
     w = np.where(mask, 0.0, v) if mask is not None else v
     # In range (inf is not) and whole, the ranges of _whole_range: int32 from -2^31 to
     # 2^31 - 1, int64 within +-2^62.
-    if typ == "int32":
-        bad = ~((w < 2.0**31) & (w >= -2.0**31)) | (w != np.round(w))
-    else:
-        bad = ~((w < _INT64_FROM_FLOAT) & (w > -_INT64_FROM_FLOAT)) | (w != np.round(w))
-    if bad.any():
+    # Reductions first (what every piece pays); the value at fault is looked for only then.
+    fits = not len(w) or (np.array_equal(w, np.round(w)) and _whole_range(w) in (typ, "int32"))
+    if not fits:
+        if typ == "int32":
+            bad = ~((w < 2.0**31) & (w >= -2.0**31)) | (w != np.round(w))
+        else:
+            bad = ~((w < _INT64_FROM_FLOAT) & (w > -_INT64_FROM_FLOAT)) | (w != np.round(w))
         k = int(np.argmax(bad))
         whole = np.array_equal(w, np.round(w)) and _whole_range(w) != "float64"
         if w[k] != np.round(w[k]) or not np.isfinite(w[k]):
