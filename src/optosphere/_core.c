@@ -1287,6 +1287,199 @@ static PyObject *set_blocking(PyObject *mod, PyObject *args)
     return old;
 }
 
+/* ------------------------------------------------------------------ times */
+
+/* One pass over a whole log's times, in parallel, for what estimate() needs of them besides
+ * the estimator: the coning restarts (coning.restarts), the track's times (every k-th from
+ * e0) and whether a time gap (io.log.time_gaps) is possible at all. In Python these are
+ * three passes over t (~6 ms for 2 M rows) on one core while the other waits. */
+typedef struct {
+    const double *t;
+    size_t a, b, n;          /* rows [a, b) of n */
+    double *t_out;           /* NULL: not asked */
+    size_t e0, k;            /* output row o is row e0 + o k */
+    unsigned char *restart;  /* written only where 1 (the caller's zeros elsewhere) */
+    double tol, factor;
+    size_t n_restart;
+    int gap_possible;
+} time_job;
+
+#define TIME_SUB 2048 /* rows per sub-block: their times stay in L1 for the second look */
+
+/* The exact coning.restarts rule at row r >= 2: |dt_r / dt_(r-1) - 1| > tol, numpy's
+ * operations in its order (the ratio, minus 1, its magnitude; no product to contract). */
+static int restart_rule(const double *t, size_t r, double tol)
+{
+    return fabs((t[r] - t[r - 1]) / (t[r - 1] - t[r - 2]) - 1.0) > tol;
+}
+
+/* The smallest and largest of the intervals t[i+1] - t[i], i in [i0, i1), and their sum (not
+ * finite if any interval is not: the min and max comparisons skip a NaN). Four of each, so
+ * that the comparisons' latency does not chain. */
+static void interval_range(const double *t, size_t i0, size_t i1, double *lo, double *hi, double *sum)
+{
+    double m[4] = {HUGE_VAL, HUGE_VAL, HUGE_VAL, HUGE_VAL}, M[4] = {-HUGE_VAL, -HUGE_VAL, -HUGE_VAL, -HUGE_VAL};
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
+    size_t i, c;
+    for (i = i0; i + 4 <= i1; i += 4)
+        for (c = 0; c < 4; c++) {
+            const double d = t[i + c + 1] - t[i + c];
+            m[c] = d < m[c] ? d : m[c];
+            M[c] = d > M[c] ? d : M[c];
+            s[c] += d;
+        }
+    for (; i < i1; i++) {
+        const double d = t[i + 1] - t[i];
+        m[0] = d < m[0] ? d : m[0];
+        M[0] = d > M[0] ? d : M[0];
+        s[0] += d;
+    }
+    for (c = 1; c < 4; c++) {
+        m[0] = m[c] < m[0] ? m[c] : m[0];
+        M[0] = M[c] > M[0] ? M[c] : M[0];
+        s[0] += s[c];
+    }
+    *lo = m[0], *hi = M[0], *sum = s[0];
+}
+
+static void time_chunk(time_job *j)
+{
+    const double *t = j->t;
+    const size_t n = j->n, nd = n > 0 ? n - 1 : 0;
+    /* A screen without division, far from the rule's edge: with m and M the smallest and
+     * largest interval around a sub-block, M - m <= 0.99 tol m bounds |dt_r - dt_(r-1)| by
+     * 0.99 tol dt_(r-1) for each of its rows: the rule's ratio is within 0.99 tol of 1, ~1e-3
+     * tol from the threshold where rounding errors are ~1e-16, so no row of it restarts.
+     * Otherwise its rows get the exact rule. */
+    const double screen = 0.99 * j->tol;
+    size_t a, o;
+    if (j->t_out != NULL && j->b > j->e0) {
+        o = j->a <= j->e0 ? 0 : (j->a - j->e0 + j->k - 1) / j->k;
+        if (j->k == 1)
+            memcpy(j->t_out + o, t + j->e0 + o, (j->b - j->e0 - o) * sizeof *t);
+        else
+            for (a = j->e0 + o * j->k; a < j->b; a += j->k, o++) j->t_out[o] = t[a];
+    }
+    if (nd == 0) return;
+    for (a = j->a; a < j->b; a += TIME_SUB) {
+        const size_t b = j->b - a > TIME_SUB ? a + TIME_SUB : j->b;
+        /* The intervals from 16 before the sub-block to its end: the two before each row for
+         * the restarts, the window before each interval for the gaps. */
+        const size_t i0 = a < 16 ? 0 : a - 16, i1 = b < nd ? b : nd;
+        double m, M, sum;
+        int odd;
+        size_t r;
+        if (i1 <= i0) continue;
+        interval_range(t, i0, i1, &m, &M, &sum);
+        odd = !(m > 0.0) || !(sum - sum == 0.0); /* an interval not positive, or not finite */
+        if (odd || !(M - m <= screen * m))
+            for (r = a < 2 ? 2 : a; r < b; r++)
+                if (restart_rule(t, r, j->tol)) {
+                    j->restart[r] = 1;
+                    j->n_restart++;
+                }
+        /* time_gaps (none with fewer than 5 intervals): interval i (>= 4) is a gap only if it
+         * exceeds factor times the median of the up to 16 intervals before it, which is at
+         * least their minimum, at least m: with M <= factor m no interval of the sub-block is
+         * a gap. Not finite and positive: possible (the exact rule decides). */
+        if (nd >= 5 && (odd || M > j->factor * m)) j->gap_possible = 1;
+    }
+}
+
+#if OSP_THREADS
+static void *time_worker(void *arg)
+{
+    time_chunk((time_job *)arg);
+    return NULL;
+}
+#endif
+
+static PyObject *time_scan(PyObject *mod, PyObject *args)
+{
+    PyObject *ot, *oo, *orst;
+    Py_buffer vt, vo, vr;
+    Py_ssize_t e0, k, n, n_out = 0;
+    double tol, factor;
+    int threads, c, have_o = 0;
+    size_t n_restart = 0;
+    int gap_possible = 0;
+    time_job jobs[64];
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "OOnnOddi:time_scan", &ot, &oo, &e0, &k, &orst, &tol, &factor, &threads)) return NULL;
+    if (PyObject_GetBuffer(ot, &vt, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (!is_f64(&vt)) {
+        PyBuffer_Release(&vt);
+        PyErr_SetString(PyExc_ValueError, "t must be contiguous float64");
+        return NULL;
+    }
+    n = vt.len / 8;
+    if (k < 1 || e0 < 0) {
+        PyBuffer_Release(&vt);
+        PyErr_SetString(PyExc_ValueError, "time_scan: k must be >= 1 and e0 >= 0");
+        return NULL;
+    }
+    if (oo != Py_None) {
+        n_out = n > e0 ? (n - e0 + k - 1) / k : 0;
+        if (get_f64(oo, &vo, n_out, 1, "t_out") < 0) {
+            PyBuffer_Release(&vt);
+            return NULL;
+        }
+        have_o = 1;
+    }
+    if (PyObject_GetBuffer(orst, &vr, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0 || vr.itemsize != 1 || vr.len != n) {
+        if (!PyErr_Occurred()) {
+            PyBuffer_Release(&vr);
+            PyErr_Format(PyExc_ValueError, "restart must be %zd contiguous writable bool values", n);
+        }
+        PyBuffer_Release(&vt);
+        if (have_o) PyBuffer_Release(&vo);
+        return NULL;
+    }
+    if (threads < 1) threads = 1;
+    if (threads > 64) threads = 64;
+    if (n < 65536) threads = 1; /* a thread's start costs more than the pass of a short log */
+    for (c = 0; c < threads; c++) {
+        time_job *j = &jobs[c];
+        memset(j, 0, sizeof *j);
+        j->t = (const double *)vt.buf;
+        j->n = (size_t)n;
+        j->a = (size_t)n * (size_t)c / (size_t)threads;
+        j->b = (size_t)n * (size_t)(c + 1) / (size_t)threads;
+        j->t_out = have_o ? (double *)vo.buf : NULL;
+        j->e0 = (size_t)e0;
+        j->k = (size_t)k;
+        j->restart = (unsigned char *)vr.buf;
+        j->tol = tol;
+        j->factor = factor;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    {
+#if OSP_THREADS
+        pthread_t tid[64];
+        int started[64] = {0};
+        for (c = 1; c < threads; c++) started[c] = pthread_create(&tid[c], NULL, time_worker, &jobs[c]) == 0;
+        time_chunk(&jobs[0]);
+        for (c = 1; c < threads; c++) {
+            if (started[c])
+                pthread_join(tid[c], NULL);
+            else
+                time_chunk(&jobs[c]); /* refused: this thread does it */
+        }
+#else
+        for (c = 0; c < threads; c++) time_chunk(&jobs[c]);
+#endif
+    }
+    Py_END_ALLOW_THREADS
+    for (c = 0; c < threads; c++) {
+        n_restart += jobs[c].n_restart;
+        gap_possible |= jobs[c].gap_possible;
+    }
+    PyBuffer_Release(&vt);
+    PyBuffer_Release(&vr);
+    if (have_o) PyBuffer_Release(&vo);
+    return Py_BuildValue("(nO)", (Py_ssize_t)n_restart, gap_possible ? Py_True : Py_False);
+}
+
 static PyObject *chi2_isf(PyObject *mod, PyObject *args)
 {
     double p;
@@ -1300,6 +1493,11 @@ static PyMethodDef module_methods[] = {
     {"_set_blocking", set_blocking, METH_VARARGS,
      "_set_blocking(block_rows, round_blocks) -> old\n--\n\nRows per block and blocks per round of the threaded "
      "batch (default 8192, 32); for tests.\n"},
+    {"time_scan", time_scan, METH_VARARGS,
+     "time_scan(t, t_out, e0, k, restart, tol, factor, threads) -> (n_restart, gap_possible)\n--\n\n"
+     "One parallel pass over a log's times t (n,): restart (n bools, zeros) gets 1 where the coning history\n"
+     "restarts (coning.restarts with tolerance tol), t_out (or None) the times t[e0::k], and gap_possible\n"
+     "is False only if io.log.time_gaps(t, factor=factor) has no gap. For estimate().\n"},
     {"chi2_isf", chi2_isf, METH_VARARGS,
      "chi2_isf(p, dof)\n--\n\nThe C core's chi-square upper quantile (osp_chi2_isf), for firmware thresholds.\n"},
     {"rls_run", rls_run, METH_VARARGS,

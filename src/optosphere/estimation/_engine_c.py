@@ -18,6 +18,7 @@ The NumPy engine (:mod:`._engine_numpy`) stays the readable reference; both agre
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -25,7 +26,7 @@ from numpy.typing import ArrayLike
 from .. import _native
 from .._native import available, warn_fallback
 from ..geometry.layout import Layout
-from ..io.log import Log
+from ..io.log import GAP_FACTOR, Log
 from . import coning
 from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
 from .track import Track, flag_after_gap
@@ -33,7 +34,7 @@ from .track import Track, flag_after_gap
 _core = _native.core
 
 __all__ = ["Estimator", "Outputs", "available", "supports", "supports_monitor", "warn_fallback", "run",
-           "estimate_unmonitored", "resolve_threads", "MAX_SENSORS", "MONITOR_MAX_WINDOW"]
+           "estimate_unmonitored", "resolve_threads", "Times", "scan_times", "MAX_SENSORS", "MONITOR_MAX_WINDOW"]
 
 #: Most sensors the compiled core takes (its sensor pattern is a 32-bit mask).
 MAX_SENSORS = _core.MAX_SENSORS if _core is not None else 0
@@ -225,7 +226,7 @@ class Estimator(_Base):
 
     def batch(self, counts: ArrayLike, t: ArrayLike | None = None, *, euler: bool = True,
               squal: ArrayLike | None = None, restart: ArrayLike | None = None, out: Outputs | None = None,
-              _time_rule: bool = True) -> Track:
+              _time_rule: bool = True, _t_out: np.ndarray | None = None) -> Track:
         """Process many samples, continuing from the current state.
 
         Parameters
@@ -249,6 +250,10 @@ class Estimator(_Base):
             Arrays to write the rows into (:meth:`outputs`, with room for the batch's output
             rows): the returned track's arrays are then views of them, valid until ``out``
             is used again.  Default: new arrays.
+        _t_out : ndarray, optional
+            The track's times ``t[e0::decimate]`` already copied (:func:`scan_times`, in
+            parallel): taken as the track's ``t`` (without ``out``; a new estimator: e0 =
+            decimate - 1).
 
         Returns
         -------
@@ -276,7 +281,8 @@ class Estimator(_Base):
         # (a slice, not an index array: 2 M rows cost ~40 ms in index arithmetic and a gather).
         e0 = (-self.pending - 1) % k
         n = max(0, (n_in - e0 + k - 1) // k)
-        if out is None:
+        own = out is None
+        if own:
             out = self.outputs(n)
             part = lambda a: a  # noqa: E731  (the track's own arrays, whole)
         elif not out.fits(n, self.uncertainty, self.monitoring):
@@ -314,9 +320,12 @@ class Estimator(_Base):
             # are flagged here by the same sample numbers.
             # Output row i ends at input row e0 + i k, sample start + e0 + i k + 1.
             flag_after_gap(flags, self.gap_sample - start - 1, e0, k)
-        t_out = part(out.t)
-        t_out[:] = t[e0::k]  # the track's own times, not a view of the caller's
-        t = t_out
+        if _t_out is not None and own and len(_t_out) == n and e0 == k - 1:
+            t = _t_out  # copied by scan_times already, on both cores
+        else:
+            t_out = part(out.t)
+            t_out[:] = t[e0::k]  # the track's own times, not a view of the caller's
+            t = t_out
         if self.monitoring:
             return Track(t, quat, eul, phi, cov, sig, n_used, flags, mon[1], mon[2], mon[3])
         return Track(t, quat, eul, phi, cov, sig, n_used, flags)
@@ -336,26 +345,61 @@ def resolve_threads(threads: int | None) -> int:
 
 def estimate_unmonitored(t: np.ndarray, counts: np.ndarray, layout: Layout, uncertainty: bool,
                          threads: int | None = 1, *, motion_model: str = "continuous", decimate: int = 1,
-                         restart: np.ndarray | None = None) -> Track:
+                         restart: np.ndarray | None = None, _t_out: np.ndarray | None = None) -> Track:
     """Every sensor with a reading, no monitor: the C counterpart of
-    :func:`._engine_numpy.estimate_unmonitored`."""
+    :func:`._engine_numpy.estimate_unmonitored` (``_t_out``: as :meth:`Estimator.batch`)."""
     est = Estimator(layout, uncertainty=uncertainty, motion_model=motion_model, decimate=decimate, threads=threads)
-    return est.batch(counts, t, restart=restart, _time_rule=False)  # the front applies the time-gap rule
+    # The front applies the time-gap rule.
+    return est.batch(counts, t, restart=restart, _time_rule=False, _t_out=_t_out)
+
+
+class Times(NamedTuple):
+    """What estimation needs of a whole log's times besides the estimator (:func:`scan_times`)."""
+
+    #: (n,) bool, the rows before which the coning history restarts
+    #: (:func:`~optosphere.estimation.coning.restarts`), or None if there are none.
+    restart: np.ndarray | None
+    #: (n // decimate,) s: the times of the output rows, ``t[decimate - 1::decimate]`` (a new array).
+    t_out: np.ndarray
+    #: False only if :func:`~optosphere.io.log.time_gaps` finds no jump in ``t`` (then it
+    #: need not run); True: it may find one.
+    gap_possible: bool
+
+
+def scan_times(t: np.ndarray, decimate: int = 1, threads: int | None = 1) -> Times:
+    """:class:`Times` of a whole log's times ``t`` (n,) s, in one pass on ``threads`` cores.
+
+    The same restarts as :func:`~optosphere.estimation.coning.restarts` bit for bit (the C
+    binding repeats its arithmetic), and no time gap missed (a necessary condition of
+    :func:`~optosphere.io.log.time_gaps`' rule: ``tests/test_time_scan.py``).  In NumPy these
+    were three passes over ``t`` on one core while the C batch's other thread waited
+    (~6 ms of 2 M rows).
+    """
+    t = np.ascontiguousarray(t, dtype=np.float64).reshape(-1)
+    k = int(decimate)
+    restart = np.zeros(len(t), dtype=bool)  # the scan writes only its ones
+    t_out = np.empty(len(t) // k)
+    n_restart, gap_possible = _core.time_scan(t, t_out, k - 1, k, restart, coning.INTERVAL_TOLERANCE, GAP_FACTOR,
+                                              resolve_threads(threads))
+    return Times(restart if n_restart else None, t_out, bool(gap_possible))
 
 
 def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool, *,
         stacklevel: int = 2, motion_model: str = "continuous", decimate: int = 1,
-        threads: int | None = 1) -> tuple[Track, bool]:
+        threads: int | None = 1, times: Times | None = None) -> tuple[Track, bool]:
     """Estimate ``log`` on the C core (the real-time path: monitor and estimator per sample);
-    returns the track and whether the monitor could exclude."""
-    restart = coning.restarts(log.t)
+    returns the track and whether the monitor could exclude.  ``times``: :func:`scan_times`
+    of ``log.t`` and ``decimate`` if the caller has it already."""
+    if times is None:
+        times = scan_times(log.t, decimate, threads)
+    restart = times.restart
     if config is None:
         return estimate_unmonitored(log.t, log.counts, layout, uncertainty, threads, motion_model=motion_model,
-                                    decimate=decimate, restart=restart), False
+                                    decimate=decimate, restart=restart, _t_out=times.t_out), False
     est = Estimator(layout, uncertainty=uncertainty, monitor=config, motion_model=motion_model, decimate=decimate,
                     threads=threads, _stacklevel=stacklevel)
     # The time-gap rule: the front's (io.log.time_gaps over the whole log, vectorised; the same
     # rows as the C core's per-sample rule, which costs ~0.1 us a row in order).
-    track = est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False)
+    track = est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False, _t_out=times.t_out)
     warn_unresolved(track.flags, config, est.exclusion, stacklevel=stacklevel)
     return track, est.exclusion

@@ -102,9 +102,13 @@ def estimate(log: Log, layout: Layout, *, uncertainty: bool = True,
     # One rule for batch and streaming: the monitor itself suspends exclusion where it does not
     # resolve the failures (MonitorConfig.mismatch_rows), row by row, as the Estimator and the
     # firmware do; there is no whole-log rule here.
-    track, _ = _estimate_monitored(log, layout, config, uncertainty, backend, motion, threads)
-    gap = log.time_gaps()
-    if gap.any():
+    # The times' restarts, output times and whether a jump is possible, in one pass on every
+    # core, if the C engine runs (the whole log at once: its first rows have no times before).
+    times = _engine_c.scan_times(log.t, motion["decimate"], threads) if (
+        backend != "numpy" and _engine_c.supports(layout)) else None
+    track, _ = _estimate_monitored(log, layout, config, uncertainty, backend, motion, threads, times)
+    gap = log.time_gaps() if times is None or times.gap_possible else None
+    if gap is not None and gap.any():
         k = np.flatnonzero(gap)
         warn_gaps(int(k[0]), float(log.t[k[0]] - log.t[k[0] - 1]), len(k), log.source, stacklevel=2)
         # An output row is after the gap when its last log row is: output row i ends at log
@@ -125,15 +129,17 @@ def warn_gaps(row: int, jump_s: float, count: int, source: str | None, stackleve
 
 
 def _estimate_monitored(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: bool,
-                        backend: str, motion: dict, threads: int = 1) -> tuple[Track, bool]:
+                        backend: str, motion: dict, threads: int = 1,
+                        times: "_engine_c.Times | None" = None) -> tuple[Track, bool]:
     """One pass of :func:`estimate` on the engine ``backend`` selects; also returns whether
-    the monitor could exclude.  ``motion``: motion_model and decimate."""
+    the monitor could exclude.  ``motion``: motion_model and decimate; ``times``:
+    :func:`._engine_c.scan_times` of the log (for the C engine; None: it scans)."""
     if backend == "numpy":
         return _engine_numpy.run(log, layout, config, uncertainty, **motion)
     if backend == "auto" and not _engine_c.supports(layout):
         _engine_c.warn_fallback()
         return _engine_numpy.run(log, layout, config, uncertainty, **motion)
     if config is None or backend == "c" or _engine_c.supports_monitor(layout, config):
-        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5, threads=threads, **motion)
+        return _engine_c.run(log, layout, config, uncertainty, stacklevel=5, threads=threads, times=times, **motion)
     # A window longer than the compiled monitor takes: the NumPy monitor, the C increments.
     return _engine_numpy.run(log, layout, config, uncertainty, solve=_engine_c.estimate_unmonitored, **motion)
