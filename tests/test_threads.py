@@ -180,6 +180,8 @@ def test_threads_with_gaps_unresolved_rows_and_restarts_at_block_boundaries(smal
     for threads in (1, 2):
         est = Estimator(layout, monitor=monitor, threads=threads, decimate=decimate)
         out.append(est.batch(counts, restart=restart))
+        # The core's count of unresolved rows (for estimate()'s warning) is the flags'.
+        assert est._unresolved == np.count_nonzero(out[-1].flags & osp.estimation.FLAG_UNRESOLVED)
     seq, par = out
     assert (seq.flags & osp.estimation.FLAG_UNSOLVED).any()
     if monitor:
@@ -198,3 +200,19 @@ def test_estimate_with_threads_equals_one_thread_under_the_default_motion_model(
     b = osp.estimate(log, layout)
     assert a.motion_model == "continuous"
     assert_same(b, a)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_estimate_warns_of_unresolved_rows_by_the_cores_count(small_blocks, threads):
+    # estimate() warns of too many unresolved rows from the count the core makes in its
+    # outputs pass (no pass over the flags): the flags' own count, at the caller's line.
+    from optosphere.estimation.monitor import RedundancyWarning
+
+    layout, counts, _ = boundary_log(osp.Layout.octant())
+    log = osp.Log(0.002 * np.arange(1, len(counts) + 1), counts)
+    with pytest.warns(RedundancyWarning, match="even after excluding") as rec:
+        track = osp.estimate(log, layout, threads=threads)
+    n = np.count_nonzero(track.flags & osp.estimation.FLAG_UNRESOLVED)
+    msg = [w for w in rec if "even after excluding" in str(w.message)]
+    assert len(msg) == 1 and f"failed in {n} of {len(track.flags)} rows" in str(msg[0].message)
+    assert msg[0].filename == __file__

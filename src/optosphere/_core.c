@@ -348,6 +348,8 @@ typedef struct {
     const osp_monitor *start_mon; /* the true monitor at the round's start */
     const osp_estimator *start_est; /* the true estimator (history, pending interval) there */
     size_t unsolved[ROUND_BLOCKS], n_out[ROUND_BLOCKS], out0[ROUND_BLOCKS];
+    size_t unresolved[ROUND_BLOCKS]; /* phase 3: the block's output rows flagged unresolved */
+    size_t unresolved_all;           /* all rounds' */
     int gap[ROUND_BLOCKS];
     int phase;
 #if OSP_THREADS
@@ -409,8 +411,13 @@ static void block_work(batch_job *j, size_t b)
             block_local(j, b, NULL, NULL);
     } else if (j->n_out[b] > 0) {
         const size_t o = j->out0[b];
+        size_t r, u = 0;
         osp_block_outputs(j->n_out[b], j->gap[b], j->quat + 4 * o, j->cov ? j->cov + 9 * o : NULL,
                           j->euler ? j->euler + 3 * o : NULL, j->sigma ? j->sigma + 3 * o : NULL, j->flags + o);
+        /* The unresolved rows counted here, in parallel, while the block's flags are in cache
+         * (the warning of too many; a NumPy pass over all flags on one core afterwards). */
+        for (r = 0; r < j->n_out[b]; r++) u += (j->flags[o + r] & OSP_FLAG_UNRESOLVED) != 0;
+        j->unresolved[b] = u;
     }
 }
 
@@ -552,7 +559,9 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         j->start_mon = carry;
         j->start_est = carry_est;
         run_phase(self, j, 1, threads, q, P, &unsolved);
+        memset(j->unresolved, 0, sizeof j->unresolved); /* (a block without output rows counts none) */
         run_phase(self, j, 3, threads, q, P, &unsolved);
+        for (k = 0; k < (int)j->n_blocks; k++) j->unresolved_all += j->unresolved[k];
         if (carry != NULL) osp_block_copy_monitor(carry, &j->mons[j->n_blocks - 1], 0);
         memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
     }
@@ -611,7 +620,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
                              "squal", "chi2", "chi2_dof", "excluded", "restart"};
     const Py_ssize_t per[NB] = {0, 4, 3, 3, 9, 3, 1, 1, 0, 1, 1, 1, 0};
     Py_ssize_t n, n_out, stride;
-    size_t unsolved = 0;
+    size_t unsolved = 0, unresolved = 0;
     double *out[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
     int64_t *ints[2] = {NULL, NULL};
     const double *squal = NULL;
@@ -703,7 +712,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         }
     }
     if (j != NULL) {
-        size_t st;
+        size_t st, j_unresolved;
         j->counts = (const double *)v[0].buf;
         j->squal = squal;
         j->restart = restart;
@@ -715,6 +724,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         if (st != (size_t)-1) last_row_properties(self, j, (size_t)n_out);
         Py_END_ALLOW_THREADS
         self->busy = 0;
+        j_unresolved = j->unresolved_all;
         free(j);
         if (st == (size_t)-1) {
             for (k = 0; k < NB; k++)
@@ -722,6 +732,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
             return PyErr_NoMemory();
         }
         unsolved = st;
+        unresolved = j_unresolved;
     } else if (ok && n > 0 && self->est.decimate > 1) {
         /* Row by row through the streaming call, which folds the samples; the properties
          * then describe the last output. */
@@ -754,6 +765,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
             if (dofs) dofs[w] = sd.dof;
             if (excl) excl[w] = (int64_t)sd.excluded;
             unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+            unresolved += (f & OSP_FLAG_UNRESOLVED) != 0;
             w++;
         }
         Py_END_ALLOW_THREADS
@@ -804,11 +816,20 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         if (chi2) chi2[last] = self->dec.chi2;
         if (dofs) dofs[last] = self->dec.dof;
         if (excl) excl[last] = (int64_t)self->dec.excluded;
+        if (self->mon != NULL) {
+            if (ints[1] != NULL) {
+                Py_ssize_t r;
+                for (r = 0; r < n; r++) unresolved += (ints[1][r] & OSP_FLAG_UNRESOLVED) != 0;
+            } else {
+                unresolved = (size_t)-1; /* not known without the flags */
+            }
+        }
     }
     for (k = 0; k < NB; k++)
         if (have[k]) PyBuffer_Release(&v[k]);
     if (!ok) return NULL;
-    return PyLong_FromSize_t(unsolved);
+    if (unresolved == (size_t)-1) return Py_BuildValue("(nO)", (Py_ssize_t)unsolved, Py_None);
+    return Py_BuildValue("(nn)", (Py_ssize_t)unsolved, (Py_ssize_t)unresolved);
 }
 
 static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject *kwds)
@@ -1182,7 +1203,7 @@ static PyMethodDef Estimator_methods[] = {
      "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags, squal=None, chi2=None, "
      "chi2_dof=None, excluded=None, restart=None)\n--\n\n"
      "Low level batch: fill preallocated C-contiguous outputs (or None to skip); returns the\n"
-     "number of unsolved rows. restart: n bools, the coning history restarts before those rows.\n"
+     "numbers of unsolved and of unresolved output rows (None if flags is None in the sequential loop). restart: n bools, the coning history restarts before those rows.\n"
      "Use Estimator.batch.\n"},
     {"reset", (PyCFunction)(void (*)(void))Estimator_reset, METH_VARARGS | METH_KEYWORDS,
      "reset(quat=None, cov_c=None)\n--\n\n"

@@ -28,7 +28,7 @@ from .._native import available, warn_fallback
 from ..geometry.layout import Layout
 from ..io.log import GAP_FACTOR, Log
 from . import coning
-from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved
+from .monitor import MonitorConfig, check_redundancy, thresholds, warn_unresolved_count
 from .track import Track, flag_after_gap
 
 _core = _native.core
@@ -310,7 +310,10 @@ class Estimator(_Base):
                 if sq.shape != (n_in, N):
                     raise ValueError(f"squal must have shape ({n_in}, {N}), got {sq.shape}")
             mon = (sq, part(out.chi2), part(out.chi2_dof), part(out.excluded))
-        self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags, *mon, rs)
+        #: Output rows of the last batch flagged FLAG_UNRESOLVED (counted by the core in its
+        #: parallel outputs pass; the warning of too many needs no pass over the flags).
+        self._unresolved = self._run(c, quat, eul if (euler or self.uncertainty) else None, phi, cov, sig, n_used, flags,
+                                     *mon, rs)[1]
         if not euler and not self.uncertainty:
             eul.fill(np.nan)
         if t is None:
@@ -401,5 +404,5 @@ def run(log: Log, layout: Layout, config: MonitorConfig | None, uncertainty: boo
     # The time-gap rule: the front's (io.log.time_gaps over the whole log, vectorised; the same
     # rows as the C core's per-sample rule, which costs ~0.1 us a row in order).
     track = est.batch(log.counts, log.t, squal=log.squal, restart=restart, _time_rule=False, _t_out=times.t_out)
-    warn_unresolved(track.flags, config, est.exclusion, stacklevel=stacklevel)
+    warn_unresolved_count(est._unresolved, len(track.flags), config, est.exclusion, stacklevel=stacklevel)
     return track, est.exclusion
