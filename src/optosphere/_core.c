@@ -351,13 +351,17 @@ typedef struct {
     size_t unresolved[ROUND_BLOCKS]; /* phase 3: the block's output rows flagged unresolved */
     size_t unresolved_all;           /* all rounds' */
     int gap[ROUND_BLOCKS];
-    int phase;
+    unsigned char done1[ROUND_BLOCKS]; /* the block's phase 1 is done (its in-order pass may start) */
 #if OSP_THREADS
     pthread_mutex_t lock;
-    pthread_cond_t chained_cond;
+    pthread_cond_t cond;   /* any of the counters below moved */
+    unsigned long round;   /* rounds started (the workers start on a new one) */
+    int quit;              /* the batch is done: the workers end */
+    int idle;              /* workers done with the current round */
 #endif
-    size_t next;
-    size_t chained; /* phase 3: blocks whose chain is done (their outputs may start) */
+    size_t next;    /* phase 1: the next block to take */
+    size_t next3;   /* phase 3: the next block whose outputs to take */
+    size_t chained; /* blocks whose chain is done (their outputs may start) */
 } batch_job;
 
 /* Input rows [*s, *e) of the round's block b. */
@@ -402,14 +406,20 @@ static void block_local(batch_job *j, size_t b, const osp_monitor *from_mon, con
                                      j->excl ? j->excl + o : NULL, &j->n_out[b]);
 }
 
-static void block_work(batch_job *j, size_t b)
+/* Phase 1 of the round's block b: its own pass (block 0 from the true state, the others
+ * from the speculative start). */
+static void block_first(batch_job *j, size_t b)
 {
-    if (j->phase == 1) {
-        if (b == 0)
-            block_local(j, b, j->start_mon, j->start_est);
-        else
-            block_local(j, b, NULL, NULL);
-    } else if (j->n_out[b] > 0) {
+    if (b == 0)
+        block_local(j, b, j->start_mon, j->start_est);
+    else
+        block_local(j, b, NULL, NULL);
+}
+
+/* Phase 3 of the round's block b, once its chain is done: the rows' outputs. */
+static void block_outputs(batch_job *j, size_t b)
+{
+    if (j->n_out[b] > 0) {
         const size_t o = j->out0[b];
         size_t r, u = 0;
         osp_block_outputs(j->n_out[b], j->gap[b], j->quat + 4 * o, j->cov ? j->cov + 9 * o : NULL,
@@ -421,64 +431,79 @@ static void block_work(batch_job *j, size_t b)
     }
 }
 
+static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved);
+
+/* One round on this thread, beside the others: phase 1 of the blocks not yet taken; then
+ * (the main thread: `is_main` nonzero) the in-order pass, each block as soon as its own phase 1
+ * is done (the other threads may still be in theirs: no barrier between the phases); then
+ * the outputs of the blocks whose chain is done. A thread waits only for what it needs next. */
+static void round_work(EstimatorObject *self, batch_job *j, int is_main, double q[4], double P[9], size_t *unsolved)
+{
+    size_t b;
 #if OSP_THREADS
+    for (;;) {
+        pthread_mutex_lock(&j->lock);
+        b = j->next++;
+        pthread_mutex_unlock(&j->lock);
+        if (b >= j->n_blocks) break;
+        block_first(j, b);
+        pthread_mutex_lock(&j->lock);
+        j->done1[b] = 1;
+        pthread_cond_broadcast(&j->cond);
+        pthread_mutex_unlock(&j->lock);
+    }
+    if (is_main)
+        for (b = 0; b < j->n_blocks; b++) {
+            pthread_mutex_lock(&j->lock);
+            while (!j->done1[b]) pthread_cond_wait(&j->cond, &j->lock);
+            pthread_mutex_unlock(&j->lock);
+            in_order(self, j, b, q, P, unsolved);
+            pthread_mutex_lock(&j->lock);
+            j->chained = b + 1;
+            pthread_cond_broadcast(&j->cond);
+            pthread_mutex_unlock(&j->lock);
+        }
+    for (;;) {
+        pthread_mutex_lock(&j->lock);
+        b = j->next3++;
+        while (b < j->n_blocks && j->chained <= b) pthread_cond_wait(&j->cond, &j->lock);
+        pthread_mutex_unlock(&j->lock);
+        if (b >= j->n_blocks) break;
+        block_outputs(j, b);
+    }
+#else
+    (void)is_main;
+    for (b = 0; b < j->n_blocks; b++) block_first(j, b);
+    for (b = 0; b < j->n_blocks; b++) in_order(self, j, b, q, P, unsolved);
+    for (b = 0; b < j->n_blocks; b++) block_outputs(j, b);
+#endif
+}
+
+#if OSP_THREADS
+/* A thread of the batch, started once for all its rounds (not twice a round): it waits for
+ * the next round (j->round moves on) or the end (j->quit), works on it, says it is done. */
 static void *worker(void *arg)
 {
     batch_job *j = (batch_job *)arg;
+    unsigned long seen = 0;
     for (;;) {
-        size_t b;
         pthread_mutex_lock(&j->lock);
-        b = j->next++;
-        /* Phase 3: a block's outputs wait for its chain (the in-order pass runs alongside). */
-        while (j->phase == 3 && b < j->n_blocks && j->chained <= b) pthread_cond_wait(&j->chained_cond, &j->lock);
+        while (j->round == seen && !j->quit) pthread_cond_wait(&j->cond, &j->lock);
+        if (j->quit) {
+            pthread_mutex_unlock(&j->lock);
+            break;
+        }
+        seen = j->round;
         pthread_mutex_unlock(&j->lock);
-        if (b >= j->n_blocks) break;
-        block_work(j, b);
+        round_work(j->self, j, 0, NULL, NULL, NULL);
+        pthread_mutex_lock(&j->lock);
+        j->idle++;
+        pthread_cond_broadcast(&j->cond);
+        pthread_mutex_unlock(&j->lock);
     }
     return NULL;
 }
 #endif
-
-static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved);
-
-/* Every block of the round's phase 1 (in parallel) or 3 (the in-order pass on this thread,
- * each block's outputs on the other threads as soon as its chain is done, then on this one
- * too), on up to `threads` threads (this one included). */
-static void run_phase(EstimatorObject *self, batch_job *j, int phase, int threads, double q[4], double P[9],
-                      size_t *unsolved)
-{
-    size_t b;
-    j->phase = phase;
-    j->next = 0;
-    j->chained = 0;
-#if OSP_THREADS
-    {
-        pthread_t tid[64];
-        int t, started = 0;
-        if (threads > 64) threads = 64;
-        if ((size_t)threads > j->n_blocks) threads = (int)j->n_blocks;
-        for (t = 1; t < threads; t++)
-            if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
-        if (phase == 3) {
-            for (b = 0; b < j->n_blocks; b++) {
-                in_order(self, j, b, q, P, unsolved);
-                pthread_mutex_lock(&j->lock);
-                j->chained = b + 1;
-                pthread_cond_broadcast(&j->chained_cond);
-                pthread_mutex_unlock(&j->lock);
-            }
-        }
-        worker(j);
-        for (t = 0; t < started; t++) pthread_join(tid[t], NULL);
-        return;
-    }
-#else
-    (void)threads;
-#endif
-    if (phase == 3)
-        for (b = 0; b < j->n_blocks; b++) in_order(self, j, b, q, P, unsolved);
-    for (b = 0; b < j->n_blocks; b++) block_work(j, b);
-}
 
 /* The in-order pass over block b: the speculation checked (a block after one that ends with a
  * sensor excluded, or whose coning history differs from the recomputed one, runs again from
@@ -516,9 +541,11 @@ static int plan_blocks(EstimatorObject *self, batch_job *j)
 /* The batch in rounds of blocks: (1) the blocks' own passes in parallel, (2) in order: the
  * speculation checked (a block after one that ends with a sensor excluded, or whose coning
  * history differs from the recomputed one, runs again from the true state) and the chain
- * over the rows, (3) the rows' outputs (Euler angles, 1-sigma) in parallel. Leaves the
- * estimator and monitor as the sequential loop would. Returns the number of unsolved
- * output rows, or (size_t)-1 if out of memory. */
+ * over the rows, (3) the rows' outputs (Euler angles, 1-sigma) in parallel, each step of a
+ * block as soon as the one before it is done (round_work), on threads started once for the
+ * batch: no thread waits at the end of a phase (~half a block, 1 ms, a round) and none is
+ * started twice a round. Leaves the estimator and monitor as the sequential loop would.
+ * Returns the number of unsolved output rows, or (size_t)-1 if out of memory. */
 static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
 {
     const int with_cov = self->est.with_cov;
@@ -548,8 +575,16 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         osp_block_copy_monitor(carry, self->mon, 1);
     }
 #if OSP_THREADS
+    pthread_t tid[64];
+    int started = 0;
     pthread_mutex_init(&j->lock, NULL);
-    pthread_cond_init(&j->chained_cond, NULL);
+    pthread_cond_init(&j->cond, NULL);
+    if (threads > 64) threads = 64;
+    if ((size_t)threads > j->n_blocks_all) threads = (int)j->n_blocks_all;
+    for (k = 1; k < threads; k++)
+        if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
+#else
+    (void)threads;
 #endif
     memcpy(q, self->est.quat, sizeof q);
     memcpy(P, self->est.cov_c_rad2, sizeof P);
@@ -558,15 +593,34 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         j->n_blocks = left < round_blocks ? left : round_blocks;
         j->start_mon = carry;
         j->start_est = carry_est;
-        run_phase(self, j, 1, threads, q, P, &unsolved);
+        j->next = j->next3 = j->chained = 0;
+        memset(j->done1, 0, sizeof j->done1);
         memset(j->unresolved, 0, sizeof j->unresolved); /* (a block without output rows counts none) */
-        run_phase(self, j, 3, threads, q, P, &unsolved);
+#if OSP_THREADS
+        pthread_mutex_lock(&j->lock);
+        j->idle = 0;
+        j->round++; /* the workers start on it */
+        pthread_cond_broadcast(&j->cond);
+        pthread_mutex_unlock(&j->lock);
+#endif
+        round_work(self, j, 1, q, P, &unsolved);
+#if OSP_THREADS
+        /* Every worker done with the round before the next reuses its blocks' state. */
+        pthread_mutex_lock(&j->lock);
+        while (j->idle < started) pthread_cond_wait(&j->cond, &j->lock);
+        pthread_mutex_unlock(&j->lock);
+#endif
         for (k = 0; k < (int)j->n_blocks; k++) j->unresolved_all += j->unresolved[k];
         if (carry != NULL) osp_block_copy_monitor(carry, &j->mons[j->n_blocks - 1], 0);
         memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
     }
 #if OSP_THREADS
-    pthread_cond_destroy(&j->chained_cond);
+    pthread_mutex_lock(&j->lock);
+    j->quit = 1;
+    pthread_cond_broadcast(&j->cond);
+    pthread_mutex_unlock(&j->lock);
+    for (k = 0; k < started; k++) pthread_join(tid[k], NULL);
+    pthread_cond_destroy(&j->cond);
     pthread_mutex_destroy(&j->lock);
 #endif
     /* The state after the last row, as the sequential loop leaves it. */
