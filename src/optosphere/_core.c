@@ -348,14 +348,20 @@ typedef struct {
     const osp_monitor *start_mon; /* the true monitor at the round's start */
     const osp_estimator *start_est; /* the true estimator (history, pending interval) there */
     size_t unsolved[ROUND_BLOCKS], n_out[ROUND_BLOCKS], out0[ROUND_BLOCKS];
+    size_t unresolved[ROUND_BLOCKS]; /* phase 3: the block's output rows flagged unresolved */
+    size_t unresolved_all;           /* all rounds' */
     int gap[ROUND_BLOCKS];
-    int phase;
+    unsigned char done1[ROUND_BLOCKS]; /* the block's phase 1 is done (its in-order pass may start) */
 #if OSP_THREADS
     pthread_mutex_t lock;
-    pthread_cond_t chained_cond;
+    pthread_cond_t cond;   /* any of the counters below moved */
+    unsigned long round;   /* rounds started (the workers start on a new one) */
+    int quit;              /* the batch is done: the workers end */
+    int idle;              /* workers done with the current round */
 #endif
-    size_t next;
-    size_t chained; /* phase 3: blocks whose chain is done (their outputs may start) */
+    size_t next;    /* phase 1: the next block to take */
+    size_t next3;   /* phase 3: the next block whose outputs to take */
+    size_t chained; /* blocks whose chain is done (their outputs may start) */
 } batch_job;
 
 /* Input rows [*s, *e) of the round's block b. */
@@ -400,78 +406,104 @@ static void block_local(batch_job *j, size_t b, const osp_monitor *from_mon, con
                                      j->excl ? j->excl + o : NULL, &j->n_out[b]);
 }
 
-static void block_work(batch_job *j, size_t b)
+/* Phase 1 of the round's block b: its own pass (block 0 from the true state, the others
+ * from the speculative start). */
+static void block_first(batch_job *j, size_t b)
 {
-    if (j->phase == 1) {
-        if (b == 0)
-            block_local(j, b, j->start_mon, j->start_est);
-        else
-            block_local(j, b, NULL, NULL);
-    } else if (j->n_out[b] > 0) {
+    if (b == 0)
+        block_local(j, b, j->start_mon, j->start_est);
+    else
+        block_local(j, b, NULL, NULL);
+}
+
+/* Phase 3 of the round's block b, once its chain is done: the rows' outputs. */
+static void block_outputs(batch_job *j, size_t b)
+{
+    if (j->n_out[b] > 0) {
         const size_t o = j->out0[b];
+        size_t r, u = 0;
         osp_block_outputs(j->n_out[b], j->gap[b], j->quat + 4 * o, j->cov ? j->cov + 9 * o : NULL,
                           j->euler ? j->euler + 3 * o : NULL, j->sigma ? j->sigma + 3 * o : NULL, j->flags + o);
+        /* The unresolved rows counted here, in parallel, while the block's flags are in cache
+         * (the warning of too many; a NumPy pass over all flags on one core afterwards). */
+        for (r = 0; r < j->n_out[b]; r++) u += (j->flags[o + r] & OSP_FLAG_UNRESOLVED) != 0;
+        j->unresolved[b] = u;
     }
 }
 
+static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved);
+
+/* One round on this thread, beside the others: phase 1 of the blocks not yet taken; then
+ * (the main thread: `is_main` nonzero) the in-order pass, each block as soon as its own phase 1
+ * is done (the other threads may still be in theirs: no barrier between the phases); then
+ * the outputs of the blocks whose chain is done. A thread waits only for what it needs next. */
+static void round_work(EstimatorObject *self, batch_job *j, int is_main, double q[4], double P[9], size_t *unsolved)
+{
+    size_t b;
 #if OSP_THREADS
+    for (;;) {
+        pthread_mutex_lock(&j->lock);
+        b = j->next++;
+        pthread_mutex_unlock(&j->lock);
+        if (b >= j->n_blocks) break;
+        block_first(j, b);
+        pthread_mutex_lock(&j->lock);
+        j->done1[b] = 1;
+        pthread_cond_broadcast(&j->cond);
+        pthread_mutex_unlock(&j->lock);
+    }
+    if (is_main)
+        for (b = 0; b < j->n_blocks; b++) {
+            pthread_mutex_lock(&j->lock);
+            while (!j->done1[b]) pthread_cond_wait(&j->cond, &j->lock);
+            pthread_mutex_unlock(&j->lock);
+            in_order(self, j, b, q, P, unsolved);
+            pthread_mutex_lock(&j->lock);
+            j->chained = b + 1;
+            pthread_cond_broadcast(&j->cond);
+            pthread_mutex_unlock(&j->lock);
+        }
+    for (;;) {
+        pthread_mutex_lock(&j->lock);
+        b = j->next3++;
+        while (b < j->n_blocks && j->chained <= b) pthread_cond_wait(&j->cond, &j->lock);
+        pthread_mutex_unlock(&j->lock);
+        if (b >= j->n_blocks) break;
+        block_outputs(j, b);
+    }
+#else
+    (void)is_main;
+    for (b = 0; b < j->n_blocks; b++) block_first(j, b);
+    for (b = 0; b < j->n_blocks; b++) in_order(self, j, b, q, P, unsolved);
+    for (b = 0; b < j->n_blocks; b++) block_outputs(j, b);
+#endif
+}
+
+#if OSP_THREADS
+/* A thread of the batch, started once for all its rounds (not twice a round): it waits for
+ * the next round (j->round moves on) or the end (j->quit), works on it, says it is done. */
 static void *worker(void *arg)
 {
     batch_job *j = (batch_job *)arg;
+    unsigned long seen = 0;
     for (;;) {
-        size_t b;
         pthread_mutex_lock(&j->lock);
-        b = j->next++;
-        /* Phase 3: a block's outputs wait for its chain (the in-order pass runs alongside). */
-        while (j->phase == 3 && b < j->n_blocks && j->chained <= b) pthread_cond_wait(&j->chained_cond, &j->lock);
+        while (j->round == seen && !j->quit) pthread_cond_wait(&j->cond, &j->lock);
+        if (j->quit) {
+            pthread_mutex_unlock(&j->lock);
+            break;
+        }
+        seen = j->round;
         pthread_mutex_unlock(&j->lock);
-        if (b >= j->n_blocks) break;
-        block_work(j, b);
+        round_work(j->self, j, 0, NULL, NULL, NULL);
+        pthread_mutex_lock(&j->lock);
+        j->idle++;
+        pthread_cond_broadcast(&j->cond);
+        pthread_mutex_unlock(&j->lock);
     }
     return NULL;
 }
 #endif
-
-static void in_order(EstimatorObject *self, batch_job *j, size_t b, double q[4], double P[9], size_t *unsolved);
-
-/* Every block of the round's phase 1 (in parallel) or 3 (the in-order pass on this thread,
- * each block's outputs on the other threads as soon as its chain is done, then on this one
- * too), on up to `threads` threads (this one included). */
-static void run_phase(EstimatorObject *self, batch_job *j, int phase, int threads, double q[4], double P[9],
-                      size_t *unsolved)
-{
-    size_t b;
-    j->phase = phase;
-    j->next = 0;
-    j->chained = 0;
-#if OSP_THREADS
-    {
-        pthread_t tid[64];
-        int t, started = 0;
-        if (threads > 64) threads = 64;
-        if ((size_t)threads > j->n_blocks) threads = (int)j->n_blocks;
-        for (t = 1; t < threads; t++)
-            if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
-        if (phase == 3) {
-            for (b = 0; b < j->n_blocks; b++) {
-                in_order(self, j, b, q, P, unsolved);
-                pthread_mutex_lock(&j->lock);
-                j->chained = b + 1;
-                pthread_cond_broadcast(&j->chained_cond);
-                pthread_mutex_unlock(&j->lock);
-            }
-        }
-        worker(j);
-        for (t = 0; t < started; t++) pthread_join(tid[t], NULL);
-        return;
-    }
-#else
-    (void)threads;
-#endif
-    if (phase == 3)
-        for (b = 0; b < j->n_blocks; b++) in_order(self, j, b, q, P, unsolved);
-    for (b = 0; b < j->n_blocks; b++) block_work(j, b);
-}
 
 /* The in-order pass over block b: the speculation checked (a block after one that ends with a
  * sensor excluded, or whose coning history differs from the recomputed one, runs again from
@@ -509,9 +541,11 @@ static int plan_blocks(EstimatorObject *self, batch_job *j)
 /* The batch in rounds of blocks: (1) the blocks' own passes in parallel, (2) in order: the
  * speculation checked (a block after one that ends with a sensor excluded, or whose coning
  * history differs from the recomputed one, runs again from the true state) and the chain
- * over the rows, (3) the rows' outputs (Euler angles, 1-sigma) in parallel. Leaves the
- * estimator and monitor as the sequential loop would. Returns the number of unsolved
- * output rows, or (size_t)-1 if out of memory. */
+ * over the rows, (3) the rows' outputs (Euler angles, 1-sigma) in parallel, each step of a
+ * block as soon as the one before it is done (round_work), on threads started once for the
+ * batch: no thread waits at the end of a phase (~half a block, 1 ms, a round) and none is
+ * started twice a round. Leaves the estimator and monitor as the sequential loop would.
+ * Returns the number of unsolved output rows, or (size_t)-1 if out of memory. */
 static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
 {
     const int with_cov = self->est.with_cov;
@@ -541,8 +575,16 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         osp_block_copy_monitor(carry, self->mon, 1);
     }
 #if OSP_THREADS
+    pthread_t tid[64];
+    int started = 0;
     pthread_mutex_init(&j->lock, NULL);
-    pthread_cond_init(&j->chained_cond, NULL);
+    pthread_cond_init(&j->cond, NULL);
+    if (threads > 64) threads = 64;
+    if ((size_t)threads > j->n_blocks_all) threads = (int)j->n_blocks_all;
+    for (k = 1; k < threads; k++)
+        if (pthread_create(&tid[started], NULL, worker, j) == 0) started++; /* fewer threads if refused */
+#else
+    (void)threads;
 #endif
     memcpy(q, self->est.quat, sizeof q);
     memcpy(P, self->est.cov_c_rad2, sizeof P);
@@ -551,13 +593,34 @@ static size_t run_blocked(EstimatorObject *self, batch_job *j, int threads)
         j->n_blocks = left < round_blocks ? left : round_blocks;
         j->start_mon = carry;
         j->start_est = carry_est;
-        run_phase(self, j, 1, threads, q, P, &unsolved);
-        run_phase(self, j, 3, threads, q, P, &unsolved);
+        j->next = j->next3 = j->chained = 0;
+        memset(j->done1, 0, sizeof j->done1);
+        memset(j->unresolved, 0, sizeof j->unresolved); /* (a block without output rows counts none) */
+#if OSP_THREADS
+        pthread_mutex_lock(&j->lock);
+        j->idle = 0;
+        j->round++; /* the workers start on it */
+        pthread_cond_broadcast(&j->cond);
+        pthread_mutex_unlock(&j->lock);
+#endif
+        round_work(self, j, 1, q, P, &unsolved);
+#if OSP_THREADS
+        /* Every worker done with the round before the next reuses its blocks' state. */
+        pthread_mutex_lock(&j->lock);
+        while (j->idle < started) pthread_cond_wait(&j->cond, &j->lock);
+        pthread_mutex_unlock(&j->lock);
+#endif
+        for (k = 0; k < (int)j->n_blocks; k++) j->unresolved_all += j->unresolved[k];
         if (carry != NULL) osp_block_copy_monitor(carry, &j->mons[j->n_blocks - 1], 0);
         memcpy(carry_est, &j->ests[j->n_blocks - 1], sizeof *carry_est);
     }
 #if OSP_THREADS
-    pthread_cond_destroy(&j->chained_cond);
+    pthread_mutex_lock(&j->lock);
+    j->quit = 1;
+    pthread_cond_broadcast(&j->cond);
+    pthread_mutex_unlock(&j->lock);
+    for (k = 0; k < started; k++) pthread_join(tid[k], NULL);
+    pthread_cond_destroy(&j->cond);
     pthread_mutex_destroy(&j->lock);
 #endif
     /* The state after the last row, as the sequential loop leaves it. */
@@ -611,7 +674,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
                              "squal", "chi2", "chi2_dof", "excluded", "restart"};
     const Py_ssize_t per[NB] = {0, 4, 3, 3, 9, 3, 1, 1, 0, 1, 1, 1, 0};
     Py_ssize_t n, n_out, stride;
-    size_t unsolved = 0;
+    size_t unsolved = 0, unresolved = 0;
     double *out[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
     int64_t *ints[2] = {NULL, NULL};
     const double *squal = NULL;
@@ -703,7 +766,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         }
     }
     if (j != NULL) {
-        size_t st;
+        size_t st, j_unresolved;
         j->counts = (const double *)v[0].buf;
         j->squal = squal;
         j->restart = restart;
@@ -715,6 +778,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         if (st != (size_t)-1) last_row_properties(self, j, (size_t)n_out);
         Py_END_ALLOW_THREADS
         self->busy = 0;
+        j_unresolved = j->unresolved_all;
         free(j);
         if (st == (size_t)-1) {
             for (k = 0; k < NB; k++)
@@ -722,6 +786,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
             return PyErr_NoMemory();
         }
         unsolved = st;
+        unresolved = j_unresolved;
     } else if (ok && n > 0 && self->est.decimate > 1) {
         /* Row by row through the streaming call, which folds the samples; the properties
          * then describe the last output. */
@@ -754,6 +819,7 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
             if (dofs) dofs[w] = sd.dof;
             if (excl) excl[w] = (int64_t)sd.excluded;
             unsolved += (f & OSP_FLAG_UNSOLVED) != 0;
+            unresolved += (f & OSP_FLAG_UNRESOLVED) != 0;
             w++;
         }
         Py_END_ALLOW_THREADS
@@ -804,11 +870,20 @@ static PyObject *Estimator_run(EstimatorObject *self, PyObject *args)
         if (chi2) chi2[last] = self->dec.chi2;
         if (dofs) dofs[last] = self->dec.dof;
         if (excl) excl[last] = (int64_t)self->dec.excluded;
+        if (self->mon != NULL) {
+            if (ints[1] != NULL) {
+                Py_ssize_t r;
+                for (r = 0; r < n; r++) unresolved += (ints[1][r] & OSP_FLAG_UNRESOLVED) != 0;
+            } else {
+                unresolved = (size_t)-1; /* not known without the flags */
+            }
+        }
     }
     for (k = 0; k < NB; k++)
         if (have[k]) PyBuffer_Release(&v[k]);
     if (!ok) return NULL;
-    return PyLong_FromSize_t(unsolved);
+    if (unresolved == (size_t)-1) return Py_BuildValue("(nO)", (Py_ssize_t)unsolved, Py_None);
+    return Py_BuildValue("(nn)", (Py_ssize_t)unsolved, (Py_ssize_t)unresolved);
 }
 
 static PyObject *Estimator_reset(EstimatorObject *self, PyObject *args, PyObject *kwds)
@@ -1182,7 +1257,7 @@ static PyMethodDef Estimator_methods[] = {
      "_run(counts, quat, euler_deg, phi_c, cov_c, sigma_euler_deg, n_used, flags, squal=None, chi2=None, "
      "chi2_dof=None, excluded=None, restart=None)\n--\n\n"
      "Low level batch: fill preallocated C-contiguous outputs (or None to skip); returns the\n"
-     "number of unsolved rows. restart: n bools, the coning history restarts before those rows.\n"
+     "numbers of unsolved and of unresolved output rows (None if flags is None in the sequential loop). restart: n bools, the coning history restarts before those rows.\n"
      "Use Estimator.batch.\n"},
     {"reset", (PyCFunction)(void (*)(void))Estimator_reset, METH_VARARGS | METH_KEYWORDS,
      "reset(quat=None, cov_c=None)\n--\n\n"
@@ -1287,6 +1362,199 @@ static PyObject *set_blocking(PyObject *mod, PyObject *args)
     return old;
 }
 
+/* ------------------------------------------------------------------ times */
+
+/* One pass over a whole log's times, in parallel, for what estimate() needs of them besides
+ * the estimator: the coning restarts (coning.restarts), the track's times (every k-th from
+ * e0) and whether a time gap (io.log.time_gaps) is possible at all. In Python these are
+ * three passes over t (~6 ms for 2 M rows) on one core while the other waits. */
+typedef struct {
+    const double *t;
+    size_t a, b, n;          /* rows [a, b) of n */
+    double *t_out;           /* NULL: not asked */
+    size_t e0, k;            /* output row o is row e0 + o k */
+    unsigned char *restart;  /* written only where 1 (the caller's zeros elsewhere) */
+    double tol, factor;
+    size_t n_restart;
+    int gap_possible;
+} time_job;
+
+#define TIME_SUB 2048 /* rows per sub-block: their times stay in L1 for the second look */
+
+/* The exact coning.restarts rule at row r >= 2: |dt_r / dt_(r-1) - 1| > tol, numpy's
+ * operations in its order (the ratio, minus 1, its magnitude; no product to contract). */
+static int restart_rule(const double *t, size_t r, double tol)
+{
+    return fabs((t[r] - t[r - 1]) / (t[r - 1] - t[r - 2]) - 1.0) > tol;
+}
+
+/* The smallest and largest of the intervals t[i+1] - t[i], i in [i0, i1), and their sum (not
+ * finite if any interval is not: the min and max comparisons skip a NaN). Four of each, so
+ * that the comparisons' latency does not chain. */
+static void interval_range(const double *t, size_t i0, size_t i1, double *lo, double *hi, double *sum)
+{
+    double m[4] = {HUGE_VAL, HUGE_VAL, HUGE_VAL, HUGE_VAL}, M[4] = {-HUGE_VAL, -HUGE_VAL, -HUGE_VAL, -HUGE_VAL};
+    double s[4] = {0.0, 0.0, 0.0, 0.0};
+    size_t i, c;
+    for (i = i0; i + 4 <= i1; i += 4)
+        for (c = 0; c < 4; c++) {
+            const double d = t[i + c + 1] - t[i + c];
+            m[c] = d < m[c] ? d : m[c];
+            M[c] = d > M[c] ? d : M[c];
+            s[c] += d;
+        }
+    for (; i < i1; i++) {
+        const double d = t[i + 1] - t[i];
+        m[0] = d < m[0] ? d : m[0];
+        M[0] = d > M[0] ? d : M[0];
+        s[0] += d;
+    }
+    for (c = 1; c < 4; c++) {
+        m[0] = m[c] < m[0] ? m[c] : m[0];
+        M[0] = M[c] > M[0] ? M[c] : M[0];
+        s[0] += s[c];
+    }
+    *lo = m[0], *hi = M[0], *sum = s[0];
+}
+
+static void time_chunk(time_job *j)
+{
+    const double *t = j->t;
+    const size_t n = j->n, nd = n > 0 ? n - 1 : 0;
+    /* A screen without division, far from the rule's edge: with m and M the smallest and
+     * largest interval around a sub-block, M - m <= 0.99 tol m bounds |dt_r - dt_(r-1)| by
+     * 0.99 tol dt_(r-1) for each of its rows: the rule's ratio is within 0.99 tol of 1, ~1e-3
+     * tol from the threshold where rounding errors are ~1e-16, so no row of it restarts.
+     * Otherwise its rows get the exact rule. */
+    const double screen = 0.99 * j->tol;
+    size_t a, o;
+    if (j->t_out != NULL && j->b > j->e0) {
+        o = j->a <= j->e0 ? 0 : (j->a - j->e0 + j->k - 1) / j->k;
+        if (j->k == 1)
+            memcpy(j->t_out + o, t + j->e0 + o, (j->b - j->e0 - o) * sizeof *t);
+        else
+            for (a = j->e0 + o * j->k; a < j->b; a += j->k, o++) j->t_out[o] = t[a];
+    }
+    if (nd == 0) return;
+    for (a = j->a; a < j->b; a += TIME_SUB) {
+        const size_t b = j->b - a > TIME_SUB ? a + TIME_SUB : j->b;
+        /* The intervals from 16 before the sub-block to its end: the two before each row for
+         * the restarts, the window before each interval for the gaps. */
+        const size_t i0 = a < 16 ? 0 : a - 16, i1 = b < nd ? b : nd;
+        double m, M, sum;
+        int odd;
+        size_t r;
+        if (i1 <= i0) continue;
+        interval_range(t, i0, i1, &m, &M, &sum);
+        odd = !(m > 0.0) || !(sum - sum == 0.0); /* an interval not positive, or not finite */
+        if (odd || !(M - m <= screen * m))
+            for (r = a < 2 ? 2 : a; r < b; r++)
+                if (restart_rule(t, r, j->tol)) {
+                    j->restart[r] = 1;
+                    j->n_restart++;
+                }
+        /* time_gaps (none with fewer than 5 intervals): interval i (>= 4) is a gap only if it
+         * exceeds factor times the median of the up to 16 intervals before it, which is at
+         * least their minimum, at least m: with M <= factor m no interval of the sub-block is
+         * a gap. Not finite and positive: possible (the exact rule decides). */
+        if (nd >= 5 && (odd || M > j->factor * m)) j->gap_possible = 1;
+    }
+}
+
+#if OSP_THREADS
+static void *time_worker(void *arg)
+{
+    time_chunk((time_job *)arg);
+    return NULL;
+}
+#endif
+
+static PyObject *time_scan(PyObject *mod, PyObject *args)
+{
+    PyObject *ot, *oo, *orst;
+    Py_buffer vt, vo, vr;
+    Py_ssize_t e0, k, n, n_out = 0;
+    double tol, factor;
+    int threads, c, have_o = 0;
+    size_t n_restart = 0;
+    int gap_possible = 0;
+    time_job jobs[64];
+    (void)mod;
+    if (!PyArg_ParseTuple(args, "OOnnOddi:time_scan", &ot, &oo, &e0, &k, &orst, &tol, &factor, &threads)) return NULL;
+    if (PyObject_GetBuffer(ot, &vt, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (!is_f64(&vt)) {
+        PyBuffer_Release(&vt);
+        PyErr_SetString(PyExc_ValueError, "t must be contiguous float64");
+        return NULL;
+    }
+    n = vt.len / 8;
+    if (k < 1 || e0 < 0) {
+        PyBuffer_Release(&vt);
+        PyErr_SetString(PyExc_ValueError, "time_scan: k must be >= 1 and e0 >= 0");
+        return NULL;
+    }
+    if (oo != Py_None) {
+        n_out = n > e0 ? (n - e0 + k - 1) / k : 0;
+        if (get_f64(oo, &vo, n_out, 1, "t_out") < 0) {
+            PyBuffer_Release(&vt);
+            return NULL;
+        }
+        have_o = 1;
+    }
+    if (PyObject_GetBuffer(orst, &vr, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0 || vr.itemsize != 1 || vr.len != n) {
+        if (!PyErr_Occurred()) {
+            PyBuffer_Release(&vr);
+            PyErr_Format(PyExc_ValueError, "restart must be %zd contiguous writable bool values", n);
+        }
+        PyBuffer_Release(&vt);
+        if (have_o) PyBuffer_Release(&vo);
+        return NULL;
+    }
+    if (threads < 1) threads = 1;
+    if (threads > 64) threads = 64;
+    if (n < 65536) threads = 1; /* a thread's start costs more than the pass of a short log */
+    for (c = 0; c < threads; c++) {
+        time_job *j = &jobs[c];
+        memset(j, 0, sizeof *j);
+        j->t = (const double *)vt.buf;
+        j->n = (size_t)n;
+        j->a = (size_t)n * (size_t)c / (size_t)threads;
+        j->b = (size_t)n * (size_t)(c + 1) / (size_t)threads;
+        j->t_out = have_o ? (double *)vo.buf : NULL;
+        j->e0 = (size_t)e0;
+        j->k = (size_t)k;
+        j->restart = (unsigned char *)vr.buf;
+        j->tol = tol;
+        j->factor = factor;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    {
+#if OSP_THREADS
+        pthread_t tid[64];
+        int started[64] = {0};
+        for (c = 1; c < threads; c++) started[c] = pthread_create(&tid[c], NULL, time_worker, &jobs[c]) == 0;
+        time_chunk(&jobs[0]);
+        for (c = 1; c < threads; c++) {
+            if (started[c])
+                pthread_join(tid[c], NULL);
+            else
+                time_chunk(&jobs[c]); /* refused: this thread does it */
+        }
+#else
+        for (c = 0; c < threads; c++) time_chunk(&jobs[c]);
+#endif
+    }
+    Py_END_ALLOW_THREADS
+    for (c = 0; c < threads; c++) {
+        n_restart += jobs[c].n_restart;
+        gap_possible |= jobs[c].gap_possible;
+    }
+    PyBuffer_Release(&vt);
+    PyBuffer_Release(&vr);
+    if (have_o) PyBuffer_Release(&vo);
+    return Py_BuildValue("(nO)", (Py_ssize_t)n_restart, gap_possible ? Py_True : Py_False);
+}
+
 static PyObject *chi2_isf(PyObject *mod, PyObject *args)
 {
     double p;
@@ -1300,6 +1568,11 @@ static PyMethodDef module_methods[] = {
     {"_set_blocking", set_blocking, METH_VARARGS,
      "_set_blocking(block_rows, round_blocks) -> old\n--\n\nRows per block and blocks per round of the threaded "
      "batch (default 8192, 32); for tests.\n"},
+    {"time_scan", time_scan, METH_VARARGS,
+     "time_scan(t, t_out, e0, k, restart, tol, factor, threads) -> (n_restart, gap_possible)\n--\n\n"
+     "One parallel pass over a log's times t (n,): restart (n bools, zeros) gets 1 where the coning history\n"
+     "restarts (coning.restarts with tolerance tol), t_out (or None) the times t[e0::k], and gap_possible\n"
+     "is False only if io.log.time_gaps(t, factor=factor) has no gap. For estimate().\n"},
     {"chi2_isf", chi2_isf, METH_VARARGS,
      "chi2_isf(p, dof)\n--\n\nThe C core's chi-square upper quantile (osp_chi2_isf), for firmware thresholds.\n"},
     {"rls_run", rls_run, METH_VARARGS,
