@@ -19,6 +19,21 @@
 #define OSP_MONITOR_SSE2 0
 #endif
 
+/* AVX2 where the CPU has it, chosen at run time (osp_monitor.avx2, set by osp_monitor_init):
+ * the per-row path compiled twice, once for AVX2. The same operations in the same order --
+ * only their VEX encoding (three operands: no register copies, ~12 % fewer instructions of
+ * a monitored row) -- and AVX2 implies no FMA, so no multiply-add is contracted: the same
+ * bits (tests/test_monitor_c.py compares both). GNU C on x86 only (target attribute,
+ * __builtin_cpu_supports); never in a firmware build. -DOSP_NO_AVX2 turns it off. */
+#if OSP_MONITOR_SSE2 && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(OSP_NO_AVX2)
+#define OSP_MONITOR_AVX2 1
+#define OSP_TARGET_AVX2 __attribute__((target("avx2")))
+#define OSP_CLONED_INLINE inline __attribute__((always_inline)) /* a body inlined into both clones */
+#else
+#define OSP_MONITOR_AVX2 0
+#define OSP_CLONED_INLINE
+#endif
+
 /* Index of the lowest set bit of m != 0. */
 static int lowest_bit(uint32_t m)
 {
@@ -354,7 +369,7 @@ static osp_monitor_pattern *get_cached_pattern(osp_monitor *mon, uint32_t mask, 
 }
 
 /* The full pattern (most rows) without a call. */
-static osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
+static OSP_CLONED_INLINE osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
 {
     win = win && mon->win_differs;
     if (mask == mon->layout->full_mask) return win ? &mon->full_win : &mon->full;
@@ -619,8 +634,8 @@ static const double zero_row[2 * OSP_MAX_SENSORS]; /* now - 0: the formed sums t
  * the residuals, so every decision is the residual form's. With 100-count readings and
  * W = 50 the band is ~1e-7 of a threshold of ~30: the recomputation is rare. (A float
  * build, whose u is 2^-24, always takes the residuals.) */
-static void run_win_test(osp_monitor *mon, window_src *ws, uint32_t mask, double scale, const double *T,
-                         test_result *res)
+static OSP_CLONED_INLINE void run_win_test_body(osp_monitor *mon, window_src *ws, uint32_t mask, double scale,
+                                                const double *T, test_result *res)
 {
     const osp_mreal *cm = ws->cw_m;
     osp_monitor_pattern *p = get_pattern(mon, mask, 1);
@@ -711,6 +726,24 @@ static void run_win_test(osp_monitor *mon, window_src *ws, uint32_t mask, double
     }
 #endif
 }
+
+static void run_win_test_sse2(osp_monitor *mon, window_src *ws, uint32_t mask, double scale, const double *T,
+                              test_result *res)
+{
+    run_win_test_body(mon, ws, mask, scale, T, res);
+}
+#if OSP_MONITOR_AVX2
+static OSP_TARGET_AVX2 void run_win_test_avx2(osp_monitor *mon, window_src *ws, uint32_t mask, double scale,
+                                              const double *T, test_result *res)
+{
+    run_win_test_body(mon, ws, mask, scale, T, res);
+}
+/* avx2: a constant of each clone of monitor_step_body, so the branch folds away. */
+#define run_win_test(mon, ws, mask, scale, T, res) \
+    (avx2 ? run_win_test_avx2(mon, ws, mask, scale, T, res) : run_win_test_sse2(mon, ws, mask, scale, T, res))
+#else
+#define run_win_test(mon, ws, mask, scale, T, res) run_win_test_sse2(mon, ws, mask, scale, T, res)
+#endif
 
 #if OSP_WIN_SKIP
 /* The window test of U without its arithmetic, if the bound carried from its last
@@ -834,6 +867,10 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     if (mon->undetectable) mon->can_isolate = 0;
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
     mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
+#if OSP_MONITOR_AVX2
+    __builtin_cpu_init(); /* also when called from a constructor, before libgcc's own */
+    mon->avx2 = __builtin_cpu_supports("avx2") != 0;
+#endif
     for (j = 0; j < 3; j++)
         for (i = 0; i < 3; i++) mon->win_info_root[j][i] = sqrt(mon->win_info_diag[j] * mon->win_info_diag[i]);
     {
@@ -882,9 +919,10 @@ void osp_monitor_reset(osp_monitor *mon)
     memset(mon->ring, 0, ring_doubles(mon) * sizeof mon->ring[0]);
 }
 
-/* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator. */
-static unsigned monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
-                             osp_solution *sol)
+/* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator.
+ * avx2: compiled into the AVX2 clone (a constant: see OSP_MONITOR_AVX2). */
+static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const double counts[], const double squal[],
+                                                    osp_decision *dec, osp_solution *sol, const int avx2)
 {
     const osp_layout *lay = mon->layout;
     const osp_monitor_config *cfg = &mon->cfg;
@@ -908,6 +946,7 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
 #else
     (void)out_slot;
 #endif
+    (void)avx2; /* the clone's constant (only run_win_test reads it) */
     ws.now = ws.old = NULL;
     ws.cw = cw;
 #if OSP_MONITOR_FLOAT
@@ -1194,6 +1233,32 @@ static unsigned monitor_step(osp_monitor *mon, const double counts[], const doub
     dec->flags = flags;
     to_solution(&r, sol);
     return flags;
+}
+
+#undef run_win_test
+
+static unsigned monitor_step_sse2(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
+                                  osp_solution *sol)
+{
+    return monitor_step_body(mon, counts, squal, dec, sol, 0);
+}
+
+#if OSP_MONITOR_AVX2
+static OSP_TARGET_AVX2 unsigned monitor_step_avx2(osp_monitor *mon, const double counts[], const double squal[],
+                                                  osp_decision *dec, osp_solution *sol)
+{
+    return monitor_step_body(mon, counts, squal, dec, sol, 1);
+}
+#endif
+
+/* The clone this CPU runs (chosen once, by osp_monitor_init). */
+static inline unsigned monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec,
+                                    osp_solution *sol)
+{
+#if OSP_MONITOR_AVX2
+    if (mon->avx2) return monitor_step_avx2(mon, counts, squal, dec, sol);
+#endif
+    return monitor_step_sse2(mon, counts, squal, dec, sol);
 }
 
 unsigned osp_monitor_step(osp_monitor *mon, const double counts[], const double squal[], osp_decision *dec)

@@ -197,6 +197,7 @@ typedef struct osp_monitor {
     osp_mreal weight_m[OSP_MAX_SENSORS];        /**< the layout's w_i, in osp_mreal */
     osp_mreal weight2_m[OSP_MAX_SENSORS][2];    /**< {w_i, w_i}: one load per sensor in the residuals' SIMD loop */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
+    int avx2;                   /**< the per-row path's AVX2 clone runs (x86 GNU C builds whose CPU has it) */
     /* state */
     uint32_t excluded;          /**< sensors out */
     int hold[OSP_MAX_SENSORS];  /**< rows left of hold-off */

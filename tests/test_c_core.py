@@ -7,6 +7,7 @@ author would; nothing here needs the Python extension.
 from __future__ import annotations
 
 import os
+import platform
 import re
 import shutil
 import subprocess
@@ -124,6 +125,28 @@ def test_pattern_cache_layout_changes_no_decision(tmp_path):
         out.append(res.stdout.splitlines())
     assert len(out[0]) == 16001
     assert out[1] == out[0] and out[2] == out[0]
+
+
+def test_avx2_clone_decides_as_the_sse2_code_to_the_bit(tmp_path):
+    """The per-row path's AVX2 clone (chosen at run time on x86 with GNU C: the same
+    operations in VEX encoding, no FMA) against the plain SSE2 build (-DOSP_NO_AVX2): every
+    row of tests/c/monitor_trace.c the same flags, sensors, dof, chi2 and attitude, to the
+    bit. Needs a CPU with AVX2 (otherwise both builds run the same code)."""
+    cc = _compiler()
+    out, clone = [], []
+    for flags in ([], ["-DOSP_NO_AVX2"]):
+        exe = tmp_path / f"trace{len(out)}"
+        _build(cc, [ROOT / "tests" / "c" / "monitor_trace.c", *CORE_SOURCES], exe, STRICT + ["-O2", *flags])
+        res = _run(exe)
+        assert res.returncode == 0, res.stderr
+        out.append(res.stdout.splitlines())
+        clone.append(res.stderr.split())
+    assert clone[1] == ["avx2", "0"]
+    if clone[0] != ["avx2", "1"]:
+        if os.environ.get("CI") == "true" and platform.machine() in ("x86_64", "AMD64"):
+            pytest.fail(f"the AVX2 clone did not run on this x86-64 machine: {clone[0]}")
+        pytest.skip("no AVX2 clone here (not x86 with GNU C, or the CPU lacks AVX2)")
+    assert len(out[0]) == 16001 and out[0] == out[1]
 
 
 def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):

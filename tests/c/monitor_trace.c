@@ -6,7 +6,7 @@
  * pattern changes every few rows), a slow bias only the window sees, a spike, a stuck
  * sensor, readings of 40000 counts (the short form's rounding grows with them), and whole
  * counts of rounding sensors (the window's own weights). Prints one line per row and, last,
- * "window_alarms N rows N".
+ * "window_alarms N rows N"; on stderr whether the AVX2 clone of the per-row path ran.
  */
 #include <math.h>
 #include <stdio.h>
@@ -70,5 +70,6 @@ int main(void)
     run(1, 1.0, 50, 4000);
     run(0, 1.0, 7, 3000);
     printf("window_alarms %ld rows %ld\n", window_alarms, rows);
+    fprintf(stderr, "avx2 %d\n", mon.avx2); /* the clone that ran (tests/test_c_core.py) */
     return failures + checks; /* check.h's counters: unused here */
 }
