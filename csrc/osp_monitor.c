@@ -20,13 +20,18 @@
 #endif
 
 /* AVX2 where the CPU has it, chosen at run time (osp_monitor.avx2, set by osp_monitor_init):
- * the per-row path compiled twice, once for AVX2. The same operations in the same order --
- * only their VEX encoding (three operands: no register copies, ~12 % fewer instructions of
- * a monitored row) -- and AVX2 implies no FMA, so no multiply-add is contracted: the same
- * bits (tests/test_monitor_c.py compares both). GNU C on x86 only (target attribute,
- * __builtin_cpu_supports); never in a firmware build. -DOSP_NO_AVX2 turns it off. */
-#if OSP_MONITOR_SSE2 && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(OSP_NO_AVX2)
+ * the per-row path (monitor_step_body with its row test, run_win_test_body) compiled twice,
+ * once for AVX2. That clone runs the same operations in VEX encoding (three operands: no
+ * register copies) and its 2N-wide loops (readings and running sums, phi = L c, the row's
+ * residuals) two sensors per operation, each lane the same operation and every sum added
+ * in the SSE2 code's order; AVX2 implies no FMA, so nothing is contracted: the same bits
+ * (tests/test_c_core.py runs both on tests/c/monitor_trace.c). ~240 fewer instructions of a
+ * monitored row (bench_core, octant). GNU C (gcc, clang) on x86 only: target attribute,
+ * __builtin_cpu_supports; never in a firmware build. -DOSP_NO_AVX2 turns it off. */
+#if OSP_MONITOR_SSE2 && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(OSP_NO_AVX2) && \
+    OSP_MAX_SENSORS >= 2 /* pairs of sensors */
 #define OSP_MONITOR_AVX2 1
+#include <immintrin.h>
 #define OSP_TARGET_AVX2 __attribute__((target("avx2")))
 #define OSP_CLONED_INLINE inline __attribute__((always_inline)) /* a body inlined into both clones */
 #else
@@ -480,6 +485,68 @@ static double residual_x2_full(const osp_monitor *mon, const test_result *res)
 }
 #endif
 
+#if OSP_MONITOR_AVX2
+/* residual_x2_full two sensors per operation (osp_monitor.column4_m): each lane the same
+ * operations, and the pair's weighted squares added to the two-lane sum one sensor after
+ * the other, as there: the same bits. */
+static OSP_TARGET_AVX2 double residual_x2_full_avx2(const osp_monitor *mon, const test_result *res)
+{
+    const int N = mon->layout->n_sensors;
+    const __m256d P0 = _mm256_set1_pd(res->phi_m[0]), P1 = _mm256_set1_pd(res->phi_m[1]),
+                  P2 = _mm256_set1_pd(res->phi_m[2]);
+    const double *bt = mon->column4_m[0][0], *cp = res->c, *wp = mon->weight2_m[0];
+    __m128d acc = _mm_setzero_pd();
+    int j;
+    for (j = 0; j + 1 < N; j += 2, bt += 12, cp += 4, wp += 4) {
+        const __m256d v = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(bt), P0),
+                                                      _mm256_mul_pd(_mm256_loadu_pd(bt + 4), P1)),
+                                        _mm256_mul_pd(_mm256_loadu_pd(bt + 8), P2));
+        const __m256d r = _mm256_sub_pd(_mm256_loadu_pd(cp), v);
+        const __m256d q = _mm256_mul_pd(_mm256_loadu_pd(wp), _mm256_mul_pd(r, r));
+        acc = _mm_add_pd(_mm_add_pd(acc, _mm256_castpd256_pd128(q)), _mm256_extractf128_pd(q, 1));
+    }
+    if (j < N) { /* an odd last sensor: residual_x2_full's step */
+        const double *b2 = mon->column_m[j][0];
+        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(b2), _mm256_castpd256_pd128(P0)),
+                                                _mm_mul_pd(_mm_loadu_pd(b2 + 2), _mm256_castpd256_pd128(P1))),
+                                     _mm_mul_pd(_mm_loadu_pd(b2 + 4), _mm256_castpd256_pd128(P2)));
+        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cp), v);
+        acc = _mm_add_pd(acc, _mm_mul_pd(_mm_loadu_pd(wp), _mm_mul_pd(r, r)));
+    }
+    return _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
+}
+
+/* The row's phi = L c (run_row_test's SSE2 loop) two pairs of counts per operation: each
+ * pair's sum formed as there, and added to f0, f1, f2 pair after pair: the same bits. */
+static OSP_TARGET_AVX2 void gain_solve_avx2(const osp_layout *lay, const double *c, double phi[3])
+{
+    const int n2 = 2 * lay->n_sensors;
+    const double(*g)[2 * OSP_MAX_SENSORS] = (const double(*)[2 * OSP_MAX_SENSORS])lay->full.gain_rad_per_count;
+    __m128d f01 = _mm_setzero_pd(), f2 = _mm_setzero_pd();
+    int j;
+    for (j = 0; j + 3 < n2; j += 4) {
+        const __m256d ab = _mm256_loadu_pd(c + j);
+        const __m256d q0 = _mm256_mul_pd(_mm256_loadu_pd(g[0] + j), ab), q1 = _mm256_mul_pd(_mm256_loadu_pd(g[1] + j), ab),
+                      q2 = _mm256_mul_pd(_mm256_loadu_pd(g[2] + j), ab);
+        /* {pair j of f0, of f1, pair j + 2 of f0, of f1} and {pair j of f2 (twice), pair j + 2 (twice)} */
+        const __m256d s01 = _mm256_add_pd(_mm256_unpacklo_pd(q0, q1), _mm256_unpackhi_pd(q0, q1));
+        const __m256d s2 = _mm256_hadd_pd(q2, q2);
+        f01 = _mm_add_pd(_mm_add_pd(f01, _mm256_castpd256_pd128(s01)), _mm256_extractf128_pd(s01, 1));
+        f2 = _mm_add_sd(_mm_add_sd(f2, _mm256_castpd256_pd128(s2)), _mm256_extractf128_pd(s2, 1));
+    }
+    if (j < n2) { /* an odd last sensor */
+        const __m128d ab = _mm_loadu_pd(c + j);
+        const __m128d q0 = _mm_mul_pd(_mm_loadu_pd(g[0] + j), ab), q1 = _mm_mul_pd(_mm_loadu_pd(g[1] + j), ab),
+                      q2 = _mm_mul_pd(_mm_loadu_pd(g[2] + j), ab);
+        f01 = _mm_add_pd(f01, _mm_add_pd(_mm_unpacklo_pd(q0, q1), _mm_unpackhi_pd(q0, q1)));
+        f2 = _mm_add_sd(f2, _mm_add_sd(q2, _mm_unpackhi_pd(q2, q2)));
+    }
+    phi[0] = _mm_cvtsd_f64(f01);
+    phi[1] = _mm_cvtsd_f64(_mm_unpackhi_pd(f01, f01));
+    phi[2] = _mm_cvtsd_f64(f2);
+}
+#endif
+
 static void test_start(osp_monitor_pattern *p, uint32_t mask, const osp_mreal *cm, double scale, test_result *res)
 {
     res->pat = p;
@@ -502,7 +569,8 @@ static void test_start(osp_monitor_pattern *p, uint32_t mask, const osp_mreal *c
 #else
 #define OSP_ROW_TEST_INLINE
 #endif
-static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm, uint32_t mask, test_result *res)
+static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, const osp_mreal *cm, uint32_t mask,
+                                             test_result *res, const int avx2)
 {
     const osp_layout *lay = mon->layout;
     const int N = lay->n_sensors;
@@ -512,6 +580,7 @@ static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, 
     double btwc_fx[3];
     int k;
 #endif
+    (void)avx2; /* read only by the AVX2 clone */
     test_start(p, mask, cm, 1.0, res);
     if (!p->solved) return;
 #if OSP_SP_FPU
@@ -520,6 +589,11 @@ static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, 
     } else if (osp_btwc_fixed(lay, c, mask, p->fixed_max_sum, btwc_fx)) {
         for (k = 0; k < 3; k++)
             res->phi[k] = p->cov_rad2[k][0] * btwc_fx[0] + p->cov_rad2[k][1] * btwc_fx[1] + p->cov_rad2[k][2] * btwc_fx[2];
+    } else
+#endif
+#if OSP_MONITOR_AVX2
+    if (avx2 && mask == lay->full_mask) {
+        gain_solve_avx2(lay, c, res->phi);
     } else
 #endif
     if (mask == lay->full_mask) {
@@ -572,7 +646,11 @@ static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, 
     /* The row's chi2 is an output (to 1e-9 of the reference's): from the residuals. */
 #if OSP_MONITOR_SSE2
     if (mask == lay->full_mask) {
+#if OSP_MONITOR_AVX2
+        res->x2 = avx2 ? residual_x2_full_avx2(mon, res) : residual_x2_full(mon, res); /* r_done stays 0 */
+#else
         res->x2 = residual_x2_full(mon, res); /* r_done stays 0 */
+#endif
         return;
     }
 #endif
@@ -868,6 +946,11 @@ int osp_monitor_init(osp_monitor *mon, const osp_layout *lay, const osp_monitor_
     mon->exclusion = mon->can_isolate && cfg->max_excluded > 0;
     mon->inv_window = cfg->window > 0 ? 1.0 / cfg->window : 1.0;
 #if OSP_MONITOR_AVX2
+    for (i = 0; i < N; i++) {
+        int a, k;
+        for (k = 0; k < 3; k++)
+            for (a = 0; a < 2; a++) mon->column4_m[i / 2][k][2 * (i % 2) + a] = mon->column_m[i][k][a];
+    }
     __builtin_cpu_init(); /* also when called from a constructor, before libgcc's own */
     mon->avx2 = __builtin_cpu_supports("avx2") != 0;
 #endif
@@ -919,6 +1002,48 @@ void osp_monitor_reset(osp_monitor *mon)
     memset(mon->ring, 0, ring_doubles(mon) * sizeof mon->ring[0]);
 }
 
+#if OSP_MONITOR_AVX2
+/* monitor_step's validity and running-sum pass (squal NULL, a window) two sensors per
+ * operation: the same element-wise operations (and the maximum, which is exact in any
+ * order). Returns whether every sensor has a reading. */
+static OSP_TARGET_AVX2 int readings_and_sums_avx2(int N, const double *counts, const double *cum, double *now,
+                                                  double *c, double *cum_max)
+{
+    const __m256d abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+    const __m256d lim = _mm256_set1_pd(OSP_MAX_COUNT);
+    __m256d big = _mm256_set1_pd(*cum_max), all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+    __m128d all2, big2;
+    int j;
+    for (j = 0; j + 1 < N; j += 2) {
+        const __m256d v = _mm256_loadu_pd(counts + 2 * j);
+        const __m256d ok = _mm256_cmp_pd(_mm256_and_pd(v, abs_mask), lim, _CMP_LE_OS);
+        const __m256d ok2 = _mm256_and_pd(ok, _mm256_permute_pd(ok, 5)); /* both of each pair */
+        const __m256d vz = _mm256_and_pd(v, ok2);
+        const __m256d sum = _mm256_add_pd(_mm256_loadu_pd(cum + 2 * j), vz);
+        _mm256_storeu_pd(c + 2 * j, vz);
+        all = _mm256_and_pd(all, ok2);
+        _mm256_storeu_pd(now + 2 * j, sum);
+        big = _mm256_max_pd(big, _mm256_and_pd(sum, abs_mask));
+    }
+    all2 = _mm_and_pd(_mm256_castpd256_pd128(all), _mm256_extractf128_pd(all, 1));
+    big2 = _mm_max_pd(_mm256_castpd256_pd128(big), _mm256_extractf128_pd(big, 1));
+    if (j < N) { /* an odd last sensor: the SSE2 loop's step */
+        const __m128d abs2 = _mm256_castpd256_pd128(abs_mask);
+        const __m128d v = _mm_loadu_pd(counts + 2 * j);
+        const __m128d ok = _mm_cmple_pd(_mm_and_pd(v, abs2), _mm256_castpd256_pd128(lim));
+        const __m128d ok2 = _mm_and_pd(ok, _mm_shuffle_pd(ok, ok, 1));
+        const __m128d vz = _mm_and_pd(v, ok2);
+        const __m128d sum = _mm_add_pd(_mm_loadu_pd(cum + 2 * j), vz);
+        _mm_storeu_pd(c + 2 * j, vz);
+        all2 = _mm_and_pd(all2, ok2);
+        _mm_storeu_pd(now + 2 * j, sum);
+        big2 = _mm_max_pd(big2, _mm_and_pd(sum, abs2));
+    }
+    *cum_max = _mm_cvtsd_f64(_mm_max_sd(big2, _mm_unpackhi_pd(big2, big2))); /* no NaN: non-readings are 0 */
+    return _mm_movemask_pd(all2) == 3;
+}
+#endif
+
 /* osp_monitor_step; also hands the row's solved increment (of dec->used) to the estimator.
  * avx2: compiled into the AVX2 clone (a constant: see OSP_MONITOR_AVX2). */
 static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const double counts[], const double squal[],
@@ -946,7 +1071,7 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
 #else
     (void)out_slot;
 #endif
-    (void)avx2; /* the clone's constant (only run_win_test reads it) */
+    (void)avx2; /* the clone's constant (unread in a build without the clone) */
     ws.now = ws.old = NULL;
     ws.cw = cw;
 #if OSP_MONITOR_FLOAT
@@ -969,6 +1094,13 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
         double *now = mon->ring + (size_t)mon->ring_pos * (size_t)(2 * N);
         const double *cum = mon->ring + (size_t)(mon->ring_pos == 0 ? W : mon->ring_pos - 1) * (size_t)(2 * N);
         __m128d big = _mm_set1_pd(mon->cum_max), all = _mm_castsi128_pd(_mm_set1_epi64x(-1));
+        int every = 0;
+#if OSP_MONITOR_AVX2
+        if (avx2) {
+            every = readings_and_sums_avx2(N, counts, cum, now, c, &mon->cum_max);
+        } else
+#endif
+        {
         for (j = 0; j < N; j++) {
             const __m128d v = _mm_loadu_pd(counts + 2 * j);
             const __m128d ok = _mm_cmple_pd(_mm_and_pd(v, abs_mask), lim);
@@ -981,10 +1113,12 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
             big = _mm_max_pd(big, _mm_and_pd(sum, abs_mask));
         }
         mon->cum_max = _mm_cvtsd_f64(_mm_max_sd(big, _mm_unpackhi_pd(big, big))); /* no NaN: non-readings are 0 */
+        every = _mm_movemask_pd(all) == 3;
+        }
 #if OSP_WIN_SKIP
         mon->slack_unit = 2048.0 * OSP_U * mon->cum_max * mon->root_wsum;
 #endif
-        if (_mm_movemask_pd(all) == 3) {
+        if (every) {
             key_valid = lay->full_mask;
         } else { /* the bits sensor by sensor only when a reading is missing */
             for (j = 0; j < N; j++) {
@@ -1086,7 +1220,7 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
     if (!mon->exclusion || mon->suspended) {
         /* Too little redundancy to isolate (or max_excluded = 0): detect and flag only. */
         int fail_row, fail_win = 0;
-        run_row_test(mon, cv, c_m, key_valid, &r);
+        run_row_test(mon, cv, c_m, key_valid, &r, avx2);
         if (r.solved && r.dof < 1) flags |= OSP_FLAG_UNMONITORED;
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (W > 0) {
@@ -1127,7 +1261,7 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
 
     /* Monitor.step, line by line. */
     key = key_valid & ~mon->excluded;
-    run_row_test(mon, cv, c_m, key, &r);
+    run_row_test(mon, cv, c_m, key, &r, avx2);
     have_w = key_win != 0;
 #if OSP_WIN_SKIP
     if (W > 0) {
@@ -1173,7 +1307,7 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
                 break;
             }
             key2 = key & ~((uint32_t)1 << jbest);
-            run_row_test(mon, cv, c_m, key2, &r2);
+            run_row_test(mon, cv, c_m, key2, &r2, avx2);
             if (!r2.solved || r2.dof < 1) {
                 flags |= OSP_FLAG_UNRESOLVED;
                 break;
