@@ -465,6 +465,47 @@ static osp_mreal residuals(const osp_monitor *mon, test_result *res, const osp_m
     return x2;
 }
 
+#if OSP_MONITOR_AVX2
+/* residuals() two sensors per operation: each lane the same operations, and a pair's
+ * weighted squares (those of a sensor outside the mask ANDed to +0, which leaves a sum of
+ * non-negative terms, never -0, unchanged) added one sensor after the other: the same bits. */
+static OSP_TARGET_AVX2 double residuals_avx2(const osp_monitor *mon, test_result *res, const osp_mreal *wm)
+{
+    static const int64_t lanes[4][4] = {{0, 0, 0, 0}, {-1, -1, 0, 0}, {0, 0, -1, -1}, {-1, -1, -1, -1}};
+    const int N = mon->layout->n_sensors;
+    const uint32_t mask = res->mask;
+    const __m256d P0 = _mm256_set1_pd(res->phi_m[0]), P1 = _mm256_set1_pd(res->phi_m[1]),
+                  P2 = _mm256_set1_pd(res->phi_m[2]);
+    const double *bt = mon->column4_m[0][0], *cp = res->c;
+    double *rp = res->r[0];
+    __m128d acc = _mm_setzero_pd();
+    int j;
+    for (j = 0; j + 1 < N; j += 2, bt += 12, cp += 4, rp += 4) {
+        const __m256d v = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(bt), P0),
+                                                      _mm256_mul_pd(_mm256_loadu_pd(bt + 4), P1)),
+                                        _mm256_mul_pd(_mm256_loadu_pd(bt + 8), P2));
+        const __m256d r = _mm256_sub_pd(_mm256_loadu_pd(cp), v);
+        /* {w_j, w_j, w_j+1, w_j+1} */
+        const __m256d w = _mm256_permute4x64_pd(_mm256_castpd128_pd256(_mm_loadu_pd(wm + j)), 0x50);
+        const __m256d in = _mm256_castsi256_pd(_mm256_loadu_si256((const __m256i *)(const void *)lanes[(mask >> j) & 3u]));
+        const __m256d q = _mm256_and_pd(_mm256_mul_pd(w, _mm256_mul_pd(r, r)), in);
+        _mm256_storeu_pd(rp, r);
+        acc = _mm_add_pd(_mm_add_pd(acc, _mm256_castpd256_pd128(q)), _mm256_extractf128_pd(q, 1));
+    }
+    if (j < N) { /* an odd last sensor: residuals()'s step */
+        const double *b2 = mon->column_m[j][0];
+        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(b2), _mm256_castpd256_pd128(P0)),
+                                                _mm_mul_pd(_mm_loadu_pd(b2 + 2), _mm256_castpd256_pd128(P1))),
+                                     _mm_mul_pd(_mm_loadu_pd(b2 + 4), _mm256_castpd256_pd128(P2)));
+        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cp), v);
+        _mm_storeu_pd(rp, r);
+        if ((mask >> j) & 1u) acc = _mm_add_pd(acc, _mm_mul_pd(_mm_load1_pd(wm + j), _mm_mul_pd(r, r)));
+    }
+    res->r_done = 1;
+    return _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
+}
+#endif
+
 #if OSP_MONITOR_SSE2
 /* The row test's chi2 when every sensor is used (most rows): the residuals' arithmetic, the
  * same bits as residuals(), without storing them (a t_j that a decision needs recomputes
@@ -654,6 +695,12 @@ static OSP_ROW_TEST_INLINE void run_row_test(osp_monitor *mon, const double *c, 
         return;
     }
 #endif
+#if OSP_MONITOR_AVX2
+    if (avx2) {
+        res->x2 = residuals_avx2(mon, res, mon->weight_m);
+        return;
+    }
+#endif
     res->x2 = (double)residuals(mon, res, mon->weight_m);
 }
 
@@ -713,7 +760,7 @@ static const double zero_row[2 * OSP_MAX_SENSORS]; /* now - 0: the formed sums t
  * W = 50 the band is ~1e-7 of a threshold of ~30: the recomputation is rare. (A float
  * build, whose u is 2^-24, always takes the residuals.) */
 static OSP_CLONED_INLINE void run_win_test_body(osp_monitor *mon, window_src *ws, uint32_t mask, double scale,
-                                                const double *T, test_result *res)
+                                                const double *T, test_result *res, const int avx2)
 {
     const osp_mreal *cm = ws->cw_m;
     osp_monitor_pattern *p = get_pattern(mon, mask, 1);
@@ -721,6 +768,7 @@ static OSP_CLONED_INLINE void run_win_test_body(osp_monitor *mon, window_src *ws
     const osp_mreal(*P)[3] = (const osp_mreal(*)[3])p->cov_m;
     osp_mreal b0 = 0, b1 = 0, b2 = 0, S = 0, p0, p1, p2;
     uint32_t m;
+    (void)avx2; /* read only by the AVX2 clone */
     test_start(p, mask, cm, scale, res);
 #if OSP_WIN_SKIP
     mon->win_bound = OSP_INF;
@@ -792,7 +840,11 @@ static OSP_CLONED_INLINE void run_win_test_body(osp_monitor *mon, window_src *ws
     (void)T;
 #endif
     need_window_sums(ws); /* the residuals read every sensor's */
+#if OSP_MONITOR_AVX2
+    res->x2 = (avx2 ? residuals_avx2(mon, res, wm) : (double)residuals(mon, res, wm)) * scale;
+#else
     res->x2 = (double)residuals(mon, res, wm) * scale;
+#endif
 #if OSP_WIN_SKIP
     mon->win_bound = OSP_INF;
     if (res->dof >= 1 && res->x2 >= 0.0) {
@@ -808,13 +860,13 @@ static OSP_CLONED_INLINE void run_win_test_body(osp_monitor *mon, window_src *ws
 static void run_win_test_sse2(osp_monitor *mon, window_src *ws, uint32_t mask, double scale, const double *T,
                               test_result *res)
 {
-    run_win_test_body(mon, ws, mask, scale, T, res);
+    run_win_test_body(mon, ws, mask, scale, T, res, 0);
 }
 #if OSP_MONITOR_AVX2
 static OSP_TARGET_AVX2 void run_win_test_avx2(osp_monitor *mon, window_src *ws, uint32_t mask, double scale,
                                               const double *T, test_result *res)
 {
-    run_win_test_body(mon, ws, mask, scale, T, res);
+    run_win_test_body(mon, ws, mask, scale, T, res, 1);
 }
 /* avx2: a constant of each clone of monitor_step_body, so the branch folds away. */
 #define run_win_test(mon, ws, mask, scale, T, res) \
