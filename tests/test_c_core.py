@@ -105,7 +105,7 @@ def test_fast_window_test_decides_as_the_residuals_every_row(tmp_path):
         out[fast] = res.stdout.splitlines()
     assert out[1] == out[0]
     m = re.fullmatch(r"window_alarms (\d+) rows (\d+)", out[1][-1])
-    assert m and int(m.group(1)) >= 5 and int(m.group(2)) == 16000, out[1][-1]  # the window test does alarm
+    assert m and int(m.group(1)) >= 5 and int(m.group(2)) == 18000, out[1][-1]  # the window test does alarm
     assert sum(line.split()[3] != "0" for line in out[1][:-1]) > 100  # and exclusions follow
 
 
@@ -123,7 +123,7 @@ def test_pattern_cache_layout_changes_no_decision(tmp_path):
         res = _run(exe)
         assert res.returncode == 0, res.stderr
         out.append(res.stdout.splitlines())
-    assert len(out[0]) == 16001
+    assert len(out[0]) == 18001
     assert out[1] == out[0] and out[2] == out[0]
 
 
@@ -146,7 +146,7 @@ def test_avx2_clone_decides_as_the_sse2_code_to_the_bit(tmp_path):
         if os.environ.get("CI") == "true" and platform.machine() in ("x86_64", "AMD64"):
             pytest.fail(f"the AVX2 clone did not run on this x86-64 machine: {clone[0]}")
         pytest.skip("no AVX2 clone here (not x86 with GNU C, or the CPU lacks AVX2)")
-    assert len(out[0]) == 16001 and out[0] == out[1]
+    assert len(out[0]) == 18001 and out[0] == out[1]
 
 
 def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):

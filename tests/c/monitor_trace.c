@@ -4,8 +4,9 @@
  * skipped while its carried bound passes) must decide exactly as =0 (the residuals in every
  * row). Scenarios that exercise the window test: scattered missing readings (the window
  * pattern changes every few rows), a slow bias only the window sees, a spike, a stuck
- * sensor, readings of 40000 counts (the short form's rounding grows with them), and whole
- * counts of rounding sensors (the window's own weights). Prints one line per row and, last,
+ * sensor, readings of 40000 counts (the short form's rounding grows with them), whole
+ * counts of rounding sensors (the window's own weights), and seven sensors (an odd number:
+ * the AVX2 clone's last sensor of no pair). Prints one line per row and, last,
  * "window_alarms N rows N"; on stderr whether the AVX2 clone of the per-row path ran.
  */
 #include <math.h>
@@ -21,7 +22,7 @@ static osp_monitor mon;
 static osp_estimator est;
 static long window_alarms, rows;
 
-static void run(int rounding, double scale_counts, int window, int n)
+static void run(int rounding, double scale_counts, int window, int n, int n_sensors)
 {
     osp_sensor s[8];
     osp_monitor_config cfg;
@@ -29,7 +30,7 @@ static void run(int rounding, double scale_counts, int window, int n)
     int r, j;
     octant(s, 100.0);
     for (j = 0; j < 8; j++) s[j].rounding = rounding;
-    if (osp_layout_init(&lay, 8, s) != OSP_OK || osp_monitor_config_init(&cfg, 1e-3, 1e-2) != OSP_OK) return;
+    if (osp_layout_init(&lay, n_sensors, s) != OSP_OK || osp_monitor_config_init(&cfg, 1e-3, 1e-2) != OSP_OK) return;
     cfg.window = window;
     cfg.hold_off = 20;
     cfg.readmit_after = 10;
@@ -43,17 +44,17 @@ static void run(int rounding, double scale_counts, int window, int n)
         phi[1] = scale_counts * 0.003 * cos(0.013 * r);
         phi[2] = scale_counts * 0.001;
         osp_layout_predict(&lay, phi, c);
-        for (j = 0; j < 16; j++) c[j] += 0.35 * 1.7 * urand(); /* ~0.35 counts rms */
+        for (j = 0; j < 2 * n_sensors; j++) c[j] += 0.35 * 1.7 * urand(); /* ~0.35 counts rms */
         if (r > n / 5 && r < n / 3) c[4] += 0.25;          /* s2's slow bias: the window's */
         if (r == n / 2) c[9] += 40.0;                       /* a spike on s4 */
         if (r > 2 * n / 3 && r < 3 * n / 4) c[12] = c[13] = 0.0; /* s6 stuck at zero */
         if (rounding)
-            for (j = 0; j < 16; j++) { /* whole counts, the remainder carried */
+            for (j = 0; j < 2 * n_sensors; j++) { /* whole counts, the remainder carried */
                 const double v = c[j] + carry[j], k = floor(v + 0.5);
                 carry[j] = v - k;
                 c[j] = k;
             }
-        for (j = 0; j < 8; j++)
+        for (j = 0; j < n_sensors; j++)
             if (urand() > 0.98) c[2 * j] = c[2 * j + 1] = NAN; /* 1 % missing */
         osp_update_monitored(&est, &mon, c, NULL, &out, &d);
         if (d.flags & OSP_FLAG_SLOW) window_alarms++;
@@ -65,10 +66,11 @@ static void run(int rounding, double scale_counts, int window, int n)
 
 int main(void)
 {
-    run(0, 1.0, 50, 6000);
-    run(0, 100.0, 50, 3000); /* ~40000 counts per reading */
-    run(1, 1.0, 50, 4000);
-    run(0, 1.0, 7, 3000);
+    run(0, 1.0, 50, 6000, 8);
+    run(0, 100.0, 50, 3000, 8); /* ~40000 counts per reading */
+    run(1, 1.0, 50, 4000, 8);
+    run(0, 1.0, 7, 3000, 8);
+    run(1, 1.0, 50, 2000, 7); /* an odd number of sensors (the AVX2 clone's pairs and their last one) */
     printf("window_alarms %ld rows %ld\n", window_alarms, rows);
     fprintf(stderr, "avx2 %d\n", mon.avx2); /* the clone that ran (tests/test_c_core.py) */
     return failures + checks; /* check.h's counters: unused here */
