@@ -745,6 +745,106 @@ static const osp_gain *memo_gain(osp_estimator *est, uint32_t mask)
     return &est->memo[slot];
 }
 
+/* The Euler 1-sigma outside gimbal lock from R's entries, without trig, square roots or
+ * divisions but one (the general form below has four of each kind and sits on the parallel
+ * outputs pass of every row): 1 when written, 0 (nothing written) at or near gimbal lock or
+ * for a covariance with an inf or NaN, which osp_attitude_outputs leaves to sigma_general.
+ * With cy^2 = R00^2 + R10^2 (column 0 of R: cos psi_y (cos psi_z, sin psi_z)) and
+ * cz = R00/cy, sz = R10/cy, sy = -R20, the rows of J^-1 (see sigma_general) give, with
+ * w = (R00, R10) P_xy (R00, R10)^T = cy^2 u:
+ *   v_2 = w / cy^4,  v_1 = ((R10, -R00) P_xy (R10, -R00)^T) / cy^2,
+ *   v_0 = (sy / cy^2) (sy w / cy^2 + R00 (p02 + p20) + R10 (p12 + p21)) + p22,
+ * the same quantities as sigma_general's to rounding (a few ulp). */
+static inline int sigma_fast(const double quat[4], const double P[3][3], double sigma[3])
+{
+    const double w = quat[0], x = quat[1], y = quat[2], z = quat[3];
+    const double s = -2 * (x * z - w * y); /* -R20 = sin(psi_y), as euler_zyx_rad */
+    double r00, r10, c2, inv2, a, b, ab, wv, v0, v1, v2;
+    if (fabs(s) > OSP_GIMBAL_LOCK) return 0; /* the lock branch: |s| <= 1 here, sy = s */
+    r00 = 1 - 2 * (y * y + z * z);
+    r10 = 2 * (x * y + w * z);
+    c2 = r00 * r00 + r10 * r10; /* >= ~2e-12 outside the lock */
+    if (!(c2 > OSP_SIGMA_LOCK * OSP_SIGMA_LOCK)) return 0;
+    inv2 = 1.0 / c2;
+    a = r00 * r00;
+    b = r10 * r10;
+    ab = (r00 * r10) * (P[0][1] + P[1][0]);
+    wv = (a * P[0][0] + b * P[1][1]) + ab;
+    v0 = (s * inv2) * (s * (wv * inv2) + (r00 * (P[0][2] + P[2][0]) + r10 * (P[1][2] + P[2][1]))) + P[2][2];
+    /* v_0 holds every entry of P: finite v_0, finite P (an inf or NaN: the general form's
+     * products, as the reference). */
+    if (!isfinite(v0)) return 0;
+    v1 = ((b * P[0][0] + a * P[1][1]) - ab) * inv2;
+    v2 = wv * (inv2 * inv2);
+    sigma[0] = sqrt(v0 > 0.0 ? v0 : 0.0) * OSP_DEG_PER_RAD;
+    sigma[1] = isnan(v1) ? OSP_INF : sqrt(v1 > 0.0 ? v1 : 0.0) * OSP_DEG_PER_RAD;
+    sigma[2] = isnan(v2) ? OSP_INF : sqrt(v2 > 0.0 ? v2 : 0.0) * OSP_DEG_PER_RAD;
+    return 1;
+}
+
+/* The Euler 1-sigma of any state (gimbal lock and non-finite covariances included) from the
+ * Euler angles e and euler_zyx_rad's lock flag. */
+static void sigma_general(const double quat[4], const double e[3], int lock, const double P[3][3], double sigma[3])
+{
+    int i, j, k;
+    /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
+     * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
+     * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
+     * Computed from the chain's angles even in unsolved rows, as the reference. */
+    double cz, sz, cy, sy;
+    if (!lock) {
+        /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
+         * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
+        const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
+        const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
+        const double s = -2 * (quat[1] * quat[3] - quat[0] * quat[2]); /* -R20 = sin(psi_y), as euler_zyx_rad */
+        cy = sqrt(r00 * r00 + r10 * r10);
+        cz = r00 / cy;
+        sz = r10 / cy;
+        sy = s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s); /* sin(asin(s)) without the sin */
+    } else {
+        cz = cos(e[0]);
+        sz = sin(e[0]);
+        cy = cos(e[1]);
+        sy = sin(e[1]);
+    }
+    {
+        /* At gimbal lock psi_z and psi_x are not defined by the attitude (infinite
+         * 1-sigma), but psi_y still is: its row has no 1/cy. */
+        const int defined = fabs(cy) > OSP_SIGMA_LOCK;
+        const double inv_cy = defined ? 1.0 / cy : 0.0;
+        const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
+                     p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
+        /* v_i = r_i P r_i^T with the zeros of the rows skipped (for a finite P they add exact
+         * zeros) and what the rows share computed once: r_2 = (cz, sz, 0) / cy,
+         * r_1 = (-sz, cz, 0), r_0 = (sy / cy) (cz, sz, 0) + (0, 0, 1), so with
+         * u = (cz, sz) P_xy (cz, sz)^T: v_2 = u / cy^2, v_0 = (sy/cy)^2 u + (sy/cy) (cz (p02 + p20)
+         * + sz (p12 + p21)) + p22. */
+        const double czz = cz * cz, szz = sz * sz, czsz = cz * sz, o01 = czsz * (p01 + p10);
+        const double u = (czz * p00 + szz * p11) + o01, ty = sy * inv_cy;
+        double v[3];
+        v[0] = ty * (ty * u + (cz * (p02 + p20) + sz * (p12 + p21))) + p22;
+        v[1] = (szz * p00 + czz * p11) - o01;
+        v[2] = u * (inv_cy * inv_cy);
+        if (!isfinite(v[0])) {
+            /* v_0 has every entry of P (those of a zero coefficient as 0 * p, NaN for an
+             * infinite p): P has an inf or NaN, or the sum overflows. Then every product,
+             * as the reference's J^-1 P J^-T (where 0 * inf is NaN too). */
+            const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
+                                       {cz * inv_cy, sz * inv_cy, 0.0}};
+            for (i = 0; i < 3; i++) {
+                v[i] = 0.0;
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++) v[i] += rows[i][j] * P[j][k] * rows[i][k];
+            }
+        }
+        /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
+        sigma[0] = !defined || isnan(v[0]) ? OSP_INF : sqrt(v[0] > 0.0 ? v[0] : 0.0) * OSP_DEG_PER_RAD;
+        sigma[1] = isnan(v[1]) ? OSP_INF : sqrt(v[1] > 0.0 ? v[1] : 0.0) * OSP_DEG_PER_RAD;
+        sigma[2] = !defined || isnan(v[2]) ? OSP_INF : sqrt(v[2] > 0.0 ? v[2] : 0.0) * OSP_DEG_PER_RAD;
+    }
+}
+
 /* What a row outputs from the chain's state (quaternion, not sign-canonical, and covariance):
  * the attitude with w >= 0, Euler angles (if want_euler or sigma), the covariance copied to cov
  * and the Euler 1-sigma (each may be NULL); NaN attitude in an unsolved row. Shared by step()
@@ -753,9 +853,12 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
                           double euler_deg[3], double *cov, double *sigma)
 {
     double e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0;
+    int j, k, lock = 0, sigma_done = 0;
     /* Output: w >= 0 (docs/conventions.md §1). */
     for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
+    /* The usual 1-sigma before the angles: its operands are still in registers (the
+     * atan2/asin calls would spill them). */
+    if (sigma != NULL) sigma_done = sigma_fast(quat, P, sigma);
     if (want_euler || sigma != NULL) {
         lock = euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
@@ -763,64 +866,7 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
     if (cov != NULL)
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
-    if (sigma != NULL) {
-        /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
-         * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
-         * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
-         * Computed from the chain's angles even in unsolved rows, as the reference. */
-        double cz, sz, cy, sy;
-        if (!lock) {
-            /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
-             * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
-            const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
-            const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
-            const double s = -2 * (quat[1] * quat[3] - quat[0] * quat[2]); /* -R20 = sin(psi_y), as euler_zyx_rad */
-            cy = sqrt(r00 * r00 + r10 * r10);
-            cz = r00 / cy;
-            sz = r10 / cy;
-            sy = s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s); /* sin(asin(s)) without the sin */
-        } else {
-            cz = cos(e[0]);
-            sz = sin(e[0]);
-            cy = cos(e[1]);
-            sy = sin(e[1]);
-        }
-        {
-            /* At gimbal lock psi_z and psi_x are not defined by the attitude (infinite
-             * 1-sigma), but psi_y still is: its row has no 1/cy. */
-            const int defined = fabs(cy) > OSP_SIGMA_LOCK;
-            const double inv_cy = defined ? 1.0 / cy : 0.0;
-            const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
-                         p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
-            /* v_i = r_i P r_i^T with the zeros of the rows skipped (for a finite P they add exact
-             * zeros) and what the rows share computed once: r_2 = (cz, sz, 0) / cy,
-             * r_1 = (-sz, cz, 0), r_0 = (sy / cy) (cz, sz, 0) + (0, 0, 1), so with
-             * u = (cz, sz) P_xy (cz, sz)^T: v_2 = u / cy^2, v_0 = (sy/cy)^2 u + (sy/cy) (cz (p02 + p20)
-             * + sz (p12 + p21)) + p22. */
-            const double czz = cz * cz, szz = sz * sz, czsz = cz * sz, o01 = czsz * (p01 + p10);
-            const double u = (czz * p00 + szz * p11) + o01, ty = sy * inv_cy;
-            double v[3];
-            v[0] = ty * (ty * u + (cz * (p02 + p20) + sz * (p12 + p21))) + p22;
-            v[1] = (szz * p00 + czz * p11) - o01;
-            v[2] = u * (inv_cy * inv_cy);
-            if (!isfinite(v[0])) {
-                /* v_0 has every entry of P (those of a zero coefficient as 0 * p, NaN for an
-                 * infinite p): P has an inf or NaN, or the sum overflows. Then every product,
-                 * as the reference's J^-1 P J^-T (where 0 * inf is NaN too). */
-                const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
-                                           {cz * inv_cy, sz * inv_cy, 0.0}};
-                for (i = 0; i < 3; i++) {
-                    v[i] = 0.0;
-                    for (j = 0; j < 3; j++)
-                        for (k = 0; k < 3; k++) v[i] += rows[i][j] * P[j][k] * rows[i][k];
-                }
-            }
-            /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
-            sigma[0] = !defined || isnan(v[0]) ? OSP_INF : sqrt(v[0] > 0.0 ? v[0] : 0.0) * OSP_DEG_PER_RAD;
-            sigma[1] = isnan(v[1]) ? OSP_INF : sqrt(v[1] > 0.0 ? v[1] : 0.0) * OSP_DEG_PER_RAD;
-            sigma[2] = !defined || isnan(v[2]) ? OSP_INF : sqrt(v[2] > 0.0 ? v[2] : 0.0) * OSP_DEG_PER_RAD;
-        }
-    }
+    if (sigma != NULL && !sigma_done) sigma_general(quat, e, lock, P, sigma);
     if (unsolved) {
         quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
         euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
