@@ -9,6 +9,16 @@
 #include <math.h>
 #include <string.h>
 
+/* SSE2 (every x86-64) for the covariance recursion of the chain (cov_step): two entries per
+ * operation, each lane the scalar expression's operations in its order, so the SIMD and the
+ * portable build give the same bits. OSP_NO_SIMD: the portable code on x86 too. */
+#if defined(__SSE2__) && !defined(OSP_NO_SIMD)
+#include <emmintrin.h>
+#define OSP_SSE2 1
+#else
+#define OSP_SSE2 0
+#endif
+
 #define OSP_PI 3.14159265358979323846
 /* The same constants as numpy.degrees / numpy.radians (x * (180/pi), x * (pi/180)). */
 #define OSP_DEG_PER_RAD (180.0 / OSP_PI)
@@ -875,6 +885,49 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
 
 static inline void cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
 {
+#if OSP_SSE2
+    /* The portable arithmetic below, entry for entry, in pairs (lane 0, lane 1): T's columns as
+     * (row 0, row 1) pairs, row 2's (t20, t21) and t22, then P's upper triangle as (00, 01),
+     * (02, 12), (11, 22). Every lane sums ((a0 b0 + a1 b1) + a2 b2) + q as the scalar code does
+     * (a product with its operands swapped is the same product): the same bits with about half
+     * the instructions, on the blocked batch's in-order chain where the step was the largest
+     * part (~200 instructions a row). All of P, R and Q is read before P is written. */
+    const __m128d rc0 = _mm_set_pd(R[1][0], R[0][0]), rc1 = _mm_set_pd(R[1][1], R[0][1]),
+                  rc2 = _mm_set_pd(R[1][2], R[0][2]); /* (r0k, r1k) */
+    const __m128d r20 = _mm_set1_pd(R[2][0]), r21 = _mm_set1_pd(R[2][1]), r22 = _mm_set1_pd(R[2][2]);
+    const __m128d p0 = _mm_loadu_pd(&P[0][0]), p1 = _mm_loadu_pd(&P[1][0]), p2 = _mm_loadu_pd(&P[2][0]); /* (pk0, pk1) */
+    const double p02 = P[0][2], p12 = P[1][2], p22 = P[2][2];
+    const __m128d q0 = _mm_loadu_pd(&Q[0][0]), q1 = _mm_set_pd(Q[1][2], Q[0][2]), q2 = _mm_set_pd(Q[2][2], Q[1][1]);
+    /* (t0j, t1j) = (r00, r10) p0j + (r01, r11) p1j + (r02, r12) p2j */
+    const __m128d tc0 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(rc0, _mm_unpacklo_pd(p0, p0)), _mm_mul_pd(rc1, _mm_unpacklo_pd(p1, p1))),
+                                   _mm_mul_pd(rc2, _mm_unpacklo_pd(p2, p2)));
+    const __m128d tc1 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(rc0, _mm_unpackhi_pd(p0, p0)), _mm_mul_pd(rc1, _mm_unpackhi_pd(p1, p1))),
+                                   _mm_mul_pd(rc2, _mm_unpackhi_pd(p2, p2)));
+    const __m128d tc2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(rc0, _mm_set1_pd(p02)), _mm_mul_pd(rc1, _mm_set1_pd(p12))),
+                                   _mm_mul_pd(rc2, _mm_set1_pd(p22)));
+    /* (t20, t21) = r20 (p00, p01) + r21 (p10, p11) + r22 (p20, p21), and t22 */
+    const __m128d t2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(r20, p0), _mm_mul_pd(r21, p1)), _mm_mul_pd(r22, p2));
+    const double t22 = R[2][0] * p02 + R[2][1] * p12 + R[2][2] * p22;
+    /* (P00, P01) = t00 (r00, r10) + t01 (r01, r11) + t02 (r02, r12) + (q00, q01) */
+    const __m128d a = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_unpacklo_pd(tc0, tc0), rc0),
+                                                       _mm_mul_pd(_mm_unpacklo_pd(tc1, tc1), rc1)),
+                                            _mm_mul_pd(_mm_unpacklo_pd(tc2, tc2), rc2)),
+                                 q0);
+    /* (P02, P12) = (t00, t10) r20 + (t01, t11) r21 + (t02, t12) r22 + (q02, q12) */
+    const __m128d b = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(tc0, r20), _mm_mul_pd(tc1, r21)), _mm_mul_pd(tc2, r22)), q1);
+    /* (P11, P22) = (t10, t20) (r10, r20) + (t11, t21) (r11, r21) + (t12, t22) (r12, r22) + (q11, q22);
+     * _mm_shuffle_pd(x, y, 1): (x1, y0), 3: (x1, y1) */
+    const __m128d c = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_shuffle_pd(tc0, t2, 1), _mm_shuffle_pd(rc0, r20, 1)),
+                                                       _mm_mul_pd(_mm_shuffle_pd(tc1, t2, 3), _mm_shuffle_pd(rc1, r21, 1))),
+                                            _mm_mul_pd(_mm_shuffle_pd(tc2, _mm_set_sd(t22), 1), _mm_shuffle_pd(rc2, r22, 1))),
+                                 q2);
+    _mm_storeu_pd(&P[0][0], a);                       /* P00, P01 */
+    _mm_storeh_pd(&P[1][0], a);                       /* P10 = P01 */
+    _mm_storel_pd(&P[0][2], b);                       /* P02 */
+    _mm_storeu_pd(&P[1][1], _mm_shuffle_pd(c, b, 2)); /* P11, P12 */
+    _mm_storeu_pd(&P[2][0], b);                       /* P20 = P02, P21 = P12 */
+    _mm_storeh_pd(&P[2][2], c);                       /* P22 */
+#else
     /* T = R P, then P = T R^T + Q (its upper triangle, mirrored), each sum left to right:
      * ((a0 b0 + a1 b1) + a2 b2) (+ Q). Every input read into a local first: the stores to P
      * may not then reload R and Q (they could alias P as far as the compiler knows), and the
@@ -897,6 +950,7 @@ static inline void cov_step(const double R[3][3], double P[3][3], const double Q
     P[1][1] = t10 * r10 + t11 * r11 + t12 * r12 + q11;
     P[1][2] = P[2][1] = t10 * r20 + t11 * r21 + t12 * r22 + q12;
     P[2][2] = t20 * r20 + t21 * r21 + t22 * r22 + q22;
+#endif
 }
 
 void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3]) { cov_step(R, P, Q); }
