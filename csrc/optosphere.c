@@ -30,6 +30,14 @@
 /* |cos psi_y| at or below this: 1-sigma of psi_z, psi_x is infinite (as rotation.euler_zyx_jacobian_inv). */
 #define OSP_SIGMA_LOCK 1e-9
 
+#if defined(__GNUC__)
+#define OSP_INLINE_ALWAYS __attribute__((always_inline)) inline
+#define OSP_NOINLINE __attribute__((noinline))
+#else
+#define OSP_INLINE_ALWAYS inline
+#define OSP_NOINLINE
+#endif
+
 int osp_max_sensors(void) { return OSP_MAX_SENSORS; }
 
 /* ------------------------------------------------------------------ rotations */
@@ -84,8 +92,9 @@ static inline void quat_matrix(const double q[4], double R[3][3])
 void osp_quat_to_matrix(const double q[4], double R[3][3]) { quat_matrix(q, R); }
 
 /* Z-Y-X angles {psi_z, psi_y, psi_x} in radians, before the (-180, 180] wrap; returns 1 at
- * gimbal lock. */
-static int euler_zyx_rad(const double q[4], double e[3])
+ * gimbal lock. Inlined into each caller (as GCC did by itself before the 1-sigma's path got a
+ * function of its own). */
+static OSP_INLINE_ALWAYS int euler_zyx_rad(const double q[4], double e[3])
 {
     const double w = q[0], x = q[1], y = q[2], z = q[3];
     const double s = -2 * (x * z - w * y); /* -R20 = sin(psi_y) */
@@ -855,6 +864,28 @@ static void sigma_general(const double quat[4], const double e[3], int lock, con
     }
 }
 
+/* osp_attitude_outputs with the 1-sigma: the usual 1-sigma first, while its operands are
+ * still in registers (the atan2/asin calls would spill them). A function of its own (not
+ * inlined) so that the path without the 1-sigma, the plain loop's, compiles as before. */
+static OSP_NOINLINE void attitude_outputs_sigma(const double state[4], const double P[3][3], int unsolved,
+                                                double quat[4], double euler_deg[3], double *cov, double *sigma)
+{
+    double e[3] = {0.0, 0.0, 0.0};
+    int j, k, lock;
+    for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
+    k = sigma_fast(quat, P, sigma);
+    lock = euler_zyx_rad(quat, e);
+    euler_rad_to_deg(e, euler_deg);
+    if (!k) sigma_general(quat, e, lock, P, sigma);
+    if (cov != NULL)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
+    if (unsolved) {
+        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
+    }
+}
+
 /* What a row outputs from the chain's state (quaternion, not sign-canonical, and covariance):
  * the attitude with w >= 0, Euler angles (if want_euler or sigma), the covariance copied to cov
  * and the Euler 1-sigma (each may be NULL); NaN attitude in an unsolved row. Shared by step()
@@ -863,20 +894,20 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
                           double euler_deg[3], double *cov, double *sigma)
 {
     double e[3] = {0.0, 0.0, 0.0};
-    int j, k, lock = 0, sigma_done = 0;
+    int j, k;
+    if (sigma != NULL) {
+        attitude_outputs_sigma(state, P, unsolved, quat, euler_deg, cov, sigma);
+        return;
+    }
     /* Output: w >= 0 (docs/conventions.md §1). */
     for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
-    /* The usual 1-sigma before the angles: its operands are still in registers (the
-     * atan2/asin calls would spill them). */
-    if (sigma != NULL) sigma_done = sigma_fast(quat, P, sigma);
-    if (want_euler || sigma != NULL) {
-        lock = euler_zyx_rad(quat, e);
+    if (want_euler) {
+        euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
     }
     if (cov != NULL)
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
-    if (sigma != NULL && !sigma_done) sigma_general(quat, e, lock, P, sigma);
     if (unsolved) {
         quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
         euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
@@ -984,11 +1015,6 @@ void osp_chain_step(const double dq[4], double quat[4])
 /* step_rec is inlined into its two callers, each with its constants folded: step() is the
  * sequential loop's step as it was (no recording arguments passed or tested), and
  * osp_internal_record_step the blocked batch's (no row outputs). */
-#if defined(__GNUC__)
-#define OSP_INLINE_ALWAYS __attribute__((always_inline)) inline
-#else
-#define OSP_INLINE_ALWAYS inline
-#endif
 static OSP_INLINE_ALWAYS unsigned step_rec(osp_estimator *est, const double *c, uint32_t mask,
                                            const osp_solution *sol, int want_euler, double *quat, double *euler_deg,
                                            double *phi, double *cov, double *sigma, double *rec_dq, double *rec_q)
