@@ -795,8 +795,20 @@ static inline int sigma_fast(const double quat[4], const double P[3][3], double 
     if (!isfinite(v0)) return 0;
     v1 = ((b * P[0][0] + a * P[1][1]) - ab) * inv2;
     v2 = wv * (inv2 * inv2);
+#if OSP_SSE2
+    {
+        /* sigma_0 and sigma_1 in one square root: the row's division and square roots are
+         * most of its 1-sigma time (one divide/sqrt unit). max(v, 0) as the scalar
+         * v > 0.0 ? v : 0.0 (MAXPD returns its second operand, 0, for a NaN or -0 v): the
+         * same bits. */
+        const __m128d r = _mm_sqrt_pd(_mm_max_pd(_mm_set_pd(v1, v0), _mm_setzero_pd()));
+        _mm_storeu_pd(sigma, _mm_mul_pd(r, _mm_set1_pd(OSP_DEG_PER_RAD)));
+        if (isnan(v1)) sigma[1] = OSP_INF;
+    }
+#else
     sigma[0] = sqrt(v0 > 0.0 ? v0 : 0.0) * OSP_DEG_PER_RAD;
     sigma[1] = isnan(v1) ? OSP_INF : sqrt(v1 > 0.0 ? v1 : 0.0) * OSP_DEG_PER_RAD;
+#endif
     sigma[2] = isnan(v2) ? OSP_INF : sqrt(v2 > 0.0 ? v2 : 0.0) * OSP_DEG_PER_RAD;
     return 1;
 }
