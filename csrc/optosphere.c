@@ -9,6 +9,16 @@
 #include <math.h>
 #include <string.h>
 
+/* SSE2 (every x86-64) for the covariance recursion of the chain (cov_step): two entries per
+ * operation, each lane the scalar expression's operations in its order, so the SIMD and the
+ * portable build give the same bits. OSP_NO_SIMD: the portable code on x86 too. */
+#if defined(__SSE2__) && !defined(OSP_NO_SIMD)
+#include <emmintrin.h>
+#define OSP_SSE2 1
+#else
+#define OSP_SSE2 0
+#endif
+
 #define OSP_PI 3.14159265358979323846
 /* The same constants as numpy.degrees / numpy.radians (x * (180/pi), x * (pi/180)). */
 #define OSP_DEG_PER_RAD (180.0 / OSP_PI)
@@ -19,6 +29,14 @@
 #define OSP_GIMBAL_LOCK (1.0 - 1e-12)
 /* |cos psi_y| at or below this: 1-sigma of psi_z, psi_x is infinite (as rotation.euler_zyx_jacobian_inv). */
 #define OSP_SIGMA_LOCK 1e-9
+
+#if defined(__GNUC__)
+#define OSP_INLINE_ALWAYS __attribute__((always_inline)) inline
+#define OSP_NOINLINE __attribute__((noinline))
+#else
+#define OSP_INLINE_ALWAYS inline
+#define OSP_NOINLINE
+#endif
 
 int osp_max_sensors(void) { return OSP_MAX_SENSORS; }
 
@@ -74,8 +92,9 @@ static inline void quat_matrix(const double q[4], double R[3][3])
 void osp_quat_to_matrix(const double q[4], double R[3][3]) { quat_matrix(q, R); }
 
 /* Z-Y-X angles {psi_z, psi_y, psi_x} in radians, before the (-180, 180] wrap; returns 1 at
- * gimbal lock. */
-static int euler_zyx_rad(const double q[4], double e[3])
+ * gimbal lock. Inlined into each caller (as GCC did by itself before the 1-sigma's path got a
+ * function of its own). */
+static OSP_INLINE_ALWAYS int euler_zyx_rad(const double q[4], double e[3])
 {
     const double w = q[0], x = q[1], y = q[2], z = q[3];
     const double s = -2 * (x * z - w * y); /* -R20 = sin(psi_y) */
@@ -745,6 +764,140 @@ static const osp_gain *memo_gain(osp_estimator *est, uint32_t mask)
     return &est->memo[slot];
 }
 
+/* The Euler 1-sigma outside gimbal lock from R's entries, without trig, square roots or
+ * divisions but one (the general form below has four of each kind and sits on the parallel
+ * outputs pass of every row): 1 when written, 0 (nothing written) at or near gimbal lock or
+ * for a covariance with an inf or NaN, which osp_attitude_outputs leaves to sigma_general.
+ * With cy^2 = R00^2 + R10^2 (column 0 of R: cos psi_y (cos psi_z, sin psi_z)) and
+ * cz = R00/cy, sz = R10/cy, sy = -R20, the rows of J^-1 (see sigma_general) give, with
+ * w = (R00, R10) P_xy (R00, R10)^T = cy^2 u:
+ *   v_2 = w / cy^4,  v_1 = ((R10, -R00) P_xy (R10, -R00)^T) / cy^2,
+ *   v_0 = (sy / cy^2) (sy w / cy^2 + R00 (p02 + p20) + R10 (p12 + p21)) + p22,
+ * the same quantities as sigma_general's to rounding (a few ulp). */
+static inline int sigma_fast(const double quat[4], const double P[3][3], double sigma[3])
+{
+    const double w = quat[0], x = quat[1], y = quat[2], z = quat[3];
+    const double s = -2 * (x * z - w * y); /* -R20 = sin(psi_y), as euler_zyx_rad */
+    double r00, r10, c2, inv2, a, b, ab, wv, v0, v1, v2;
+    if (fabs(s) > OSP_GIMBAL_LOCK) return 0; /* the lock branch: |s| <= 1 here, sy = s */
+    r00 = 1 - 2 * (y * y + z * z);
+    r10 = 2 * (x * y + w * z);
+    c2 = r00 * r00 + r10 * r10; /* >= ~2e-12 outside the lock */
+    if (!(c2 > OSP_SIGMA_LOCK * OSP_SIGMA_LOCK)) return 0;
+    inv2 = 1.0 / c2;
+    a = r00 * r00;
+    b = r10 * r10;
+    ab = (r00 * r10) * (P[0][1] + P[1][0]);
+    wv = (a * P[0][0] + b * P[1][1]) + ab;
+    v0 = (s * inv2) * (s * (wv * inv2) + (r00 * (P[0][2] + P[2][0]) + r10 * (P[1][2] + P[2][1]))) + P[2][2];
+    /* v_0 holds every entry of P: finite v_0, finite P (an inf or NaN: the general form's
+     * products, as the reference). */
+    if (!isfinite(v0)) return 0;
+    v1 = ((b * P[0][0] + a * P[1][1]) - ab) * inv2;
+    v2 = wv * (inv2 * inv2);
+#if OSP_SSE2
+    {
+        /* sigma_0 and sigma_1 in one square root: the row's division and square roots are
+         * most of its 1-sigma time (one divide/sqrt unit). max(v, 0) as the scalar
+         * v > 0.0 ? v : 0.0 (MAXPD returns its second operand, 0, for a NaN or -0 v): the
+         * same bits. */
+        const __m128d r = _mm_sqrt_pd(_mm_max_pd(_mm_set_pd(v1, v0), _mm_setzero_pd()));
+        _mm_storeu_pd(sigma, _mm_mul_pd(r, _mm_set1_pd(OSP_DEG_PER_RAD)));
+        if (isnan(v1)) sigma[1] = OSP_INF;
+    }
+#else
+    sigma[0] = sqrt(v0 > 0.0 ? v0 : 0.0) * OSP_DEG_PER_RAD;
+    sigma[1] = isnan(v1) ? OSP_INF : sqrt(v1 > 0.0 ? v1 : 0.0) * OSP_DEG_PER_RAD;
+#endif
+    sigma[2] = isnan(v2) ? OSP_INF : sqrt(v2 > 0.0 ? v2 : 0.0) * OSP_DEG_PER_RAD;
+    return 1;
+}
+
+/* The Euler 1-sigma of any state (gimbal lock and non-finite covariances included) from the
+ * Euler angles e and euler_zyx_rad's lock flag. */
+static void sigma_general(const double quat[4], const double e[3], int lock, const double P[3][3], double sigma[3])
+{
+    int i, j, k;
+    /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
+     * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
+     * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
+     * Computed from the chain's angles even in unsolved rows, as the reference. */
+    double cz, sz, cy, sy;
+    if (!lock) {
+        /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
+         * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
+        const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
+        const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
+        const double s = -2 * (quat[1] * quat[3] - quat[0] * quat[2]); /* -R20 = sin(psi_y), as euler_zyx_rad */
+        cy = sqrt(r00 * r00 + r10 * r10);
+        cz = r00 / cy;
+        sz = r10 / cy;
+        sy = s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s); /* sin(asin(s)) without the sin */
+    } else {
+        cz = cos(e[0]);
+        sz = sin(e[0]);
+        cy = cos(e[1]);
+        sy = sin(e[1]);
+    }
+    {
+        /* At gimbal lock psi_z and psi_x are not defined by the attitude (infinite
+         * 1-sigma), but psi_y still is: its row has no 1/cy. */
+        const int defined = fabs(cy) > OSP_SIGMA_LOCK;
+        const double inv_cy = defined ? 1.0 / cy : 0.0;
+        const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
+                     p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
+        /* v_i = r_i P r_i^T with the zeros of the rows skipped (for a finite P they add exact
+         * zeros) and what the rows share computed once: r_2 = (cz, sz, 0) / cy,
+         * r_1 = (-sz, cz, 0), r_0 = (sy / cy) (cz, sz, 0) + (0, 0, 1), so with
+         * u = (cz, sz) P_xy (cz, sz)^T: v_2 = u / cy^2, v_0 = (sy/cy)^2 u + (sy/cy) (cz (p02 + p20)
+         * + sz (p12 + p21)) + p22. */
+        const double czz = cz * cz, szz = sz * sz, czsz = cz * sz, o01 = czsz * (p01 + p10);
+        const double u = (czz * p00 + szz * p11) + o01, ty = sy * inv_cy;
+        double v[3];
+        v[0] = ty * (ty * u + (cz * (p02 + p20) + sz * (p12 + p21))) + p22;
+        v[1] = (szz * p00 + czz * p11) - o01;
+        v[2] = u * (inv_cy * inv_cy);
+        if (!isfinite(v[0])) {
+            /* v_0 has every entry of P (those of a zero coefficient as 0 * p, NaN for an
+             * infinite p): P has an inf or NaN, or the sum overflows. Then every product,
+             * as the reference's J^-1 P J^-T (where 0 * inf is NaN too). */
+            const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
+                                       {cz * inv_cy, sz * inv_cy, 0.0}};
+            for (i = 0; i < 3; i++) {
+                v[i] = 0.0;
+                for (j = 0; j < 3; j++)
+                    for (k = 0; k < 3; k++) v[i] += rows[i][j] * P[j][k] * rows[i][k];
+            }
+        }
+        /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
+        sigma[0] = !defined || isnan(v[0]) ? OSP_INF : sqrt(v[0] > 0.0 ? v[0] : 0.0) * OSP_DEG_PER_RAD;
+        sigma[1] = isnan(v[1]) ? OSP_INF : sqrt(v[1] > 0.0 ? v[1] : 0.0) * OSP_DEG_PER_RAD;
+        sigma[2] = !defined || isnan(v[2]) ? OSP_INF : sqrt(v[2] > 0.0 ? v[2] : 0.0) * OSP_DEG_PER_RAD;
+    }
+}
+
+/* osp_attitude_outputs with the 1-sigma: the usual 1-sigma first, while its operands are
+ * still in registers (the atan2/asin calls would spill them). A function of its own (not
+ * inlined) so that the path without the 1-sigma, the plain loop's, compiles as before. */
+static OSP_NOINLINE void attitude_outputs_sigma(const double state[4], const double P[3][3], int unsolved,
+                                                double quat[4], double euler_deg[3], double *cov, double *sigma)
+{
+    double e[3] = {0.0, 0.0, 0.0};
+    int j, k, lock;
+    for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
+    k = sigma_fast(quat, P, sigma);
+    lock = euler_zyx_rad(quat, e);
+    euler_rad_to_deg(e, euler_deg);
+    if (!k) sigma_general(quat, e, lock, P, sigma);
+    if (cov != NULL)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
+    if (unsolved) {
+        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
+    }
+}
+
 /* What a row outputs from the chain's state (quaternion, not sign-canonical, and covariance):
  * the attitude with w >= 0, Euler angles (if want_euler or sigma), the covariance copied to cov
  * and the Euler 1-sigma (each may be NULL); NaN attitude in an unsolved row. Shared by step()
@@ -753,74 +906,20 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
                           double euler_deg[3], double *cov, double *sigma)
 {
     double e[3] = {0.0, 0.0, 0.0};
-    int i, j, k, lock = 0;
+    int j, k;
+    if (sigma != NULL) {
+        attitude_outputs_sigma(state, P, unsolved, quat, euler_deg, cov, sigma);
+        return;
+    }
     /* Output: w >= 0 (docs/conventions.md §1). */
     for (j = 0; j < 4; j++) quat[j] = state[0] < 0.0 ? -state[j] : state[j];
-    if (want_euler || sigma != NULL) {
-        lock = euler_zyx_rad(quat, e);
+    if (want_euler) {
+        euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
     }
     if (cov != NULL)
         for (j = 0; j < 3; j++)
             for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
-    if (sigma != NULL) {
-        /* 1-sigma of the Euler angles: d[psi_z, psi_y, psi_x] = J^-1 eps for a C-frame
-         * error eps, J = [e_z, Rz e_y, Rz Ry e_x] (rotation.euler_zyx_jacobian). Rows of
-         * J^-1: psi_z: [sy cz, sy sz, cy]/cy; psi_y: [-sz, cz, 0]; psi_x: [cz, sz, 0]/cy.
-         * Computed from the chain's angles even in unsolved rows, as the reference. */
-        double cz, sz, cy, sy;
-        if (!lock) {
-            /* cos/sin of the angles from R itself (no trig): psi_z = atan2(R10, R00) and
-             * cos(psi_y) = |(R00, R10)| >= ~1.4e-6 outside gimbal lock. */
-            const double r00 = 1 - 2 * (quat[2] * quat[2] + quat[3] * quat[3]);
-            const double r10 = 2 * (quat[1] * quat[2] + quat[0] * quat[3]);
-            const double s = -2 * (quat[1] * quat[3] - quat[0] * quat[2]); /* -R20 = sin(psi_y), as euler_zyx_rad */
-            cy = sqrt(r00 * r00 + r10 * r10);
-            cz = r00 / cy;
-            sz = r10 / cy;
-            sy = s > 1.0 ? 1.0 : (s < -1.0 ? -1.0 : s); /* sin(asin(s)) without the sin */
-        } else {
-            cz = cos(e[0]);
-            sz = sin(e[0]);
-            cy = cos(e[1]);
-            sy = sin(e[1]);
-        }
-        {
-            /* At gimbal lock psi_z and psi_x are not defined by the attitude (infinite
-             * 1-sigma), but psi_y still is: its row has no 1/cy. */
-            const int defined = fabs(cy) > OSP_SIGMA_LOCK;
-            const double inv_cy = defined ? 1.0 / cy : 0.0;
-            const double p00 = P[0][0], p01 = P[0][1], p02 = P[0][2], p10 = P[1][0], p11 = P[1][1], p12 = P[1][2],
-                         p20 = P[2][0], p21 = P[2][1], p22 = P[2][2];
-            /* v_i = r_i P r_i^T with the zeros of the rows skipped (for a finite P they add exact
-             * zeros) and what the rows share computed once: r_2 = (cz, sz, 0) / cy,
-             * r_1 = (-sz, cz, 0), r_0 = (sy / cy) (cz, sz, 0) + (0, 0, 1), so with
-             * u = (cz, sz) P_xy (cz, sz)^T: v_2 = u / cy^2, v_0 = (sy/cy)^2 u + (sy/cy) (cz (p02 + p20)
-             * + sz (p12 + p21)) + p22. */
-            const double czz = cz * cz, szz = sz * sz, czsz = cz * sz, o01 = czsz * (p01 + p10);
-            const double u = (czz * p00 + szz * p11) + o01, ty = sy * inv_cy;
-            double v[3];
-            v[0] = ty * (ty * u + (cz * (p02 + p20) + sz * (p12 + p21))) + p22;
-            v[1] = (szz * p00 + czz * p11) - o01;
-            v[2] = u * (inv_cy * inv_cy);
-            if (!isfinite(v[0])) {
-                /* v_0 has every entry of P (those of a zero coefficient as 0 * p, NaN for an
-                 * infinite p): P has an inf or NaN, or the sum overflows. Then every product,
-                 * as the reference's J^-1 P J^-T (where 0 * inf is NaN too). */
-                const double rows[3][3] = {{sy * cz * inv_cy, sy * sz * inv_cy, 1.0}, {-sz, cz, 0.0},
-                                           {cz * inv_cy, sz * inv_cy, 0.0}};
-                for (i = 0; i < 3; i++) {
-                    v[i] = 0.0;
-                    for (j = 0; j < 3; j++)
-                        for (k = 0; k < 3; k++) v[i] += rows[i][j] * P[j][k] * rows[i][k];
-                }
-            }
-            /* NaN (a NaN covariance) is no knowledge: infinite; a rounding-negative is 0. */
-            sigma[0] = !defined || isnan(v[0]) ? OSP_INF : sqrt(v[0] > 0.0 ? v[0] : 0.0) * OSP_DEG_PER_RAD;
-            sigma[1] = isnan(v[1]) ? OSP_INF : sqrt(v[1] > 0.0 ? v[1] : 0.0) * OSP_DEG_PER_RAD;
-            sigma[2] = !defined || isnan(v[2]) ? OSP_INF : sqrt(v[2] > 0.0 ? v[2] : 0.0) * OSP_DEG_PER_RAD;
-        }
-    }
     if (unsolved) {
         quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
         euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
@@ -829,6 +928,49 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
 
 static inline void cov_step(const double R[3][3], double P[3][3], const double Q[3][3])
 {
+#if OSP_SSE2
+    /* The portable arithmetic below, entry for entry, in pairs (lane 0, lane 1): T's columns as
+     * (row 0, row 1) pairs, row 2's (t20, t21) and t22, then P's upper triangle as (00, 01),
+     * (02, 12), (11, 22). Every lane sums ((a0 b0 + a1 b1) + a2 b2) + q as the scalar code does
+     * (a product with its operands swapped is the same product): the same bits with about half
+     * the instructions, on the blocked batch's in-order chain where the step was the largest
+     * part (~200 instructions a row). All of P, R and Q is read before P is written. */
+    const __m128d rc0 = _mm_set_pd(R[1][0], R[0][0]), rc1 = _mm_set_pd(R[1][1], R[0][1]),
+                  rc2 = _mm_set_pd(R[1][2], R[0][2]); /* (r0k, r1k) */
+    const __m128d r20 = _mm_set1_pd(R[2][0]), r21 = _mm_set1_pd(R[2][1]), r22 = _mm_set1_pd(R[2][2]);
+    const __m128d p0 = _mm_loadu_pd(&P[0][0]), p1 = _mm_loadu_pd(&P[1][0]), p2 = _mm_loadu_pd(&P[2][0]); /* (pk0, pk1) */
+    const double p02 = P[0][2], p12 = P[1][2], p22 = P[2][2];
+    const __m128d q0 = _mm_loadu_pd(&Q[0][0]), q1 = _mm_set_pd(Q[1][2], Q[0][2]), q2 = _mm_set_pd(Q[2][2], Q[1][1]);
+    /* (t0j, t1j) = (r00, r10) p0j + (r01, r11) p1j + (r02, r12) p2j */
+    const __m128d tc0 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(rc0, _mm_unpacklo_pd(p0, p0)), _mm_mul_pd(rc1, _mm_unpacklo_pd(p1, p1))),
+                                   _mm_mul_pd(rc2, _mm_unpacklo_pd(p2, p2)));
+    const __m128d tc1 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(rc0, _mm_unpackhi_pd(p0, p0)), _mm_mul_pd(rc1, _mm_unpackhi_pd(p1, p1))),
+                                   _mm_mul_pd(rc2, _mm_unpackhi_pd(p2, p2)));
+    const __m128d tc2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(rc0, _mm_set1_pd(p02)), _mm_mul_pd(rc1, _mm_set1_pd(p12))),
+                                   _mm_mul_pd(rc2, _mm_set1_pd(p22)));
+    /* (t20, t21) = r20 (p00, p01) + r21 (p10, p11) + r22 (p20, p21), and t22 */
+    const __m128d t2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(r20, p0), _mm_mul_pd(r21, p1)), _mm_mul_pd(r22, p2));
+    const double t22 = R[2][0] * p02 + R[2][1] * p12 + R[2][2] * p22;
+    /* (P00, P01) = t00 (r00, r10) + t01 (r01, r11) + t02 (r02, r12) + (q00, q01) */
+    const __m128d a = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_unpacklo_pd(tc0, tc0), rc0),
+                                                       _mm_mul_pd(_mm_unpacklo_pd(tc1, tc1), rc1)),
+                                            _mm_mul_pd(_mm_unpacklo_pd(tc2, tc2), rc2)),
+                                 q0);
+    /* (P02, P12) = (t00, t10) r20 + (t01, t11) r21 + (t02, t12) r22 + (q02, q12) */
+    const __m128d b = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(tc0, r20), _mm_mul_pd(tc1, r21)), _mm_mul_pd(tc2, r22)), q1);
+    /* (P11, P22) = (t10, t20) (r10, r20) + (t11, t21) (r11, r21) + (t12, t22) (r12, r22) + (q11, q22);
+     * _mm_shuffle_pd(x, y, 1): (x1, y0), 3: (x1, y1) */
+    const __m128d c = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_shuffle_pd(tc0, t2, 1), _mm_shuffle_pd(rc0, r20, 1)),
+                                                       _mm_mul_pd(_mm_shuffle_pd(tc1, t2, 3), _mm_shuffle_pd(rc1, r21, 1))),
+                                            _mm_mul_pd(_mm_shuffle_pd(tc2, _mm_set_sd(t22), 1), _mm_shuffle_pd(rc2, r22, 1))),
+                                 q2);
+    _mm_storeu_pd(&P[0][0], a);                       /* P00, P01 */
+    _mm_storeh_pd(&P[1][0], a);                       /* P10 = P01 */
+    _mm_storel_pd(&P[0][2], b);                       /* P02 */
+    _mm_storeu_pd(&P[1][1], _mm_shuffle_pd(c, b, 2)); /* P11, P12 */
+    _mm_storeu_pd(&P[2][0], b);                       /* P20 = P02, P21 = P12 */
+    _mm_storeh_pd(&P[2][2], c);                       /* P22 */
+#else
     /* T = R P, then P = T R^T + Q (its upper triangle, mirrored), each sum left to right:
      * ((a0 b0 + a1 b1) + a2 b2) (+ Q). Every input read into a local first: the stores to P
      * may not then reload R and Q (they could alias P as far as the compiler knows), and the
@@ -851,6 +993,7 @@ static inline void cov_step(const double R[3][3], double P[3][3], const double Q
     P[1][1] = t10 * r10 + t11 * r11 + t12 * r12 + q11;
     P[1][2] = P[2][1] = t10 * r20 + t11 * r21 + t12 * r22 + q12;
     P[2][2] = t20 * r20 + t21 * r21 + t22 * r22 + q22;
+#endif
 }
 
 void osp_cov_step(const double R[3][3], double P[3][3], const double Q[3][3]) { cov_step(R, P, Q); }
@@ -884,11 +1027,6 @@ void osp_chain_step(const double dq[4], double quat[4])
 /* step_rec is inlined into its two callers, each with its constants folded: step() is the
  * sequential loop's step as it was (no recording arguments passed or tested), and
  * osp_internal_record_step the blocked batch's (no row outputs). */
-#if defined(__GNUC__)
-#define OSP_INLINE_ALWAYS __attribute__((always_inline)) inline
-#else
-#define OSP_INLINE_ALWAYS inline
-#endif
 static OSP_INLINE_ALWAYS unsigned step_rec(osp_estimator *est, const double *c, uint32_t mask,
                                            const osp_solution *sol, int want_euler, double *quat, double *euler_deg,
                                            double *phi, double *cov, double *sigma, double *rec_dq, double *rec_q)
