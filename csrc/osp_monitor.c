@@ -26,7 +26,10 @@
  * residuals) two sensors per operation, each lane the same operation and every sum added
  * in the SSE2 code's order; AVX2 implies no FMA, so nothing is contracted: the same bits
  * (tests/test_c_core.py runs both on tests/c/monitor_trace.c). ~240 fewer instructions of a
- * monitored row (bench_core, octant). GNU C (gcc, clang) on x86 only: target attribute,
+ * monitored row (bench_core, octant). One difference of method, not of decisions: the clone
+ * computes the window test in every row (win_test_all_avx2) instead of skipping it by a
+ * carried bound; its short form's sums in four lanes round differently in the last bits,
+ * within the bound that lets the residuals decide near the threshold. GNU C (gcc, clang) on x86 only: target attribute,
  * __builtin_cpu_supports; never in a firmware build. -DOSP_NO_AVX2 turns it off. */
 #if OSP_MONITOR_SSE2 && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(OSP_NO_AVX2) && \
     OSP_MAX_SENSORS >= 2 /* pairs of sensors */
@@ -875,6 +878,94 @@ static OSP_TARGET_AVX2 void run_win_test_avx2(osp_monitor *mon, window_src *ws, 
 #define run_win_test(mon, ws, mask, scale, T, res) run_win_test_sse2(mon, ws, mask, scale, T, res)
 #endif
 
+/* The row's window test is that of every sensor, in the AVX2 clone: win_test_all_avx2
+ * (avx2 is a constant of each clone: the test folds away in the SSE2 one). */
+#if OSP_MONITOR_AVX2 && OSP_WIN_SKIP
+#define ALL_WIN(U) (avx2 && (U) != 0)
+#else
+#define ALL_WIN(U) 0
+#define win_test_all_avx2(mon, ws, mask, scale, T, res) ((void)0)
+#endif
+
+#if OSP_MONITOR_AVX2 && OSP_WIN_SKIP
+/* The window test of every sensor (the usual row: all read for W rows, none excluded) in
+ * the AVX2 clone, run in every such row instead of the skip by a carried bound: its short
+ * form two sensors per operation, S and b summed in four lanes. Each term then passes
+ * through at most N/2 + 4 <= N + 3 roundings, so run_win_test_body's error bound holds as
+ * it stands and every decision is the residual form's, as there (within the bound of the
+ * threshold the residuals decide). Why not the skip: the bound chain's sqrt and the branch
+ * on it wait for the whole row test, and its verdict changes every few rows (the bound
+ * grows by two row roots a row against a margin of ~2-3 rows), so the skip costs what the
+ * test costs; this test is ~2x cheaper than the SSE2 loop over the mask's bits. Leaves
+ * win_bound and the row's root +inf: a later skip (a row with a reading missing) starts
+ * from a computed test. */
+static OSP_TARGET_AVX2 void win_test_all_avx2(osp_monitor *mon, window_src *ws, uint32_t mask, double scale,
+                                               const double *T, test_result *res)
+{
+    static const int64_t lanes[4][4] = {{0, 0, 0, 0}, {-1, -1, 0, 0}, {0, 0, -1, -1}, {-1, -1, -1, -1}};
+    const int N = mon->layout->n_sensors;
+    osp_monitor_pattern *p = get_pattern(mon, mask, 1);
+    const double *wm = p->win ? mon->weight_win_m : mon->weight_m;
+    const double(*P)[3] = (const double(*)[3])p->cov_m;
+    const double *a = ws->ready ? ws->cw : ws->now, *z = ws->ready ? zero_row : ws->old;
+    const double *bt = mon->column4_m[0][0];
+    __m256d s4 = _mm256_setzero_pd(), q0 = s4, q1 = s4, q2 = s4;
+    __m128d s2, b01, b2x;
+    double S, b0, b1, b2, p0, p1, p2;
+    int j;
+    test_start(p, mask, ws->cw_m, scale, res);
+    mon->win_bound = OSP_INF;
+    if (!p->solved) return;
+    for (j = 0; j + 1 < N; j += 2, bt += 12) {
+        const __m256d v = _mm256_sub_pd(_mm256_loadu_pd(a + 2 * j), _mm256_loadu_pd(z + 2 * j));
+        /* {w_j, w_j, w_j+1, w_j+1} */
+        const __m256d w = _mm256_permute4x64_pd(_mm256_castpd128_pd256(_mm_loadu_pd(wm + j)), 0x50);
+        /* a sensor outside the mask: its terms +0, which leave every sum as it is */
+        const __m256d in = _mm256_castsi256_pd(_mm256_loadu_si256((const __m256i *)(const void *)lanes[(mask >> j) & 3u]));
+        const __m256d wv = _mm256_and_pd(_mm256_mul_pd(w, v), in);
+        s4 = _mm256_add_pd(s4, _mm256_mul_pd(wv, v));
+        q0 = _mm256_add_pd(q0, _mm256_mul_pd(wv, _mm256_loadu_pd(bt)));
+        q1 = _mm256_add_pd(q1, _mm256_mul_pd(wv, _mm256_loadu_pd(bt + 4)));
+        q2 = _mm256_add_pd(q2, _mm256_mul_pd(wv, _mm256_loadu_pd(bt + 8)));
+    }
+    /* Four lanes to two: {S, S}, {b0, b1}, {b2, b2} pairs */
+    s2 = _mm_add_pd(_mm256_castpd256_pd128(s4), _mm256_extractf128_pd(s4, 1));
+    b01 = _mm_hadd_pd(_mm_add_pd(_mm256_castpd256_pd128(q0), _mm256_extractf128_pd(q0, 1)),
+                      _mm_add_pd(_mm256_castpd256_pd128(q1), _mm256_extractf128_pd(q1, 1)));
+    b2x = _mm_add_pd(_mm256_castpd256_pd128(q2), _mm256_extractf128_pd(q2, 1));
+    if (j < N && ((mask >> j) & 1u)) { /* an odd last sensor: two lanes */
+        const double *c2 = mon->column_m[j][0];
+        const __m128d v = _mm_sub_pd(_mm_loadu_pd(a + 2 * j), _mm_loadu_pd(z + 2 * j));
+        const __m128d wv = _mm_mul_pd(_mm_load1_pd(wm + j), v);
+        const __m128d r0 = _mm_mul_pd(wv, _mm_loadu_pd(c2)), r1 = _mm_mul_pd(wv, _mm_loadu_pd(c2 + 2));
+        s2 = _mm_add_pd(s2, _mm_mul_pd(wv, v));
+        b01 = _mm_add_pd(b01, _mm_hadd_pd(r0, r1));
+        b2x = _mm_add_pd(b2x, _mm_mul_pd(wv, _mm_loadu_pd(c2 + 4)));
+    }
+    S = _mm_cvtsd_f64(_mm_add_sd(s2, _mm_unpackhi_pd(s2, s2)));
+    b0 = _mm_cvtsd_f64(b01);
+    b1 = _mm_cvtsd_f64(_mm_unpackhi_pd(b01, b01));
+    b2 = _mm_cvtsd_f64(_mm_add_sd(b2x, _mm_unpackhi_pd(b2x, b2x)));
+    p0 = P[0][0] * b0 + P[0][1] * b1 + P[0][2] * b2;
+    p1 = P[1][0] * b0 + P[1][1] * b1 + P[1][2] * b2;
+    p2 = P[2][0] * b0 + P[2][1] * b1 + P[2][2] * b2;
+    res->phi[0] = res->phi_m[0] = p0;
+    res->phi[1] = res->phi_m[1] = p1;
+    res->phi[2] = res->phi_m[2] = p2;
+    if (res->dof >= 1) {
+        const double u = OSP_U;
+        const double x2 = (S - (p0 * b0 + p1 * b1 + p2 * b2)) * scale;
+        const double bound = 2.0 * u * S * scale * ((N + 4) + p->kappa * (2 * N + 14)) + 4.0 * u * fabs(x2);
+        if (fabs(x2 - T[res->dof]) > 2.0 * bound + 1e-9 * T[res->dof]) {
+            res->x2 = x2;
+            return;
+        }
+    }
+    need_window_sums(ws); /* near the threshold (or no dof): the residuals decide */
+    res->x2 = residuals_avx2(mon, res, wm) * scale;
+}
+#endif
+
 #if OSP_WIN_SKIP
 /* The window test of U without its arithmetic, if the bound carried from its last
  * computation (plus the rows in and out, plus the slack) stays below its threshold: then it
@@ -1277,14 +1368,19 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (W > 0) {
 #if OSP_WIN_SKIP
-            root_in = row_root(mon, &r, key_valid, key_valid);
-            root_out = mon->row_root[out_slot];
-            mon->row_root[slot] = root_in;
-            if (key_win && !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw))
+            if (ALL_WIN(key_win)) {
+                mon->row_root[slot] = OSP_INF;
+                win_test_all_avx2(mon, &ws, key_win, inv_w, T, &rw);
+            } else {
+                root_in = row_root(mon, &r, key_valid, key_valid);
+                root_out = mon->row_root[out_slot];
+                mon->row_root[slot] = root_in;
+                if (key_win && !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw))
+                    run_win_test(mon, &ws, key_win, inv_w, T, &rw);
+            }
 #else
-            if (key_win)
+            if (key_win) run_win_test(mon, &ws, key_win, inv_w, T, &rw);
 #endif
-                run_win_test(mon, &ws, key_win, inv_w, T, &rw);
             if (key_win) fail_win = rw.solved && rw.dof >= 1 && rw.x2 > T[rw.dof];
 #if OSP_WIN_SKIP
             else
@@ -1316,17 +1412,22 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
     run_row_test(mon, cv, c_m, key, &r, avx2);
     have_w = key_win != 0;
 #if OSP_WIN_SKIP
-    if (W > 0) {
-        root_in = row_root(mon, &r, key, key_valid);
-        root_out = mon->row_root[out_slot];
-        mon->row_root[slot] = root_in;
+    if (have_w && ALL_WIN(key & key_win)) {
+        mon->row_root[slot] = OSP_INF;
+        win_test_all_avx2(mon, &ws, key & key_win, inv_w, T, &rw);
+    } else {
+        if (W > 0) {
+            root_in = row_root(mon, &r, key, key_valid);
+            root_out = mon->row_root[out_slot];
+            mon->row_root[slot] = root_in;
+        }
+        if (!have_w) mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
+        if (have_w && !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw))
+            run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
     }
-    if (!have_w) mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
-    if (have_w && !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw))
 #else
-    if (have_w)
+    if (have_w) run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
 #endif
-        run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
     tested = r.solved && r.dof >= 1;
     if (!r.solved) {
         /* unsolvable: nothing to test, the estimator flags the row */
