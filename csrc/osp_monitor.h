@@ -91,7 +91,8 @@ typedef double osp_mreal;
 /**
  * The window test's fast path (1, the default of double builds): its statistic as
  * (S - b^T P b) / W with a rounding bound (the residuals only near the threshold), and the
- * test skipped in rows where a bound carried from its last computation shows it passes.
+ * test skipped in rows where a bound carried from its last computation shows it passes
+ * (the AVX2 clone of x86 builds computes the short form in every row instead: cheaper there).
  * Every decision is that of computing the residuals in every row (0, the float builds'
  * default, where the bounds would be too loose to pay): tests/test_c_core.py builds both
  * and compares them row by row.
