@@ -171,16 +171,19 @@ def test_convert_from_a_pipe_names_the_value_that_does_not_fit(tmp_path, capsys)
     os.mkfifo(fifo)
 
     def feed():
+        # With a comment line after the header, as Log.write puts the motion model there: the
+        # error names IN's own line (review: it named OUT and the line of OUT's CSV form).
+        header, rest = (tmp_path / "log.csv").read_bytes().split(b"\n", 1)
         with open(fifo, "wb") as f:
-            f.write((tmp_path / "log.csv").read_bytes())
+            f.write(header + b"\n# motion_model: fixed-axis\n" + rest)
 
     th = threading.Thread(target=feed, daemon=True)
     th.start()
     assert main(["convert", str(fifo), str(tmp_path / "out.parquet"), "--quiet"]) == 2
     th.join(timeout=20)
     err = capsys.readouterr().err.strip().splitlines()
-    # Data row 299 990 (0-based) is line 299 992 (header = line 1).
-    assert len(err) == 1 and "out.parquet: line 299992, column s1_dx: 2147483648 is beyond" in err[0], err
+    # Data row 299 990 (0-based) is line 299 993 of the pipe (header = line 1, then the comment).
+    assert len(err) == 1 and f"{fifo}: line 299993, column s1_dx: 2147483648 is beyond" in err[0], err
     assert not (tmp_path / "out.parquet").exists()
 
 

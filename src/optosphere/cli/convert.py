@@ -58,7 +58,7 @@ def run(a) -> int:
     with prog.stage(f"converting {src} -> {dst}"):
         while True:
             try:
-                rows = _convert(pieces, dst, names, types, required, fixed, table_writer, EXACT)
+                rows = _convert(pieces, src, dst, names, types, required, fixed, table_writer, EXACT)
                 break
             except parquet.MissingValue as exc:
                 if exc.column not in names or not required[names.index(exc.column)]:
@@ -73,20 +73,33 @@ def run(a) -> int:
     return EXIT_OK
 
 
-def _convert(pieces, dst: Path, names, types, required, fixed, table_writer, exact: int) -> int:
+def _convert(pieces, src: Path, dst: Path, names, types, required, fixed, table_writer, exact: int) -> int:
     """One pass of the conversion of the table's ``pieces``; returns the rows written.
     ``fixed``: per column a Parquet type (for a column of whole numbers in the first piece;
-    ``"float64"`` for any) or None."""
+    ``"float64"`` for any) or None.  A value the writer refuses is named by its line in IN."""
+    from ..io import parquet
+
     rows = 0
     writer = None
     try:
-        for data, _, _ in pieces:
+        for data, line_of_row, _ in pieces:
             if writer is None:
                 decimals = [_decimals(c, data[:, j], None if types is None else types[j], exact)
                             for j, c in enumerate(names)]
                 given = [f if d == 0 or f == "float64" else None for f, d in zip(fixed, decimals)]
                 writer = table_writer(dst, names, decimals, required=required, types=given)
-            writer.write(data)
+            try:
+                writer.write(data)
+            except (parquet.UnfitValue, parquet.MissingValue) as exc:
+                # The writer names the row in OUT's CSV form; the user fixes IN, whose line
+                # differs where IN has comment or blank lines (found in review: a log with its
+                # motion-model comment was named one line off, in a file never written).
+                if exc.row is None:
+                    raise
+                line = line_of_row(exc.row - 2 - rows)
+                if isinstance(exc, parquet.UnfitValue):
+                    raise parquet.UnfitValue(exc.column, exc.reason, exc.needs, path=src, row=line) from None
+                raise parquet.MissingValue(exc.column, path=src, row=line) from None
             rows += len(data)
         writer.close()
         writer = None
