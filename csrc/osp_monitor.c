@@ -30,9 +30,13 @@
  * computes the window test in every row (win_test_all_avx2) instead of skipping it by a
  * carried bound; its short form's sums in four lanes round differently in the last bits,
  * within the bound that lets the residuals decide near the threshold. GNU C (gcc, clang) on x86 only: target attribute,
- * __builtin_cpu_supports; never in a firmware build. -DOSP_NO_AVX2 turns it off. */
-#if OSP_MONITOR_SSE2 && defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !defined(OSP_NO_AVX2) && \
-    OSP_MAX_SENSORS >= 2 /* pairs of sensors */
+ * __builtin_cpu_supports; never in a firmware build. -DOSP_NO_AVX2 turns it off. Not on
+ * 32-bit x86 (its x87 arithmetic in the SSE2 code's scalar sums would differ from the clone's
+ * SSE arithmetic), not on Windows (MinGW GCC spills 256-bit registers to 16-byte aligned stack
+ * slots with aligned moves: GCC bug 54412) and not on macOS (Apple's toolchain does not always
+ * provide __builtin_cpu_supports' ___cpu_model): the SSE2 code there. */
+#if OSP_MONITOR_SSE2 && defined(__GNUC__) && defined(__x86_64__) && !defined(_WIN32) && !defined(__APPLE__) && \
+    !defined(OSP_NO_AVX2) && OSP_MAX_SENSORS >= 2 /* pairs of sensors */
 #define OSP_MONITOR_AVX2 1
 #include <immintrin.h>
 #define OSP_TARGET_AVX2 __attribute__((target("avx2")))

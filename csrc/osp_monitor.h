@@ -199,9 +199,10 @@ typedef struct osp_monitor {
     osp_mreal weight2_m[OSP_MAX_SENSORS][2];    /**< {w_i, w_i}: one load per sensor in the residuals' SIMD loop */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
     int avx2;                   /**< the per-row path's AVX2 clone runs (x86 GNU C builds whose CPU has it) */
-#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__)) && !OSP_MONITOR_FLOAT
+#if (defined(__x86_64__) || defined(_M_X64)) && !OSP_MONITOR_FLOAT
     /** column_m of sensor pairs {2p, 2p + 1}: [p][k] = {B_2p e_k (dx, dy), B_2p+1 e_k}, the
-     *  AVX2 clone's residual loads (x86 GNU C double builds only) */
+     *  AVX2 clone's residual loads (read by x86-64 GNU C builds off Windows and macOS; in every
+     *  x86-64 double build, so that the struct's layout does not depend on the compiler) */
     double column4_m[(OSP_MAX_SENSORS + 1) / 2][3][4];
 #endif
     /* state */
