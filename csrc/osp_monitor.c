@@ -1154,12 +1154,12 @@ void osp_monitor_reset(osp_monitor *mon)
  * operation: the same element-wise operations (and the maximum, which is exact in any
  * order). Returns whether every sensor has a reading. */
 static OSP_TARGET_AVX2 int readings_and_sums_avx2(int N, const double *counts, const double *cum, double *now,
-                                                  double *c, double *cum_max)
+                                                  double *c)
 {
     const __m256d abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
     const __m256d lim = _mm256_set1_pd(OSP_MAX_COUNT);
-    __m256d big = _mm256_set1_pd(*cum_max), all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-    __m128d all2, big2;
+    __m256d all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+    __m128d all2;
     int j;
     for (j = 0; j + 1 < N; j += 2) {
         const __m256d v = _mm256_loadu_pd(counts + 2 * j);
@@ -1170,10 +1170,8 @@ static OSP_TARGET_AVX2 int readings_and_sums_avx2(int N, const double *counts, c
         _mm256_storeu_pd(c + 2 * j, vz);
         all = _mm256_and_pd(all, ok2);
         _mm256_storeu_pd(now + 2 * j, sum);
-        big = _mm256_max_pd(big, _mm256_and_pd(sum, abs_mask));
     }
     all2 = _mm_and_pd(_mm256_castpd256_pd128(all), _mm256_extractf128_pd(all, 1));
-    big2 = _mm_max_pd(_mm256_castpd256_pd128(big), _mm256_extractf128_pd(big, 1));
     if (j < N) { /* an odd last sensor: the SSE2 loop's step */
         const __m128d abs2 = _mm256_castpd256_pd128(abs_mask);
         const __m128d v = _mm_loadu_pd(counts + 2 * j);
@@ -1184,9 +1182,7 @@ static OSP_TARGET_AVX2 int readings_and_sums_avx2(int N, const double *counts, c
         _mm_storeu_pd(c + 2 * j, vz);
         all2 = _mm_and_pd(all2, ok2);
         _mm_storeu_pd(now + 2 * j, sum);
-        big2 = _mm_max_pd(big2, _mm_and_pd(sum, abs2));
     }
-    *cum_max = _mm_cvtsd_f64(_mm_max_sd(big2, _mm_unpackhi_pd(big2, big2))); /* no NaN: non-readings are 0 */
     return _mm_movemask_pd(all2) == 3;
 }
 #endif
@@ -1244,7 +1240,8 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
         int every = 0;
 #if OSP_MONITOR_AVX2
         if (avx2) {
-            every = readings_and_sums_avx2(N, counts, cum, now, c, &mon->cum_max);
+            /* No max|cum| (the carried bound's slack): this clone never skips the window test. */
+            every = readings_and_sums_avx2(N, counts, cum, now, c);
         } else
 #endif
         {
@@ -1261,10 +1258,10 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
         }
         mon->cum_max = _mm_cvtsd_f64(_mm_max_sd(big, _mm_unpackhi_pd(big, big))); /* no NaN: non-readings are 0 */
         every = _mm_movemask_pd(all) == 3;
-        }
 #if OSP_WIN_SKIP
         mon->slack_unit = 2048.0 * OSP_U * mon->cum_max * mon->root_wsum;
 #endif
+        }
         if (every) {
             key_valid = lay->full_mask;
         } else { /* the bits sensor by sensor only when a reading is missing */
@@ -1379,7 +1376,8 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
                 root_in = row_root(mon, &r, key_valid, key_valid);
                 root_out = mon->row_root[out_slot];
                 mon->row_root[slot] = root_in;
-                if (key_win && !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw))
+                /* (never the carried bound in the AVX2 clone: it keeps no slack for it) */
+                if (key_win && (avx2 || !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw)))
                     run_win_test(mon, &ws, key_win, inv_w, T, &rw);
             }
 #else
@@ -1426,7 +1424,8 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
             mon->row_root[slot] = root_in;
         }
         if (!have_w) mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
-        if (have_w && !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw))
+        /* (never the carried bound in the AVX2 clone: it keeps no slack for it) */
+        if (have_w && (avx2 || !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw)))
             run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
     }
 #else
