@@ -383,8 +383,17 @@ static osp_monitor_pattern *get_cached_pattern(osp_monitor *mon, uint32_t mask, 
 /* The full pattern (most rows) without a call. */
 static OSP_CLONED_INLINE osp_monitor_pattern *get_pattern(osp_monitor *mon, uint32_t mask, int win)
 {
+    int slot;
     win = win && mon->win_differs;
     if (mask == mon->layout->full_mask) return win ? &mon->full_win : &mon->full;
+    /* get_cached_pattern's first look (the pattern of its kind fetched last) without the
+     * call: with readings missing the window's pattern is not the full one in most rows, and
+     * mostly the one before. The same clock and stamps as there. */
+    slot = mon->last_slot[win];
+    if (mon->cache_stamp[slot] != 0 && mon->cache_key[slot] == ((uint64_t)mask | (uint64_t)win << 32)) {
+        mon->cache_stamp[slot] = ++mon->clock;
+        return &mon->cache[slot];
+    }
     return get_cached_pattern(mon, mask, win);
 }
 
