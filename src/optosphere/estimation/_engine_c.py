@@ -61,8 +61,8 @@ class Outputs:
     track is written): the same memory for every piece.  Fresh arrays for every piece are
     ~57 MB for 262 144 rows with monitor and 1-sigma, memory the C library returns to the
     system when they are freed and the kernel zeroes page by page when the next piece writes
-    them (~0.1 ms a MB in the 2 MB pages NumPy asks the kernel for, ~0.4 ms in 4 KB pages,
-    on the 2-core VM of the benchmarks).  The track that ``batch`` returns
+    them (~0.03-0.1 ms a MB in the 2 MB pages NumPy asks the kernel for, ~0.4 ms in 4 KB pages,
+    on the 2-core VMs of the benchmarks).  The track that ``batch`` returns
     with ``out`` is views of these arrays: valid until they are given to ``batch`` again.
 
     Attributes

@@ -97,8 +97,8 @@ class TrackBuffers:
 
     Fresh arrays for every piece are ~57 MB for 262 144 rows with monitor and 1-sigma, which
     the C library returns to the system when they are freed and the kernel zeroes page by
-    page when the next piece is written into them (~0.1 ms a MB in the 2 MB pages NumPy asks
-    for, ~0.4 ms in 4 KB pages, on the 2-core VM of the benchmarks: ~0.1 s of CPU for a
+    page when the next piece is written into them (~0.03-0.1 ms a MB in the 2 MB pages NumPy asks
+    for, ~0.4 ms in 4 KB pages, on the 2-core VMs of the benchmarks: <= 0.1 s of CPU for a
     1-hour log).  A consumer that writes the tracks behind
     the estimate (one being written while the next is estimated) keeps two sets in use (three
     when a short last piece is joined to the one before).  Give it to
