@@ -901,17 +901,16 @@ static OSP_TARGET_AVX2 void run_win_test_avx2(osp_monitor *mon, window_src *ws, 
 #endif
 
 #if OSP_MONITOR_AVX2 && OSP_WIN_SKIP
-/* The window test of every sensor (the usual row: all read for W rows, none excluded) in
- * the AVX2 clone, run in every such row instead of the skip by a carried bound: its short
- * form two sensors per operation, S and b summed in four lanes. Each term then passes
- * through at most N/2 + 4 <= N + 3 roundings, so run_win_test_body's error bound holds as
- * it stands and every decision is the residual form's, as there (within the bound of the
- * threshold the residuals decide). Why not the skip: the bound chain's sqrt and the branch
- * on it wait for the whole row test, and its verdict changes every few rows (the bound
- * grows by two row roots a row against a margin of ~2-3 rows), so the skip costs what the
- * test costs; this test is ~2x cheaper than the SSE2 loop over the mask's bits. Leaves
- * win_bound and the row's root +inf: a later skip (a row with a reading missing) starts
- * from a computed test. */
+/* The window test of the sensors in `mask` in the AVX2 clone, run in every row instead of
+ * the skip by a carried bound: its short form two sensors per operation (sensors outside
+ * the mask ANDed to +0), S and b summed in four lanes. Each term then passes through at most
+ * N/2 + 4 roundings (N/2 + 5 for an odd N's last sensor), <= N + 3 for every N >= 2, so
+ * run_win_test_body's error bound holds as it stands: where the short form passes by more
+ * than twice that bound the residual form passes too. Only that verdict is taken from it;
+ * any other goes to run_win_test_body. Why not the skip: the bound chain's sqrt and the
+ * branch on it wait for the whole row test, and its verdict changes every few rows (the
+ * bound grows by two row roots a row against a margin of ~2-3 rows), so the skip costs what
+ * the test costs; this test is ~2x cheaper than the SSE2 loop over the mask's bits. */
 static OSP_TARGET_AVX2 void win_test_all_avx2(osp_monitor *mon, window_src *ws, uint32_t mask, double scale,
                                                const double *T, test_result *res)
 {
@@ -965,17 +964,21 @@ static OSP_TARGET_AVX2 void win_test_all_avx2(osp_monitor *mon, window_src *ws, 
     res->phi[0] = res->phi_m[0] = p0;
     res->phi[1] = res->phi_m[1] = p1;
     res->phi[2] = res->phi_m[2] = p2;
-    if (res->dof >= 1) {
+    if (res->dof >= 1 && mon->excluded == 0) {
         const double u = OSP_U;
         const double x2 = (S - (p0 * b0 + p1 * b1 + p2 * b2)) * scale;
         const double bound = 2.0 * u * S * scale * ((N + 4) + p->kappa * (2 * N + 14)) + 4.0 * u * fabs(x2);
-        if (fabs(x2 - T[res->dof]) > 2.0 * bound + 1e-9 * T[res->dof]) {
-            res->x2 = x2;
+        if (T[res->dof] - x2 > 2.0 * bound + 1e-9 * T[res->dof]) {
+            res->x2 = x2; /* passes, far below the threshold */
             return;
         }
     }
-    need_window_sums(ws); /* near the threshold (or no dof): the residuals decide */
-    res->x2 = residuals_avx2(mon, res, wm) * scale;
+    /* Near the threshold, above it, or with sensors excluded (whose re-admission reads this
+     * test's phi): the SSE2 code's arithmetic (run_win_test_body, its sums in its order), so
+     * that phi, the residuals and every t_j have the SSE2 build's bits. This clone's four-lane
+     * b differs from that in the last bits, and so would the residuals computed from it: a
+     * statistic at its threshold was once decided otherwise (found in review). */
+    run_win_test_avx2(mon, ws, mask, scale, T, res);
 }
 #endif
 

@@ -92,7 +92,8 @@ typedef double osp_mreal;
  * The window test's fast path (1, the default of double builds): its statistic as
  * (S - b^T P b) / W with a rounding bound (the residuals only near the threshold), and the
  * test skipped in rows where a bound carried from its last computation shows it passes
- * (the AVX2 clone of x86 builds computes the short form in every row instead: cheaper there).
+ * (the AVX2 clone of x86-64 GNU C builds off Windows and macOS computes the short form in every
+ * row instead, and takes only a pass far below the threshold from its own sums: cheaper there).
  * Every decision is that of computing the residuals in every row (0, the float builds'
  * default, where the bounds would be too loose to pay): tests/test_c_core.py builds both
  * and compares them row by row.
@@ -198,7 +199,7 @@ typedef struct osp_monitor {
     osp_mreal weight_m[OSP_MAX_SENSORS];        /**< the layout's w_i, in osp_mreal */
     osp_mreal weight2_m[OSP_MAX_SENSORS][2];    /**< {w_i, w_i}: one load per sensor in the residuals' SIMD loop */
     double inv_window;          /**< 1 / cfg.window (1 without the window test) */
-    int avx2;                   /**< the per-row path's AVX2 clone runs (x86 GNU C builds whose CPU has it) */
+    int avx2;                   /**< the per-row path's AVX2 clone runs (x86-64 GNU C builds off Windows and macOS, whose CPU has it) */
 #if (defined(__x86_64__) || defined(_M_X64)) && !OSP_MONITOR_FLOAT
     /** column_m of sensor pairs {2p, 2p + 1}: [p][k] = {B_2p e_k (dx, dy), B_2p+1 e_k}, the
      *  AVX2 clone's residual loads (read by x86-64 GNU C builds off Windows and macOS; in every

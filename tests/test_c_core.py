@@ -106,7 +106,8 @@ def test_fast_window_test_decides_as_the_residuals_every_row(tmp_path):
     assert out[1] == out[0]
     m = re.fullmatch(r"window_alarms (\d+) rows (\d+)", out[1][-1])
     assert m and int(m.group(1)) >= 5 and int(m.group(2)) == 18000, out[1][-1]  # the window test does alarm
-    assert sum(line.split()[3] != "0" for line in out[1][:-1]) > 100  # and exclusions follow
+    rows = [line for line in out[1][:-1] if not line.startswith("flip")]
+    assert sum(line.split()[3] != "0" for line in rows) > 100  # and exclusions follow
 
 
 def test_pattern_cache_layout_changes_no_decision(tmp_path):
@@ -123,7 +124,7 @@ def test_pattern_cache_layout_changes_no_decision(tmp_path):
         res = _run(exe)
         assert res.returncode == 0, res.stderr
         out.append(res.stdout.splitlines())
-    assert len(out[0]) == 18001
+    assert len(out[0]) == 18041
     assert out[1] == out[0] and out[2] == out[0]
 
 
@@ -131,7 +132,10 @@ def test_avx2_clone_decides_as_the_sse2_code_to_the_bit(tmp_path):
     """The per-row path's AVX2 clone (chosen at run time on x86 with GNU C: the same
     operations in VEX encoding, no FMA) against the plain SSE2 build (-DOSP_NO_AVX2): every
     row of tests/c/monitor_trace.c the same flags, sensors, dof, chi2 and attitude, to the
-    bit. Needs a CPU with AVX2 (otherwise both builds run the same code)."""
+    bit, and the same flip points: the thresholds, found by bisection, at which a window test
+    near its threshold changes its verdict (the clone's own four-lane sums decide only far
+    below the threshold; review found a statistic at its threshold decided otherwise when its
+    residuals came from them). Needs a CPU with AVX2 (otherwise both builds run the same code)."""
     cc = _compiler()
     out, clone = [], []
     for flags in ([], ["-DOSP_NO_AVX2"]):
@@ -146,7 +150,10 @@ def test_avx2_clone_decides_as_the_sse2_code_to_the_bit(tmp_path):
         if os.environ.get("CI") == "true" and platform.machine() in ("x86_64", "AMD64"):
             pytest.fail(f"the AVX2 clone did not run on this x86-64 machine: {clone[0]}")
         pytest.skip("no AVX2 clone here (not x86 with GNU C, or the CPU lacks AVX2)")
-    assert len(out[0]) == 18001 and out[0] == out[1]
+    assert len(out[0]) == 18041 and out[0] == out[1]
+    flips = [line.split() for line in out[0] if line.startswith("flip")]
+    # 40 rows; in some the window decides (flags & 16, SLOW), in some the row test.
+    assert len(flips) == 40 and 5 <= sum(int(f[4]) & 16 != 0 for f in flips) <= 35
 
 
 def test_entry_points_are_reentrant_under_thread_sanitizer(tmp_path):
