@@ -876,6 +876,21 @@ static void sigma_general(const double quat[4], const double e[3], int lock, con
     }
 }
 
+/* The end of a row's outputs: the covariance copied to cov (if not NULL) and NaN attitude in
+ * an unsolved row (osp_attitude_outputs, attitude_outputs_sigma). */
+static OSP_INLINE_ALWAYS void outputs_end(const double P[3][3], int unsolved, double quat[4], double euler_deg[3],
+                                          double *cov)
+{
+    int j, k;
+    if (cov != NULL)
+        for (j = 0; j < 3; j++)
+            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
+    if (unsolved) {
+        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
+        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
+    }
+}
+
 /* osp_attitude_outputs with the 1-sigma: the usual 1-sigma first, while its operands are
  * still in registers (the atan2/asin calls would spill them). A function of its own (not
  * inlined) so that the path without the 1-sigma, the plain loop's, compiles as before. */
@@ -889,13 +904,7 @@ static OSP_NOINLINE void attitude_outputs_sigma(const double state[4], const dou
     lock = euler_zyx_rad(quat, e);
     euler_rad_to_deg(e, euler_deg);
     if (!k) sigma_general(quat, e, lock, P, sigma);
-    if (cov != NULL)
-        for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
-    if (unsolved) {
-        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
-        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
-    }
+    outputs_end(P, unsolved, quat, euler_deg, cov);
 }
 
 /* What a row outputs from the chain's state (quaternion, not sign-canonical, and covariance):
@@ -906,7 +915,7 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
                           double euler_deg[3], double *cov, double *sigma)
 {
     double e[3] = {0.0, 0.0, 0.0};
-    int j, k;
+    int j;
     if (sigma != NULL) {
         attitude_outputs_sigma(state, P, unsolved, quat, euler_deg, cov, sigma);
         return;
@@ -917,13 +926,7 @@ void osp_attitude_outputs(const double state[4], const double P[3][3], int unsol
         euler_zyx_rad(quat, e);
         euler_rad_to_deg(e, euler_deg);
     }
-    if (cov != NULL)
-        for (j = 0; j < 3; j++)
-            for (k = 0; k < 3; k++) cov[3 * j + k] = P[j][k];
-    if (unsolved) {
-        quat[0] = quat[1] = quat[2] = quat[3] = OSP_NAN;
-        euler_deg[0] = euler_deg[1] = euler_deg[2] = OSP_NAN;
-    }
+    outputs_end(P, unsolved, quat, euler_deg, cov);
 }
 
 static inline void cov_step(const double R[3][3], double P[3][3], const double Q[3][3])

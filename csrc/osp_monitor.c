@@ -482,6 +482,29 @@ static osp_mreal residuals(const osp_monitor *mon, test_result *res, const osp_m
 }
 
 #if OSP_MONITOR_AVX2
+/* A sensor pair's residuals c - B phi (osp_monitor.column4_m, P_k = {phi_k} x 4), each lane
+ * the SSE2 loops' operations in their order: ((B0 phi0 + B1 phi1) + B2 phi2), then c - that. */
+static inline OSP_TARGET_AVX2 __m256d pair_residuals_avx2(const double *bt, const double *cp, __m256d P0, __m256d P1,
+                                                         __m256d P2)
+{
+    const __m256d v = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(bt), P0),
+                                                  _mm256_mul_pd(_mm256_loadu_pd(bt + 4), P1)),
+                                    _mm256_mul_pd(_mm256_loadu_pd(bt + 8), P2));
+    return _mm256_sub_pd(_mm256_loadu_pd(cp), v);
+}
+
+/* The same for an odd N's last sensor (osp_monitor.column_m, two lanes). */
+static inline OSP_TARGET_AVX2 __m128d odd_residual_avx2(const double *b2, const double *cp, __m256d P0, __m256d P1,
+                                                       __m256d P2)
+{
+    const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(b2), _mm256_castpd256_pd128(P0)),
+                                            _mm_mul_pd(_mm_loadu_pd(b2 + 2), _mm256_castpd256_pd128(P1))),
+                                 _mm_mul_pd(_mm_loadu_pd(b2 + 4), _mm256_castpd256_pd128(P2)));
+    return _mm_sub_pd(_mm_loadu_pd(cp), v);
+}
+#endif
+
+#if OSP_MONITOR_AVX2
 /* residuals() two sensors per operation: each lane the same operations, and a pair's
  * weighted squares (those of a sensor outside the mask ANDed to +0, which leaves a sum of
  * non-negative terms, never -0, unchanged) added one sensor after the other: the same bits. */
@@ -497,10 +520,7 @@ static OSP_TARGET_AVX2 double residuals_avx2(const osp_monitor *mon, test_result
     __m128d acc = _mm_setzero_pd();
     int j;
     for (j = 0; j + 1 < N; j += 2, bt += 12, cp += 4, rp += 4) {
-        const __m256d v = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(bt), P0),
-                                                      _mm256_mul_pd(_mm256_loadu_pd(bt + 4), P1)),
-                                        _mm256_mul_pd(_mm256_loadu_pd(bt + 8), P2));
-        const __m256d r = _mm256_sub_pd(_mm256_loadu_pd(cp), v);
+        const __m256d r = pair_residuals_avx2(bt, cp, P0, P1, P2);
         /* {w_j, w_j, w_j+1, w_j+1} */
         const __m256d w = _mm256_permute4x64_pd(_mm256_castpd128_pd256(_mm_loadu_pd(wm + j)), 0x50);
         const __m256d in = _mm256_castsi256_pd(_mm256_loadu_si256((const __m256i *)(const void *)lanes[(mask >> j) & 3u]));
@@ -510,10 +530,7 @@ static OSP_TARGET_AVX2 double residuals_avx2(const osp_monitor *mon, test_result
     }
     if (j < N) { /* an odd last sensor: residuals()'s step */
         const double *b2 = mon->column_m[j][0];
-        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(b2), _mm256_castpd256_pd128(P0)),
-                                                _mm_mul_pd(_mm_loadu_pd(b2 + 2), _mm256_castpd256_pd128(P1))),
-                                     _mm_mul_pd(_mm_loadu_pd(b2 + 4), _mm256_castpd256_pd128(P2)));
-        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cp), v);
+        const __m128d r = odd_residual_avx2(b2, cp, P0, P1, P2);
         _mm_storeu_pd(rp, r);
         if ((mask >> j) & 1u) acc = _mm_add_pd(acc, _mm_mul_pd(_mm_load1_pd(wm + j), _mm_mul_pd(r, r)));
     }
@@ -555,19 +572,13 @@ static OSP_TARGET_AVX2 double residual_x2_full_avx2(const osp_monitor *mon, cons
     __m128d acc = _mm_setzero_pd();
     int j;
     for (j = 0; j + 1 < N; j += 2, bt += 12, cp += 4, wp += 4) {
-        const __m256d v = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(bt), P0),
-                                                      _mm256_mul_pd(_mm256_loadu_pd(bt + 4), P1)),
-                                        _mm256_mul_pd(_mm256_loadu_pd(bt + 8), P2));
-        const __m256d r = _mm256_sub_pd(_mm256_loadu_pd(cp), v);
+        const __m256d r = pair_residuals_avx2(bt, cp, P0, P1, P2);
         const __m256d q = _mm256_mul_pd(_mm256_loadu_pd(wp), _mm256_mul_pd(r, r));
         acc = _mm_add_pd(_mm_add_pd(acc, _mm256_castpd256_pd128(q)), _mm256_extractf128_pd(q, 1));
     }
     if (j < N) { /* an odd last sensor: residual_x2_full's step */
         const double *b2 = mon->column_m[j][0];
-        const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(b2), _mm256_castpd256_pd128(P0)),
-                                                _mm_mul_pd(_mm_loadu_pd(b2 + 2), _mm256_castpd256_pd128(P1))),
-                                     _mm_mul_pd(_mm_loadu_pd(b2 + 4), _mm256_castpd256_pd128(P2)));
-        const __m128d r = _mm_sub_pd(_mm_loadu_pd(cp), v);
+        const __m128d r = odd_residual_avx2(b2, cp, P0, P1, P2);
         acc = _mm_add_pd(acc, _mm_mul_pd(_mm_loadu_pd(wp), _mm_mul_pd(r, r)));
     }
     return _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
@@ -891,12 +902,9 @@ static OSP_TARGET_AVX2 void run_win_test_avx2(osp_monitor *mon, window_src *ws, 
 #define run_win_test(mon, ws, mask, scale, T, res) run_win_test_sse2(mon, ws, mask, scale, T, res)
 #endif
 
-/* The row's window test is that of every sensor, in the AVX2 clone: win_test_all_avx2
- * (avx2 is a constant of each clone: the test folds away in the SSE2 one). */
-#if OSP_MONITOR_AVX2 && OSP_WIN_SKIP
-#define ALL_WIN(U) (avx2 && (U) != 0)
-#else
-#define ALL_WIN(U) 0
+/* In the AVX2 clone the window test is win_test_all_avx2, in every row and without the
+ * carried bound (avx2 is a constant of each clone: the branch folds away in the SSE2 one). */
+#if !(OSP_MONITOR_AVX2 && OSP_WIN_SKIP)
 #define win_test_all_avx2(mon, ws, mask, scale, T, res) ((void)0)
 #endif
 
@@ -926,7 +934,6 @@ static OSP_TARGET_AVX2 void win_test_all_avx2(osp_monitor *mon, window_src *ws, 
     double S, b0, b1, b2, p0, p1, p2;
     int j;
     test_start(p, mask, ws->cw_m, scale, res);
-    mon->win_bound = OSP_INF;
     if (!p->solved) return;
     for (j = 0; j + 1 < N; j += 2, bt += 12) {
         const __m256d v = _mm256_sub_pd(_mm256_loadu_pd(a + 2 * j), _mm256_loadu_pd(z + 2 * j));
@@ -1381,15 +1388,13 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
         fail_row = r.solved && r.dof >= 1 && r.x2 > T[r.dof];
         if (W > 0) {
 #if OSP_WIN_SKIP
-            if (ALL_WIN(key_win)) {
-                mon->row_root[slot] = OSP_INF;
-                win_test_all_avx2(mon, &ws, key_win, inv_w, T, &rw);
+            if (avx2) {
+                if (key_win) win_test_all_avx2(mon, &ws, key_win, inv_w, T, &rw);
             } else {
                 root_in = row_root(mon, &r, key_valid, key_valid);
                 root_out = mon->row_root[out_slot];
                 mon->row_root[slot] = root_in;
-                /* (never the carried bound in the AVX2 clone: it keeps no slack for it) */
-                if (key_win && (avx2 || !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw)))
+                if (key_win && !window_passes_unseen(mon, key_win, root_in, root_out, inv_w, T, &rw))
                     run_win_test(mon, &ws, key_win, inv_w, T, &rw);
             }
 #else
@@ -1426,9 +1431,8 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
     run_row_test(mon, cv, c_m, key, &r, avx2);
     have_w = key_win != 0;
 #if OSP_WIN_SKIP
-    if (have_w && ALL_WIN(key & key_win)) {
-        mon->row_root[slot] = OSP_INF;
-        win_test_all_avx2(mon, &ws, key & key_win, inv_w, T, &rw);
+    if (avx2) {
+        if (have_w) win_test_all_avx2(mon, &ws, key & key_win, inv_w, T, &rw);
     } else {
         if (W > 0) {
             root_in = row_root(mon, &r, key, key_valid);
@@ -1436,8 +1440,7 @@ static OSP_CLONED_INLINE unsigned monitor_step_body(osp_monitor *mon, const doub
             mon->row_root[slot] = root_in;
         }
         if (!have_w) mon->win_bound = OSP_INF; /* a row without the test breaks the bound's chain */
-        /* (never the carried bound in the AVX2 clone: it keeps no slack for it) */
-        if (have_w && (avx2 || !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw)))
+        if (have_w && !window_passes_unseen(mon, key & key_win, root_in, root_out, inv_w, T, &rw))
             run_win_test(mon, &ws, key & key_win, inv_w, T, &rw);
     }
 #else
